@@ -1,0 +1,55 @@
+"""Arguments and helpers shared by the subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from typing import Any
+
+from proxgate import config as cfgmod
+
+
+def add_config_args(p: argparse.ArgumentParser, can: bool = False) -> None:
+    p.add_argument("--config", metavar="PATH", default=None,
+                   help="config file (default: configs/default.yaml of this checkout)")
+    p.add_argument("--router", metavar="ENDPOINT", default=None,
+                   help="zenoh router endpoint to connect to, overriding zenoh.router "
+                   "(such as tcp/127.0.0.1:7447)")
+    if can:
+        p.add_argument("--can", metavar="INTERFACE:CHANNEL", default=None,
+                       help="CAN bus, overriding can.interface and can.channel "
+                       "(such as socketcan:vcan0 or virtual:hil)")
+
+
+def load_config(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> cfgmod.Config:
+    """Load ``--config`` with the overrides given on the command line, validated."""
+    over: dict[str, Any] = {}
+    if getattr(args, "can", None):
+        over["can"] = cfgmod.parse_can_spec(args.can)
+    if getattr(args, "router", None):
+        over.setdefault("zenoh", {})["router"] = args.router
+    if extra:
+        over = cfgmod.merge(over, extra)
+    return cfgmod.load(args.config, over)
+
+
+class StopFlag:
+    """Set by SIGTERM/SIGINT; loops poll ``is_set()`` or ``wait(timeout)``."""
+
+    def __init__(self) -> None:
+        self._ev = threading.Event()
+
+    def install(self) -> StopFlag:
+        for s in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(s, lambda *_: self._ev.set())
+        return self
+
+    def set(self) -> None:
+        self._ev.set()
+
+    def is_set(self) -> bool:
+        return self._ev.is_set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._ev.wait(timeout)

@@ -1,0 +1,1 @@
+"""robot_iface package."""
