@@ -16,8 +16,8 @@ from proxgate.config import ConfigError
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "router": ("proxgate.router", "run the robot's zenoh router that every proxgate process meets at"),
-    "firmware-sim": ("firmware_sim.cli", "simulate the 11 sensor boards' firmware on a CAN channel"),
+    "router": ("proxgate.router", "run the robot's zenoh router, where its processes meet"),
+    "firmware-sim": ("firmware_sim.cli", "simulate the 11 sensor boards' firmware on CAN"),
     "gateway": ("gateway.cli", "decode the boards' CAN frames and publish proximity and health"),
     "controller": ("controller.cli", "run the constrained variable admittance controller"),
     "robot": ("robot_iface.cli", "drive a pybullet UR10 or a real UR controller from the commands"),
