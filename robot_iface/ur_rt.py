@@ -246,8 +246,9 @@ class StreamStats:
     bytes_dropped: int = 0  # skipped while resynchronising
     resyncs: int = 0        # times the parser lost the packet boundary
     malformed: int = 0      # packets with a valid length but bad contents
+    last_bad_header: int | None = None  # the length field last seen where no packet began
 
-    def as_dict(self) -> dict[str, int]:
+    def as_dict(self) -> dict[str, int | None]:
         return dict(self.__dict__)
 
 
@@ -311,6 +312,7 @@ class RTStreamParser:
         while len(self._buf) >= 4:
             lo = self._header_ok(0)
             if lo is None:
+                (self.stats.last_bad_header,) = struct.unpack_from(">i", self._buf, 0)
                 self._resync()
                 continue
             if len(self._buf) < lo.length:
