@@ -1,0 +1,400 @@
+"""The safety QP of the paper's section IV (eqs. 14-19), solved with piqp.
+
+``SafetyQP`` holds one dense piqp solver, set up once with fixed sizes and updated every
+tick: objective eq. 14 over stacked task rows, joint bounds eq. 15 as the variable box,
+and up to ``max_rows`` linear inequality rows ``G qd <= h`` (Cartesian velocity limit
+eqs. 16-17, obstacle directions eq. 19); unused rows are padded inactive (``0 <= big``)
+so the sizes never change.  The acceleration limit eq. 18 is applied after the solve
+(``acceleration_limit``).  Every returned solution is checked against every constraint;
+an infeasible, failed or violating solve returns ``ok=False`` and a zero velocity, is
+counted, and the caller stops under the acceleration limit (``controlled_stop``).
+
+Units: joint velocities rad/s, Cartesian velocities m/s, distances mm where named so.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import piqp
+
+# Inactive padding rows: 0 <= PAD_BOUND.  Finite: piqp handles a change between an infinite
+# and a finite bound on update badly; and a slack of the same order as the real rows' keeps
+# the interior point iterations few (1e6 here cost 4 more iterations than 1).
+PAD_BOUND = 1.0
+# A returned solution must satisfy every row within this (absolute, + relative to |h|).
+FEAS_TOL = 1e-6
+ACTIVE_TOL = 1e-5
+
+_STATUS = {
+    piqp.PIQP_SOLVED: "solved",
+    piqp.PIQP_MAX_ITER_REACHED: "max_iter",
+    piqp.PIQP_PRIMAL_INFEASIBLE: "primal_infeasible",
+    piqp.PIQP_DUAL_INFEASIBLE: "dual_infeasible",
+    piqp.PIQP_NUMERICS: "numerics",
+    piqp.PIQP_UNSOLVED: "unsolved",
+    piqp.PIQP_INVALID_SETTINGS: "invalid_settings",
+}
+
+
+@dataclass
+class QPResult:
+    qd: np.ndarray           # (n,) joint velocities [rad/s]; zeros when not ok
+    ok: bool
+    status: str              # "solved" or why not (piqp status, "bad_input", ...)
+    active: list[int]        # indices of the G rows at their bound
+    iterations: int
+    active_bounds: list[int] = field(default_factory=list)  # joints at a velocity bound
+    max_violation: float = 0.0  # largest constraint violation of the solver's answer
+
+
+class SafetyQP:
+    """Eq. 14 under eqs. 15-17 and 19: one piqp DenseSolver, updated every tick."""
+
+    def __init__(self, n: int = 6, max_rows: int = 32, mu: float = 0.01,
+                 eps: float = 1e-8, max_iter: int = 100) -> None:
+        if n < 1 or max_rows < 0 or mu < 0.0:
+            raise ValueError(f"SafetyQP: n={n}, max_rows={max_rows}, mu={mu}")
+        self.n, self.max_rows, self.mu = n, max_rows, float(mu)
+        self.solves = 0
+        self.failures = 0
+        self.failures_by_status: dict[str, int] = {}
+        self._P = np.asfortranarray(np.eye(n) * max(self.mu, 1e-9))
+        self._c = np.zeros(n)
+        self._G = np.asfortranarray(np.zeros((max_rows, n)))
+        self._hu = np.full(max_rows, PAD_BOUND)
+        self._xl = np.full(n, -1.0)
+        self._xu = np.full(n, 1.0)
+        self._eye_mu = np.eye(n) * self.mu
+        self._m = max_rows  # rows filled by the last solve (all padded rows re-zeroed first)
+        s = piqp.DenseSolver()
+        s.settings.verbose = False
+        s.settings.eps_abs = eps
+        s.settings.eps_rel = eps
+        s.settings.max_iter = max_iter
+        s.settings.check_duality_gap = False
+        s.settings.preconditioner_iter = 0
+        s.setup(self._P, self._c, None, None, self._G, None, self._hu, self._xl, self._xu)
+        self._solver = s
+
+    def _fail(self, status: str, iterations: int = 0, violation: float = 0.0) -> QPResult:
+        self.failures += 1
+        self.failures_by_status[status] = self.failures_by_status.get(status, 0) + 1
+        return QPResult(np.zeros(self.n), False, status, [], iterations, [], violation)
+
+    def solve(self, J: np.ndarray, xdot: np.ndarray, weights: np.ndarray,
+              qd_lb: np.ndarray, qd_ub: np.ndarray,
+              G: np.ndarray | None = None, h: np.ndarray | None = None) -> QPResult:
+        """min 1/2 sum_k w_k (xdot_k - J_k qd)^2 + mu/2 |qd|^2 (eq. 14)
+        s.t. G qd <= h (eqs. 16-17, 19) and qd_lb <= qd <= qd_ub (eq. 15)."""
+        # Called every tick: numpy calls on tiny arrays cost ~1-2 us each here, so the
+        # checks run on Python lists where that is cheaper.
+        self.solves += 1
+        n = self.n
+        J = np.asarray(J, dtype=float)
+        xdot = np.asarray(xdot, dtype=float)
+        w = np.asarray(weights, dtype=float)
+        lb = np.asarray(qd_lb, dtype=float)
+        ub = np.asarray(qd_ub, dtype=float)
+        if G is None or h is None:
+            G, h = self._G[:0], self._hu[:0]
+        G = np.asarray(G, dtype=float)
+        h = np.asarray(h, dtype=float)
+        m = h.shape[0] if h.ndim == 1 else -1
+        k = xdot.shape[0] if xdot.ndim == 1 else -1
+        if J.shape != (k, n) or w.shape != (k,) or lb.shape != (n,) or ub.shape != (n,) \
+                or G.shape != (m, n):
+            return self._fail("bad_input")
+        if m > self.max_rows:
+            return self._fail("too_many_rows")
+        lbl, ubl, wl = lb.tolist(), ub.tolist(), w.tolist()
+        if any(x < 0.0 for x in wl):
+            return self._fail("bad_input")
+
+        jw = J.T * w
+        P = jw @ J
+        P += self._eye_mu
+        c = jw @ xdot
+        c *= -1.0
+        # a sum is finite iff every term is
+        if not math.isfinite(float(np.concatenate((P.ravel(), c, G.ravel(), h, lb, ub)).sum())):
+            return self._fail("bad_input")
+        if any(lo > hi for lo, hi in zip(lbl, ubl, strict=True)):
+            return self._fail("primal_infeasible")
+        self._G[:m] = G
+        self._hu[:m] = h
+        if self._m > m:
+            self._G[m:self._m] = 0.0
+            self._hu[m:self._m] = PAD_BOUND
+        self._m = m
+        s = self._solver
+        # P is symmetric: its transpose is the F-ordered view piqp wants, without a copy.
+        s.update(P=P.T, c=c, G=self._G, h_u=self._hu, x_l=lb, x_u=ub)
+        st = s.solve()
+        it = int(s.result.info.iter)
+        if st != piqp.PIQP_SOLVED:
+            return self._fail(_STATUS.get(st, str(st)), it)
+        # The interior point answer may sit a hair outside the box: the box is exact.
+        qd = np.minimum(np.maximum(s.result.x, lb), ub)
+        qdl = qd.tolist()
+        if not math.isfinite(sum(qdl)):
+            return self._fail("numerics", it)
+        viol = 0.0
+        active: list[int] = []
+        if m:
+            for i, (sl, hi) in enumerate(zip((h - G @ qd).tolist(), h.tolist(), strict=True)):
+                scale = 1.0 + abs(hi)
+                if sl <= ACTIVE_TOL * scale:
+                    active.append(i)
+                    viol = max(viol, -sl / scale)
+            if viol > FEAS_TOL:
+                return self._fail("constraint_violation", it, viol)
+        at_bound = [j for j in range(n)
+                    if qdl[j] - lbl[j] <= ACTIVE_TOL or ubl[j] - qdl[j] <= ACTIVE_TOL]
+        return QPResult(qd, True, "solved", active, it, at_bound, viol)
+
+
+def damped_least_squares(J: np.ndarray, xdot: np.ndarray, weights: np.ndarray,
+                         mu: float) -> np.ndarray:
+    """Unconstrained eq. 14: qd = (J^T W J + mu I)^-1 J^T W xdot (variants vac, vac+fuzzy)."""
+    J = np.asarray(J, dtype=float)
+    jw = J.T * np.asarray(weights, dtype=float)
+    return np.linalg.solve(jw @ J + mu * np.eye(J.shape[1]), jw @ np.asarray(xdot, float))
+
+
+def scale_into_bounds(qd: np.ndarray, qd_lb: np.ndarray, qd_ub: np.ndarray) -> np.ndarray:
+    """Scale ``qd`` uniformly (direction kept) into ``qd_lb <= qd <= qd_ub`` (lb <= 0 <= ub)."""
+    qd = np.asarray(qd, dtype=float)
+    s = 1.0
+    for v, lo, hi in zip(qd.tolist(), np.asarray(qd_lb).tolist(), np.asarray(qd_ub).tolist(),
+                         strict=True):
+        if v > hi:
+            s = min(s, hi / v if v > 0.0 else 0.0)
+        elif v < lo:
+            s = min(s, lo / v if v < 0.0 else 0.0)
+    return qd * max(s, 0.0)
+
+
+# ---------------------------------------------------------------------------
+# Eq. 15: joint position and velocity limits
+
+
+def joint_limit_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
+                       qd_max: np.ndarray, a_max: np.ndarray | float | None = None,
+                       dt: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Joint velocity bounds from eq. 15: no motion further out at or past a position limit.
+
+    With ``a_max`` the bound toward a limit also shrinks with the distance left, so that
+    the joint can still stop there decelerating at ``a_max`` (braking distance
+    v^2 / 2a + v dt / 2 <= distance): eq. 15 alone lets a joint reach its limit at full speed.
+    Always lb <= 0 <= ub, so qd = 0 satisfies them.
+    """
+    q = np.asarray(q, dtype=float)
+    qd_max = np.abs(np.asarray(qd_max, dtype=float))
+    lb = np.where(q <= q_lower, 0.0, -qd_max)
+    ub = np.where(q >= q_upper, 0.0, qd_max)
+    if a_max is not None:
+        a = np.asarray(a_max, dtype=float)
+        half = 0.5 * a * dt
+        up = np.maximum(q_upper - q, 0.0)
+        down = np.maximum(q - q_lower, 0.0)
+        ub = np.minimum(ub, -half + np.sqrt(half * half + 2.0 * a * up))
+        lb = np.maximum(lb, half - np.sqrt(half * half + 2.0 * a * down))
+    return lb, ub
+
+
+# ---------------------------------------------------------------------------
+# Eqs. 16-17: Cartesian velocity limit from the nearest distance and its material
+
+# |v| <= V is replaced by the 14 faces of a truncated cube: |v_x|, |v_y|, |v_z| <= c V and
+# |v_x| +- |v_y| +- |v_z| <= o V.  Its vertices, (+-c, +-(o - c), 0) and permutations, lie
+# on the sphere (c^2 + (o - c)^2 = 1), so the polytope is INSIDE the ball (conservative:
+# every allowed velocity has |v| <= V), and it allows at least c V = 0.807 V in every
+# direction (c chosen so that the cube and octahedron faces are equally far: c = o / sqrt 3).
+_C = 1.0 / math.sqrt(1.0 + (math.sqrt(3.0) - 1.0) ** 2)
+_O = math.sqrt(3.0) * _C
+_FACES = np.array(
+    [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
+    + [[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], dtype=float)
+_FACE_B = np.array([_C] * 6 + [_O] * 8)
+CARTESIAN_ROWS = len(_FACES)
+CARTESIAN_INRADIUS = _C
+
+
+def cartesian_velocity_rows(J_tcp: np.ndarray, v_allowed: float
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Rows G qd <= h enforcing |J_tcp qd| <= v_allowed conservatively (eq. 16).
+
+    Returns 14 rows (see the polytope above), or none when ``v_allowed`` is infinite.
+    """
+    if not math.isfinite(v_allowed):
+        return np.zeros((0, np.shape(J_tcp)[1])), np.zeros(0)
+    v = max(float(v_allowed), 0.0)
+    return _FACES @ np.asarray(J_tcp, dtype=float), _FACE_B * v
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Parameters of eqs. 16-17 and 19 (see docs/controller.md, "QP (eqs. 14-19)")."""
+
+    # eq. 17, x_s = k * d_min: 1/s, so d_min = 100 mm allows 0.1 m/s near a human
+    human_speed_gain_per_s: float = 1.0
+    metal_speed_gain_per_s: float = 3.0
+    # never below this (the arm must still be able to move out of the way)
+    human_speed_floor_m_s: float = 0.05
+    metal_speed_floor_m_s: float = 0.1
+    # eq. 19 velocity damper: v_a(d) = v_max (d - d_s) / (d_i - d_s)
+    influence_mm: float = 200.0
+    human_stop_mm: float = 50.0
+    metal_stop_mm: float = 20.0
+    approach_max_m_s: float = 1.0
+    retreat_max_m_s: float = 0.1
+    # Fig. 9: below this speed the velocity sphere is centred at 0 (all directions equal)
+    sphere_speed_threshold_m_s: float = 0.05
+    # Cartesian acceleration bound used to shift the sphere (speed change per tick)
+    max_acceleration_m_s2: float = 5.0
+
+    @classmethod
+    def from_config(cls, ctrl: object) -> SafetyLimits:
+        """Defaults, with the detection limit and acceleration of ``cfg.controller``."""
+        return cls(influence_mm=float(getattr(ctrl, "detection_limit_mm", 200.0)),
+                   max_acceleration_m_s2=float(getattr(ctrl, "max_acceleration_m_s2", 5.0)))
+
+
+def _is_metal(material: str | None) -> bool:
+    # Anything not positively classified as metal is treated as a human (conservative).
+    return material == "metal"
+
+
+def cartesian_speed_limit(d_min_mm: float | None, material: str | None,
+                          lim: SafetyLimits = SafetyLimits()) -> float:
+    """Eq. 17: the TCP speed allowed with the nearest obstacle at ``d_min_mm`` [m/s].
+
+    math.inf when nothing is within the influence distance.
+    """
+    if d_min_mm is None or not math.isfinite(d_min_mm) or d_min_mm >= lim.influence_mm:
+        return math.inf
+    d_m = max(float(d_min_mm), 0.0) / 1000.0
+    if _is_metal(material):
+        return max(lim.metal_speed_gain_per_s * d_m, lim.metal_speed_floor_m_s)
+    return max(lim.human_speed_gain_per_s * d_m, lim.human_speed_floor_m_s)
+
+
+# ---------------------------------------------------------------------------
+# Eq. 19, Fig. 9: obstacle direction constraints
+
+
+def obstacle_speed_limit(d_mm: float, material: str | None,
+                         lim: SafetyLimits = SafetyLimits()) -> float:
+    """v_a(d): the speed allowed toward an obstacle at ``d_mm`` [m/s] (velocity damper).
+
+    v_max at the influence distance, 0 at the stop distance d_s (the restricted zone of
+    Fig. 9 is then the whole hemisphere toward the obstacle), negative below d_s (the point
+    must move away), clipped to [-retreat_max, approach_max].
+    """
+    ds = lim.metal_stop_mm if _is_metal(material) else lim.human_stop_mm
+    if d_mm >= lim.influence_mm:
+        return lim.approach_max_m_s
+    v = lim.approach_max_m_s * (d_mm - ds) / (lim.influence_mm - ds)
+    return min(max(v, -lim.retreat_max_m_s), lim.approach_max_m_s)
+
+
+def sphere_center(v_point: np.ndarray, dt: float,
+                  lim: SafetyLimits = SafetyLimits()) -> np.ndarray:
+    """r_v of eq. 19: where Fig. 9's velocity sphere is centred for a point moving at v_point.
+
+    Zero below the speed threshold (all directions treated equally); otherwise the current
+    velocity shortened by the change the acceleration bound allows in one tick, i.e. the
+    slowest velocity the point can reach by the next tick.
+    """
+    v = np.asarray(v_point, dtype=float)
+    speed = math.sqrt(float(v @ v))
+    if speed <= lim.sphere_speed_threshold_m_s:
+        return np.zeros(3)
+    dv = lim.max_acceleration_m_s2 * dt
+    return v * max(0.0, 1.0 - dv / speed)
+
+
+def relative_allowed_speed(v_a: float, n: np.ndarray, r_v: np.ndarray) -> float:
+    """x'_a of eq. 19: the allowed speed toward the obstacle, relative to the sphere centre.
+
+    Moving away (n.r_v <= 0): x'_a = v_a, so the bound n.v <= v_a + n.r_v tightens (the
+    point keeps retreating, no oscillation back).  Approaching faster than the acceleration
+    bound can undo in one tick (n.r_v > 0): relaxed only to what is reachable,
+    x'_a = max(v_a - n.r_v, 0), so the bound becomes max(v_a, n.r_v): never above the
+    current approach speed.
+    """
+    nr = float(np.dot(n, r_v))
+    return v_a if nr <= 0.0 else max(v_a - nr, 0.0)
+
+
+def obstacle_rows(n_i: np.ndarray, J_i: np.ndarray, v_allowed_i: float, r_v: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 19: d^T J qd <= x'_a + d^T r_v for one sensor (d = n_i, its outward normal,
+    which points at the obstacle it sees)."""
+    n = np.asarray(n_i, dtype=float)
+    G = (n @ np.asarray(J_i, dtype=float)).reshape(1, -1)
+    return G, np.array([float(v_allowed_i) + float(n @ np.asarray(r_v, dtype=float))])
+
+
+def sensor_obstacle_rows(n_i: np.ndarray, J_i: np.ndarray, d_mm: float, material: str | None,
+                         qd_now: np.ndarray, dt: float, lim: SafetyLimits = SafetyLimits()
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 19 for one sensor seeing an obstacle, from its distance and the current qd."""
+    v_a = obstacle_speed_limit(d_mm, material, lim)
+    r_v = sphere_center(np.asarray(J_i) @ np.asarray(qd_now, dtype=float), dt, lim)
+    return obstacle_rows(n_i, J_i, relative_allowed_speed(v_a, n_i, r_v), r_v)
+
+
+def obstacle_rows_batch(N: np.ndarray, Js: np.ndarray, d_mm: np.ndarray,
+                        metal: np.ndarray, qd_now: np.ndarray, dt: float,
+                        lim: SafetyLimits = SafetyLimits()) -> tuple[np.ndarray, np.ndarray]:
+    """``sensor_obstacle_rows`` for k sensors at once (one row each), vectorised.
+
+    N (k, 3) normals, Js (k, 3, 6) point Jacobians, d_mm (k,) distances, metal (k,) bool.
+    """
+    N = np.asarray(N, dtype=float)
+    Js = np.asarray(Js, dtype=float)
+    d = np.asarray(d_mm, dtype=float)
+    metal = np.asarray(metal, dtype=bool)
+    G = np.einsum("ki,kij->kj", N, Js)
+    ds = np.where(metal, lim.metal_stop_mm, lim.human_stop_mm)
+    v_a = lim.approach_max_m_s * (d - ds) / (lim.influence_mm - ds)
+    v_a = np.clip(v_a, -lim.retreat_max_m_s, lim.approach_max_m_s)
+    v = Js @ np.asarray(qd_now, dtype=float)                      # (k, 3) point velocities
+    speed = np.sqrt(np.einsum("ki,ki->k", v, v))
+    shrink = np.where(speed > lim.sphere_speed_threshold_m_s,
+                      np.maximum(0.0, 1.0 - lim.max_acceleration_m_s2 * dt
+                                 / np.maximum(speed, 1e-12)), 0.0)
+    nr = shrink * np.einsum("ki,ki->k", N, v)                     # n . r_v
+    x_a = np.where(nr <= 0.0, v_a, np.maximum(v_a - nr, 0.0))    # relative_allowed_speed
+    return G, x_a + nr
+
+
+# ---------------------------------------------------------------------------
+# Eq. 18: joint acceleration limit, after the solve
+
+
+def acceleration_limit(qd_prev: np.ndarray, qd: np.ndarray, a_max_joint: np.ndarray | float,
+                       dt: float) -> np.ndarray:
+    """Scale the change qd - qd_prev uniformly so that every |dqd_j| / dt <= a_j (eq. 18).
+
+    The direction of the change is kept; the result lies on the segment from qd_prev to qd.
+    """
+    qd_prev = np.asarray(qd_prev, dtype=float)
+    dq = np.asarray(qd, dtype=float) - qd_prev
+    step = np.broadcast_to(np.abs(np.asarray(a_max_joint, dtype=float)) * dt, dq.shape)
+    s = 1.0
+    for d, lim in zip(np.abs(dq).tolist(), step.tolist(), strict=True):
+        if d > lim:
+            s = min(s, lim / d)
+    return qd_prev + s * dq
+
+
+def controlled_stop(qd_prev: np.ndarray, a_max_joint: np.ndarray | float,
+                    dt: float) -> np.ndarray:
+    """One tick of a stop: toward zero velocity within the acceleration limit (eq. 18)."""
+    return acceleration_limit(qd_prev, np.zeros_like(np.asarray(qd_prev, dtype=float)),
+                              a_max_joint, dt)
