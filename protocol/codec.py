@@ -1,0 +1,509 @@
+"""Encode and decode proxgate CAN frames (docs/protocol.md).
+
+The layouts are defined once, in ``proxgate.dbc``; at import this module reads the DBC
+with cantools and derives the start bit and length of every signal, then decodes with
+``int.from_bytes`` and shifts (a few microseconds a frame; cantools' own decode takes
+~30 us and is the reference in the tests, not the hot path).
+
+Every frame is 8 bytes, standard 11-bit id = base + board (1..15), CRC-8 SAE J1850 in
+byte 0 over the 2-byte Data ID (low byte first) and bytes 1..7 (AUTOSAR E2E profile 1
+style). Data ID = board id for data frames, = the CAN id for status, command and ack
+frames, so that no frame of one kind or board passes the check as another.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cantools
+
+DBC_PATH = Path(__file__).with_name("proxgate.dbc")
+
+DATA_BASE = 0x100
+STATUS_BASE = 0x700
+CMD_BASE = 0x600
+ACK_BASE = 0x580
+BOARD_MIN, BOARD_MAX = 1, 15
+FRAME_LEN = 8
+COUNTER_MODULO = 16
+
+REASONS = ("unknown_id", "extended_id", "remote_frame", "error_frame", "dlc", "crc",
+           "bad_value")
+
+
+class DecodeError(ValueError):
+    """A frame that is not a valid proxgate frame; ``reason`` is one of ``REASONS``."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        self.reason = reason
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+
+
+# ---------------------------------------------------------------------------
+# Layout from the DBC
+
+
+@dataclass(frozen=True, slots=True)
+class Field:
+    start: int
+    length: int
+    signed: bool
+    scale: float
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+
+def _load_layouts(path: Path = DBC_PATH) -> tuple[dict[str, dict[str, Field]],
+                                                   dict[str, dict[str, dict[int, str]]]]:
+    db = cantools.database.load_file(str(path))
+    by_id = {DATA_BASE: "data", STATUS_BASE: "status", CMD_BASE: "command", ACK_BASE: "ack"}
+    layouts: dict[str, dict[str, Field]] = {}
+    choices: dict[str, dict[str, dict[int, str]]] = {}
+    for m in db.messages:
+        kind = by_id.get(m.frame_id)
+        if kind is None:
+            raise RuntimeError(f"{path}: message {m.name} at unexpected id {m.frame_id:#x}")
+        if m.length != FRAME_LEN or m.is_extended_frame:
+            raise RuntimeError(f"{path}: message {m.name} must be 8 bytes, standard id")
+        fields = {}
+        used = 0
+        for s in m.signals:
+            if s.byte_order != "little_endian" or s.offset != 0:
+                raise RuntimeError(f"{path}: {m.name}.{s.name}: little endian, offset 0 only")
+            f = Field(s.start, s.length, s.is_signed, float(s.scale))
+            bits = f.mask << f.start
+            if bits & used or f.start + f.length > 64:
+                raise RuntimeError(f"{path}: {m.name}.{s.name} overlaps or overflows")
+            used |= bits
+            fields[s.name] = f
+            if s.choices:
+                choices.setdefault(kind, {})[s.name] = {int(k): str(v)
+                                                        for k, v in s.choices.items()}
+        if fields.get("Crc") != Field(0, 8, False, 1.0):
+            raise RuntimeError(f"{path}: {m.name}: the CRC must be byte 0")
+        layouts[kind] = fields
+    if set(layouts) != set(by_id.values()):
+        raise RuntimeError(f"{path}: expected the messages at {sorted(by_id)}")
+    _flag_layout(layouts["data"], path)
+    return layouts, choices
+
+
+_FLAG_SIGNALS = (("CapWatchdog", "cap_watchdog"), ("CapAmplitude", "cap_amplitude"),
+                 ("IndUnderRange", "ind_under_range"), ("IndOverRange", "ind_over_range"),
+                 ("IndWatchdog", "ind_watchdog"), ("IndAmplitude", "ind_amplitude"))
+
+
+def _flag_layout(d: dict[str, Field], path: Path) -> tuple[int, int, dict[str, int]]:
+    start = min(d[s].start for s, _ in _FLAG_SIGNALS)
+    bits: dict[str, int] = {}
+    for sig, name in _FLAG_SIGNALS:
+        f = d[sig]
+        if f.length != 1:
+            raise RuntimeError(f"{path}: PgData.{sig} must be 1 bit")
+        bits[name] = 1 << (f.start - start)
+    width = len(_FLAG_SIGNALS)
+    if sorted(bits.values()) != [1 << i for i in range(width)]:
+        raise RuntimeError(f"{path}: PgData flag bits must be contiguous")
+    return start, width, bits
+
+
+LAYOUT, _CHOICES = _load_layouts()
+_FLAGS_START, _FLAGS_WIDTH, FLAG_BITS = _flag_layout(LAYOUT["data"], DBC_PATH)
+FLAGS_MASK = (1 << _FLAGS_WIDTH) - 1
+# Flags that make the capacitive / inductive word of the same frame invalid.
+CAP_ERROR_FLAGS = FLAG_BITS["cap_watchdog"] | FLAG_BITS["cap_amplitude"]
+IND_ERROR_FLAGS = FLAGS_MASK & ~CAP_ERROR_FLAGS
+
+MODES: dict[int, str] = dict(_CHOICES["data"]["Mode"])
+MODE_CODES = {v: k for k, v in MODES.items()}
+STATES: dict[int, str] = dict(_CHOICES["status"]["State"])
+STATE_CODES = {v: k for k, v in STATES.items()}
+COMMANDS: dict[int, str] = dict(_CHOICES["command"]["Command"])
+COMMAND_CODES = {v: k for k, v in COMMANDS.items()}
+RESULTS: dict[int, str] = dict(_CHOICES["ack"]["Result"])
+RESULT_CODES = {v: k for k, v in RESULTS.items()}
+UNKNOWN_COMMAND = "unknown"
+
+CAP_RAW_MAX = LAYOUT["data"]["CapRaw"].mask
+IND_RAW_MAX = LAYOUT["data"]["IndRaw"].mask
+RATE_MAX_HZ = 1000
+
+
+def flag_names(flags: int) -> list[str]:
+    """Names of the flags set in a data frame's ``flags`` (in bit order)."""
+    return [n for n, b in FLAG_BITS.items() if flags & b]
+
+
+def flags_from_names(names: list[str] | tuple[str, ...]) -> int:
+    try:
+        return sum({FLAG_BITS[n] for n in names})
+    except KeyError as e:
+        raise ValueError(f"unknown sensor flag {e.args[0]!r}; known: {list(FLAG_BITS)}") from None
+
+
+# ---------------------------------------------------------------------------
+# CRC-8 SAE J1850: poly 0x1D, init 0xFF, xor-out 0xFF, no reflection
+
+
+def _crc_table() -> tuple[int, ...]:
+    t = []
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1D) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        t.append(c)
+    return tuple(t)
+
+
+CRC_TABLE = _crc_table()
+
+
+def crc8(data: bytes, data_id: int) -> int:
+    """CRC-8 SAE J1850 over the Data ID (2 bytes, low first) then ``data``.
+
+    ``data`` is the frame without its CRC byte (bytes 1..7 for proxgate frames).
+    """
+    t = CRC_TABLE
+    c = t[0xFF ^ (data_id & 0xFF)]
+    c = t[c ^ ((data_id >> 8) & 0xFF)]
+    for b in data:
+        c = t[c ^ b]
+    return c ^ 0xFF
+
+
+def data_id(arbitration_id: int) -> int:
+    """The E2E Data ID of the frame with this CAN id."""
+    return arbitration_id - DATA_BASE if DATA_BASE < arbitration_id <= DATA_BASE + BOARD_MAX \
+        else arbitration_id
+
+
+# CRC state after the two Data ID bytes, per CAN id: the hot path then runs 7 lookups.
+_CRC_SEED: dict[int, int] = {}
+for _b in range(BOARD_MIN, BOARD_MAX + 1):
+    for _base in (DATA_BASE, STATUS_BASE, CMD_BASE, ACK_BASE):
+        _did = data_id(_base + _b)
+        _CRC_SEED[_base + _b] = CRC_TABLE[CRC_TABLE[0xFF ^ (_did & 0xFF)] ^ (_did >> 8)]
+
+
+def _crc_frame(arbitration_id: int, d: bytes) -> int:
+    t = CRC_TABLE
+    c = t[_CRC_SEED[arbitration_id] ^ d[1]]
+    c = t[c ^ d[2]]
+    c = t[c ^ d[3]]
+    c = t[c ^ d[4]]
+    c = t[c ^ d[5]]
+    c = t[c ^ d[6]]
+    c = t[c ^ d[7]]
+    return c ^ 0xFF
+
+
+# ---------------------------------------------------------------------------
+# Frames
+
+
+@dataclass(frozen=True, slots=True)
+class DataFrame:
+    board: int
+    cap_raw: int
+    ind_raw: int
+    flags: int
+    counter: int
+    mode: str = "normal"
+
+
+@dataclass(frozen=True, slots=True)
+class StatusFrame:
+    board: int
+    state: str
+    fw_version: str
+    temperature_c: float
+    error_count: int
+    counter: int
+    mode: str = "normal"
+    rate_hz: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class CommandFrame:
+    board: int
+    command: str  # a name of COMMANDS, or UNKNOWN_COMMAND for a code the DBC does not name
+    value: int
+    token: int
+    code: int = 0  # the command's code on the wire
+
+
+@dataclass(frozen=True, slots=True)
+class AckFrame:
+    board: int
+    command: str
+    result: str
+    value: int
+    token: int
+    value2: int = 0
+    code: int = 0
+
+
+Frame = DataFrame | StatusFrame | CommandFrame | AckFrame
+
+
+def _fast_constructor(cls: type) -> object:
+    """A positional constructor that sets the slots directly.
+
+    A frozen dataclass' ``__init__`` goes through ``object.__setattr__`` by name per field
+    (~2 us for a DataFrame here); the decoder builds one object per frame, so it sets
+    the slot descriptors instead (same object, same equality and hashing).
+    """
+    names = [f for f in cls.__dataclass_fields__]
+    env = {"_new": object.__new__, "_cls": cls}
+    env.update({f"_s_{n}": getattr(cls, n).__set__ for n in names})
+    body = "".join(f"    _s_{n}(o, {n})\n" for n in names)
+    src = f"def make({', '.join(names)}):\n    o = _new(_cls)\n{body}    return o\n"
+    exec(src, env)  # noqa: S102 - built from the dataclass' own field names
+    return env["make"]
+
+
+_mk_data = _fast_constructor(DataFrame)
+_mk_status = _fast_constructor(StatusFrame)
+_mk_command = _fast_constructor(CommandFrame)
+_mk_ack = _fast_constructor(AckFrame)
+
+_KIND_BY_ID: dict[int, tuple[int, int]] = {}
+_K_DATA, _K_STATUS, _K_CMD, _K_ACK = range(4)
+for _b in range(BOARD_MIN, BOARD_MAX + 1):
+    _KIND_BY_ID[DATA_BASE + _b] = (_K_DATA, _b)
+    _KIND_BY_ID[STATUS_BASE + _b] = (_K_STATUS, _b)
+    _KIND_BY_ID[CMD_BASE + _b] = (_K_CMD, _b)
+    _KIND_BY_ID[ACK_BASE + _b] = (_K_ACK, _b)
+
+KNOWN_IDS = frozenset(_KIND_BY_ID)
+
+
+def frame_kind(arbitration_id: int) -> tuple[str, int] | None:
+    """``(kind, board)`` for a proxgate id (kind: data/status/command/ack), else None."""
+    k = _KIND_BY_ID.get(arbitration_id)
+    if k is None:
+        return None
+    return ("data", "status", "command", "ack")[k[0]], k[1]
+
+
+def _sh(kind: str, name: str) -> tuple[int, int]:
+    f = LAYOUT[kind][name]
+    return f.start, f.mask
+
+
+_D_CNT = _sh("data", "Counter")
+_D_MODE = _sh("data", "Mode")
+_D_CAP = _sh("data", "CapRaw")
+_D_IND = _sh("data", "IndRaw")
+_S_CNT = _sh("status", "Counter")
+_S_STATE = _sh("status", "State")
+_S_MAJ = _sh("status", "FwMajor")
+_S_MIN = _sh("status", "FwMinor")
+_S_PAT = _sh("status", "FwPatch")
+_S_TEMP = _sh("status", "Temperature")
+_S_TEMP_SCALE = LAYOUT["status"]["Temperature"].scale
+_S_TEMP_BITS = LAYOUT["status"]["Temperature"].length
+_S_ERR = _sh("status", "ErrorCount")
+_S_MODE = _sh("status", "Mode")
+_S_RATE = _sh("status", "RateHz")
+_C_TOK = _sh("command", "Token")
+_C_CMD = _sh("command", "Command")
+_C_VAL = _sh("command", "Value")
+_A_TOK = _sh("ack", "Token")
+_A_CMD = _sh("ack", "Command")
+_A_RES = _sh("ack", "Result")
+_A_VAL = _sh("ack", "Value")
+_A_VAL2 = _sh("ack", "Value2")
+(_DN_SH, _DN_MASK), (_DM_SH, _DM_MASK) = _D_CNT, _D_MODE
+(_DC_SH, _DC_MASK), (_DI_SH, _DI_MASK) = _D_CAP, _D_IND
+_DATA_MODES = {k: v for k, v in MODES.items() if v != "standby"}  # standby sends no data
+
+_from_bytes = int.from_bytes
+
+
+def decode(arbitration_id: int, data: bytes | bytearray, *, is_extended_id: bool = False,
+           is_remote_frame: bool = False, is_error_frame: bool = False) -> Frame:
+    """Decode one frame, checking id, DLC, CRC and field values; raise ``DecodeError``.
+
+    The alive counter's continuity is stateful and left to the receiver.
+    """
+    if is_error_frame:
+        raise DecodeError("error_frame")
+    if is_remote_frame:
+        raise DecodeError("remote_frame")
+    if is_extended_id:
+        raise DecodeError("extended_id", f"{arbitration_id:#x}")
+    k = _KIND_BY_ID.get(arbitration_id)
+    if k is None:
+        raise DecodeError("unknown_id", f"{arbitration_id:#x}")
+    if len(data) != 8:
+        raise DecodeError("dlc", f"{arbitration_id:#x}: {len(data)} bytes, expected 8")
+    t = CRC_TABLE
+    c = t[_CRC_SEED[arbitration_id] ^ data[1]]
+    c = t[c ^ data[2]]
+    c = t[c ^ data[3]]
+    c = t[c ^ data[4]]
+    c = t[c ^ data[5]]
+    c = t[c ^ data[6]]
+    if t[c ^ data[7]] ^ 0xFF != data[0]:
+        raise DecodeError("crc", f"{arbitration_id:#x}")
+    v = _from_bytes(data, "little")
+    kind, board = k
+    if kind == _K_DATA:
+        mode = _DATA_MODES.get((v >> _DM_SH) & _DM_MASK)
+        if mode is None:
+            raise DecodeError("bad_value", f"{arbitration_id:#x}: mode")
+        return _mk_data(board, (v >> _DC_SH) & _DC_MASK, (v >> _DI_SH) & _DI_MASK,
+                        (v >> _FLAGS_START) & FLAGS_MASK, (v >> _DN_SH) & _DN_MASK, mode)
+    if kind == _K_STATUS:
+        state = STATES.get((v >> _S_STATE[0]) & _S_STATE[1])
+        if state is None:
+            raise DecodeError("bad_value", f"{arbitration_id:#x}: state")
+        t = (v >> _S_TEMP[0]) & _S_TEMP[1]
+        if t >> (_S_TEMP_BITS - 1):
+            t -= 1 << _S_TEMP_BITS
+        fw = (f"{(v >> _S_MAJ[0]) & _S_MAJ[1]}.{(v >> _S_MIN[0]) & _S_MIN[1]}."
+              f"{(v >> _S_PAT[0]) & _S_PAT[1]}")
+        return _mk_status(board, state, fw, t * _S_TEMP_SCALE, (v >> _S_ERR[0]) & _S_ERR[1],
+                           (v >> _S_CNT[0]) & _S_CNT[1], MODES[(v >> _S_MODE[0]) & _S_MODE[1]],
+                           (v >> _S_RATE[0]) & _S_RATE[1])
+    if kind == _K_CMD:
+        code = (v >> _C_CMD[0]) & _C_CMD[1]
+        return _mk_command(board, COMMANDS.get(code, UNKNOWN_COMMAND),
+                            (v >> _C_VAL[0]) & _C_VAL[1], (v >> _C_TOK[0]) & _C_TOK[1], code)
+    code = (v >> _A_CMD[0]) & _A_CMD[1]
+    return _mk_ack(board, COMMANDS.get(code, UNKNOWN_COMMAND),
+                    RESULTS[(v >> _A_RES[0]) & _A_RES[1]], (v >> _A_VAL[0]) & _A_VAL[1],
+                    (v >> _A_TOK[0]) & _A_TOK[1], (v >> _A_VAL2[0]) & _A_VAL2[1], code)
+
+
+def decode_message(msg: object) -> Frame:
+    """Decode a ``can.Message`` (any object with python-can's Message attributes)."""
+    return decode(msg.arbitration_id, msg.data, is_extended_id=msg.is_extended_id,  # type: ignore[attr-defined]
+                  is_remote_frame=msg.is_remote_frame,  # type: ignore[attr-defined]
+                  is_error_frame=msg.is_error_frame)  # type: ignore[attr-defined]
+
+
+# ---------------------------------------------------------------------------
+# Encoding (range-checked first: nothing wraps silently)
+
+
+def _check_int(name: str, x: int, lo: int, hi: int) -> int:
+    if isinstance(x, bool) or not isinstance(x, int) or not lo <= x <= hi:
+        raise ValueError(f"{name}: expected an integer in [{lo}, {hi}], got {x!r}")
+    return x
+
+
+def _check_board(board: int) -> int:
+    return _check_int("board", board, BOARD_MIN, BOARD_MAX)
+
+
+def _seal(arbitration_id: int, v: int) -> tuple[int, bytes]:
+    body = v.to_bytes(8, "little")
+    return arbitration_id, bytes((_crc_frame(arbitration_id, body),)) + body[1:]
+
+
+def _mode_code(mode: str | int) -> int:
+    if isinstance(mode, int) and not isinstance(mode, bool):
+        if mode not in MODES:
+            raise ValueError(f"mode: expected one of {sorted(MODES)}, got {mode!r}")
+        return mode
+    if mode not in MODE_CODES:
+        raise ValueError(f"mode: expected one of {list(MODE_CODES)}, got {mode!r}")
+    return MODE_CODES[mode]
+
+
+def encode_data(board: int, cap_raw: int, ind_raw: int, flags: int, counter: int,
+                mode: str | int = "normal") -> tuple[int, bytes]:
+    _check_board(board)
+    m = _mode_code(mode)
+    if m not in _DATA_MODES:
+        raise ValueError("mode: a board in standby sends no data frames")
+    v = ((_check_int("counter", counter, 0, _D_CNT[1]) << _D_CNT[0])
+         | (_check_int("flags", flags, 0, FLAGS_MASK) << _FLAGS_START)
+         | (m << _D_MODE[0])
+         | (_check_int("cap_raw", cap_raw, 0, _D_CAP[1]) << _D_CAP[0])
+         | (_check_int("ind_raw", ind_raw, 0, _D_IND[1]) << _D_IND[0]))
+    return _seal(DATA_BASE + board, v)
+
+
+def parse_fw_version(fw_version: str) -> tuple[int, int, int]:
+    parts = fw_version.split(".") if isinstance(fw_version, str) else []
+    try:
+        maj, mi, pa = (int(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"fw_version: expected 'M.m.p', got {fw_version!r}") from None
+    return (_check_int("fw_version major", maj, 0, _S_MAJ[1]),
+            _check_int("fw_version minor", mi, 0, _S_MIN[1]),
+            _check_int("fw_version patch", pa, 0, _S_PAT[1]))
+
+
+TEMPERATURE_MIN_C = -(1 << (_S_TEMP_BITS - 1)) * _S_TEMP_SCALE
+TEMPERATURE_MAX_C = ((1 << (_S_TEMP_BITS - 1)) - 1) * _S_TEMP_SCALE
+ERROR_COUNT_MAX = _S_ERR[1]
+
+
+def encode_status(board: int, state: str, fw_version: str, temperature_c: float,
+                  error_count: int, counter: int, mode: str | int = "normal",
+                  rate_hz: int = 0) -> tuple[int, bytes]:
+    """Temperature is rounded to 0.5 degC and clamped to the field's range; the error count
+    saturates at 255 (a board's counter keeps counting, the frame shows 'at least 255')."""
+    _check_board(board)
+    if state not in STATE_CODES:
+        raise ValueError(f"state: expected one of {list(STATE_CODES)}, got {state!r}")
+    maj, mi, pa = parse_fw_version(fw_version)
+    if not isinstance(temperature_c, (int, float)) or temperature_c != temperature_c:
+        raise ValueError(f"temperature_c: expected a number, got {temperature_c!r}")
+    tq = round(min(max(temperature_c, TEMPERATURE_MIN_C), TEMPERATURE_MAX_C) / _S_TEMP_SCALE)
+    if isinstance(error_count, bool) or not isinstance(error_count, int) or error_count < 0:
+        raise ValueError(f"error_count: expected an integer >= 0, got {error_count!r}")
+    v = ((_check_int("counter", counter, 0, _S_CNT[1]) << _S_CNT[0])
+         | (STATE_CODES[state] << _S_STATE[0])
+         | (maj << _S_MAJ[0]) | (mi << _S_MIN[0]) | (pa << _S_PAT[0])
+         | ((tq & _S_TEMP[1]) << _S_TEMP[0])
+         | (min(error_count, ERROR_COUNT_MAX) << _S_ERR[0])
+         | (_mode_code(mode) << _S_MODE[0])
+         | (_check_int("rate_hz", rate_hz, 0, _S_RATE[1]) << _S_RATE[0]))
+    return _seal(STATUS_BASE + board, v)
+
+
+def _command_code(command: str | int) -> int:
+    if isinstance(command, int) and not isinstance(command, bool):
+        return _check_int("command code", command, 0, _C_CMD[1])
+    if command not in COMMAND_CODES:
+        raise ValueError(f"command: expected one of {list(COMMAND_CODES)}, got {command!r}")
+    return COMMAND_CODES[command]
+
+
+def encode_command(board: int, command: str | int, value: int, token: int) -> tuple[int, bytes]:
+    """``command``: a name of COMMANDS (or a raw code 0..15, for tests of unknown codes)."""
+    _check_board(board)
+    v = ((_check_int("token", token, 0, _C_TOK[1]) << _C_TOK[0])
+         | (_command_code(command) << _C_CMD[0])
+         | (_check_int("value", value, 0, _C_VAL[1]) << _C_VAL[0]))
+    return _seal(CMD_BASE + board, v)
+
+
+def encode_ack(board: int, command: str | int, result: str, value: int, token: int,
+               value2: int = 0) -> tuple[int, bytes]:
+    _check_board(board)
+    if result not in RESULT_CODES:
+        raise ValueError(f"result: expected one of {list(RESULT_CODES)}, got {result!r}")
+    v = ((_check_int("token", token, 0, _A_TOK[1]) << _A_TOK[0])
+         | (_command_code(command) << _A_CMD[0])
+         | (RESULT_CODES[result] << _A_RES[0])
+         | (_check_int("value", value, 0, _A_VAL[1]) << _A_VAL[0])
+         | (_check_int("value2", value2, 0, _A_VAL2[1]) << _A_VAL2[0]))
+    return _seal(ACK_BASE + board, v)
+
+
+def counter_next(counter: int) -> int:
+    return (counter + 1) % COUNTER_MODULO
+
+
+def counter_delta(prev: int, cur: int) -> int:
+    """Frames advanced from ``prev`` to ``cur`` modulo 16 (1 = none lost, 0 = repeated)."""
+    return (cur - prev) % COUNTER_MODULO
