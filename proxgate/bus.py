@@ -8,11 +8,18 @@ opened after any fork (NOTES.md section 9) and closed explicitly.
 from __future__ import annotations
 
 import json
+import os
+import re
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from proxgate.config import ZenohConfig
+from proxgate.config import ConfigError, ZenohConfig
+
+# One zenoh identity per process (systemd unit), over the config's zenoh.auth.
+ENV_USER = "PROXGATE_ZENOH_USER"
+ENV_PASSWORD_FILE = "PROXGATE_ZENOH_PASSWORD_FILE"
 
 
 def _tls(zc: ZenohConfig) -> dict[str, Any]:
@@ -28,6 +35,83 @@ def _tls(zc: ZenohConfig) -> dict[str, Any]:
     return tls
 
 
+def _read_secret(path: str, key: str) -> str:
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError as e:
+        raise ConfigError(path, key, "a readable file holding the password", str(e)) from None
+    if not lines or not lines[0].strip():
+        raise ConfigError(path, key, "a password on the first line", "an empty file")
+    return lines[0].strip()
+
+
+def auth_settings(zc: ZenohConfig, mode: str = "client",
+                  environ: dict[str, str] | None = None) -> dict[str, Any]:
+    """The ``transport/auth/usrpwd`` object of this process (empty: no authentication).
+
+    ``PROXGATE_ZENOH_USER`` / ``PROXGATE_ZENOH_PASSWORD_FILE`` override ``zenoh.auth.user``
+    and ``.password_file``; the router also gets ``dictionary_file`` (who may connect).
+    """
+    env = os.environ if environ is None else environ
+    a = zc.auth
+    user = env.get(ENV_USER) or a.user
+    pw_file = env.get(ENV_PASSWORD_FILE) or a.password_file
+    out: dict[str, Any] = {}
+    if user or pw_file:
+        if not (user and pw_file):
+            raise ConfigError(f"${ENV_USER} / ${ENV_PASSWORD_FILE} / zenoh.auth", "zenoh.auth",
+                              "a user and a password file together",
+                              {"user": user, "password_file": pw_file})
+        key = ENV_PASSWORD_FILE if env.get(ENV_PASSWORD_FILE) else "zenoh.auth.password_file"
+        out["user"] = user
+        out["password"] = _read_secret(pw_file, key)
+    if mode == "router" and a.dictionary_file:
+        if not Path(a.dictionary_file).is_file():
+            raise ConfigError(a.dictionary_file, "zenoh.auth.dictionary_file",
+                              "a readable file of user:password lines", "no such file")
+        out["dictionary_file"] = str(Path(a.dictionary_file).resolve())
+    return out
+
+
+def _zerr(e: Exception) -> str:
+    """zenoh's error text without the Rust source location, at most 300 characters."""
+    msg = str(e).split(" at /", 1)[0]
+    return msg if len(msg) <= 300 else msg[:297] + "..."
+
+
+def _insert_access_control(conf: zenoh.Config, path: str) -> None:
+    """Load an ACL file with zenoh's own (strict) JSON5 parser: either the
+    ``access_control`` object itself or a zenoh config holding one.  YAML files written for
+    the first version of this loader still load."""
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise ConfigError(path, "zenoh.access_control", "a readable ACL file", str(e)) from None
+    expected = "a zenoh access_control object in JSON5"
+    try:
+        conf.insert_json5("access_control", text)
+        return
+    except zenoh.ZError as e:
+        first_error = _zerr(e)
+    if re.search(r"^\s*[\"']?access_control[\"']?\s*:", re.sub(r"//.*", "", text), re.M):
+        try:
+            conf.insert_json5("access_control",
+                              zenoh.Config.from_json5(text).get_json("access_control"))
+            return
+        except zenoh.ZError as e:
+            raise ConfigError(path, "zenoh.access_control", expected, _zerr(e)) from None
+    import yaml
+
+    try:
+        acl = yaml.safe_load(text)
+        if isinstance(acl, dict):
+            conf.insert_json5("access_control", json.dumps(acl))
+            return
+    except (yaml.YAMLError, zenoh.ZError):
+        pass
+    raise ConfigError(path, "zenoh.access_control", expected, first_error)
+
+
 def zenoh_config(zc: ZenohConfig, mode: str = "client",
                  listen: list[str] | None = None) -> zenoh.Config:
     """Build a zenoh.Config: ``client`` connects to the router, ``router`` listens on it."""
@@ -40,13 +124,7 @@ def zenoh_config(zc: ZenohConfig, mode: str = "client",
         conf.insert_json5("listen/endpoints", json.dumps(eps))
         conf.insert_json5("connect/endpoints", "[]")
         if zc.access_control:
-            from pathlib import Path
-
-            import yaml  # JSON5 superset enough for our ACL files (JSON + comments)
-
-            text = Path(zc.access_control).read_text()
-            acl = yaml.safe_load(text)
-            conf.insert_json5("access_control", json.dumps(acl))
+            _insert_access_control(conf, zc.access_control)
     else:
         conf.insert_json5("listen/endpoints", "[]")
         conf.insert_json5("connect/endpoints", json.dumps([zc.router]))
@@ -56,6 +134,9 @@ def zenoh_config(zc: ZenohConfig, mode: str = "client",
     tls = _tls(zc)
     if tls:
         conf.insert_json5("transport/link/tls", json.dumps(tls))
+    auth = auth_settings(zc, mode)
+    if auth:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(auth))
     return conf
 
 

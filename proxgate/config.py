@@ -59,6 +59,21 @@ class TlsConfig:
 
 
 @dataclass(frozen=True)
+class AuthConfig:
+    """zenoh user-password authentication (transport/auth/usrpwd), used with the ACL.
+
+    ``user`` and ``password_file`` (a file holding the password on its first line) are this
+    process's identity; ``dictionary_file`` (``user:password`` lines) is what the router
+    accepts.  The environment variables ``PROXGATE_ZENOH_USER`` and
+    ``PROXGATE_ZENOH_PASSWORD_FILE`` override the first two (one identity per systemd unit).
+    """
+
+    user: str | None = None
+    password_file: str | None = None
+    dictionary_file: str | None = None
+
+
+@dataclass(frozen=True)
 class ZenohConfig:
     # Every proxgate process of one robot connects here; `proxgate router` listens here.
     router: str = "tcp/127.0.0.1:7447"
@@ -67,6 +82,7 @@ class ZenohConfig:
     multicast_scouting: bool = False
     tls: TlsConfig = field(default_factory=TlsConfig)
     access_control: str | None = None  # path of an ACL JSON5 file, loaded by the router
+    auth: AuthConfig = field(default_factory=AuthConfig)
 
 
 @dataclass(frozen=True)
@@ -315,9 +331,19 @@ def _parse(file: str, data: Any) -> Config:
         "listen_private_key": v.opt_str,
         "enable_mtls": v.bool_,
     })
+    auth_kw = _dc_kwargs(v, "zenoh.auth", (top.get("zenoh") or {}).get("auth"), AuthConfig, {
+        "user": v.opt_str,
+        "password_file": v.opt_str,
+        "dictionary_file": v.opt_str,
+    })
+    if bool(auth_kw.get("user")) != bool(auth_kw.get("password_file")):
+        missing = "password_file" if auth_kw.get("user") else "user"
+        raise v.err(f"zenoh.auth.{missing}",
+                    "a value: user and password_file are given together", None)
     zraw = dict(v.mapping("zenoh", top.get("zenoh"), {
-        "router", "listen", "multicast_scouting", "tls", "access_control"}))
+        "router", "listen", "multicast_scouting", "tls", "access_control", "auth"}))
     zraw.pop("tls", None)
+    zraw.pop("auth", None)
     z_kw = _dc_kwargs(v, "zenoh", zraw, ZenohConfig, {
         "router": v.endpoint,
         "listen": lambda k, x: tuple(v.endpoint(f"{k}[{i}]", e) for i, e in enumerate(
@@ -380,7 +406,7 @@ def _parse(file: str, data: Any) -> Config:
         path=file,
         robot=v.str_("robot", top.get("robot", "ur10")),
         can=CanConfig(**can_kw),
-        zenoh=ZenohConfig(tls=TlsConfig(**tls_kw), **z_kw),
+        zenoh=ZenohConfig(tls=TlsConfig(**tls_kw), auth=AuthConfig(**auth_kw), **z_kw),
         sensors=sensors,
         boards=boards,
         controller=ctrl,

@@ -1,0 +1,281 @@
+"""The zenoh access control of configs/zenoh-acl.json5, enforced by a real `proxgate router`.
+
+Only the controller's identity gets a command to the robot interface; other identities
+(an authenticated user without a role, the monitor, the gateway, the robot itself) are
+refused on the command key, and sessions without (valid) credentials cannot connect.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+import zenoh
+
+from proxgate import bus, topics
+from proxgate.config import DEFAULT_CONFIG, REPO_ROOT, AuthConfig, ConfigError, ZenohConfig
+
+ACL = REPO_ROOT / "configs" / "zenoh-acl.json5"
+ROBOT = "ur10"
+USERS = ("gateway", "controller", "robot", "monitor", "record", "calibrate", "intruder")
+CMD = topics.joint_velocity_cmd(ROBOT)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, proc: subprocess.Popen, timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"router exited: {proc.stderr.read()}")
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"router not listening on {port}")
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    """A router with the ACL and a dictionary of test users; yields (endpoint, pwfiles)."""
+    d = tmp_path_factory.mktemp("acl")
+    pw = {u: f"pw-{u}-{i}" for i, u in enumerate(USERS)}
+    (d / "users.txt").write_text("".join(f"{u}:{p}\n" for u, p in pw.items()))
+    files = {}
+    for u, p in pw.items():
+        files[u] = d / f"{u}.password"
+        files[u].write_text(p + "\n")
+    (d / "wrong.password").write_text("not-the-password\n")
+    files["wrong"] = d / "wrong.password"
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    conf = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    conf["zenoh"].update(router=ep, access_control=str(ACL),
+                         auth={"dictionary_file": str(d / "users.txt")})
+    (d / "router.yaml").write_text(yaml.safe_dump(conf))
+    proc = subprocess.Popen([sys.executable, "-m", "proxgate.cli", "router", "--config",
+                             str(d / "router.yaml")], stderr=subprocess.PIPE, text=True)
+    try:
+        wait_port(port, proc)
+        yield ep, files
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def session(ep: str, files: dict, user: str | None, pw_user: str | None = None,
+            fail_fast: bool = False) -> zenoh.Session:
+    auth = AuthConfig()
+    if user:
+        auth = AuthConfig(user=user, password_file=str(files[pw_user or user]))
+    zc = ZenohConfig(router=ep, auth=auth)
+    conf = bus.zenoh_config(zc)
+    if fail_fast:
+        conf.insert_json5("connect/timeout_ms", "1500")
+        conf.insert_json5("connect/exit_on_failure", "true")
+    return zenoh.open(conf)
+
+
+class Inbox:
+    def __init__(self) -> None:
+        self.items: list[tuple[str, bytes]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.items.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def payloads(self) -> list[bytes]:
+        with self.lock:
+            return [p for _, p in self.items]
+
+    def wait_for(self, payload: bytes, timeout: float = 5.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if payload in self.payloads():
+                return True
+            time.sleep(0.02)
+        return False
+
+
+def cmd(sender: str) -> bytes:
+    return topics.dumps({"v": 1, "seq": 0, "t_pub": time.time(), "qd": [0.1] * 6,
+                         "algorithm": "vac", "mode": "run", "reason": sender, "t_state": 0.0})
+
+
+def test_only_the_controller_gets_a_command_to_the_robot(cell):
+    ep, files = cell
+    robot = session(ep, files, "robot")
+    inbox = Inbox()
+    sub = robot.declare_subscriber(CMD, inbox)
+    # a second robot session: a session's own puts reach its subscribers without the router
+    others = {u: session(ep, files, u)
+              for u in ("intruder", "monitor", "gateway", "record", "robot")}
+    controller = session(ep, files, "controller")
+    try:
+        # every identity is connected to the router (so a refusal is the ACL, not the link)
+        for s in [robot, controller, *others.values()]:
+            assert list(s.info.routers_zid()), "session not connected to the router"
+        time.sleep(0.3)
+        for name, s in others.items():
+            s.put(CMD, cmd(name))
+        # the controller's command is sent last: once it arrives, earlier ones had time to
+        first = cmd("controller")
+        controller.put(CMD, first)
+        assert inbox.wait_for(first), "the authorised controller's command did not arrive"
+        time.sleep(0.3)
+        got = [json.loads(p)["reason"] for p in inbox.payloads()]
+        assert got == ["controller"], got
+    finally:
+        sub.undeclare()
+        for s in [controller, robot, *others.values()]:
+            s.close()
+
+
+@pytest.mark.parametrize("user,pw_user", [(None, None), ("controller", "wrong"),
+                                          ("nobody", "controller")])
+def test_sessions_without_valid_credentials_cannot_connect_or_command(cell, user, pw_user):
+    ep, files = cell
+    if user == "nobody":
+        files = {**files, "nobody": files["controller"]}
+    robot = session(ep, files, "robot")
+    inbox = Inbox()
+    sub = robot.declare_subscriber(CMD, inbox)
+    try:
+        with pytest.raises(zenoh.ZError):
+            s = session(ep, files, user, pw_user, fail_fast=True)
+            try:  # only reached if the router let it in: its command must still not arrive
+                s.put(CMD, cmd("anonymous"))
+                time.sleep(0.5)
+            finally:
+                s.close()
+        controller = session(ep, files, "controller")
+        try:
+            last = cmd("controller")
+            controller.put(CMD, last)
+            assert inbox.wait_for(last)
+        finally:
+            controller.close()
+        assert [json.loads(p)["reason"] for p in inbox.payloads()] == ["controller"]
+    finally:
+        sub.undeclare()
+        robot.close()
+
+
+def test_monitor_reads_everything_and_liveliness_only_of_own_process(cell):
+    ep, files = cell
+    monitor = session(ep, files, "monitor")
+    gateway = session(ep, files, "gateway")
+    intruder = session(ep, files, "intruder")
+    controller = session(ep, files, "controller")
+    monitor2 = session(ep, files, "monitor")  # its puts must cross the router
+    inbox = Inbox()
+    alive: list[tuple[str, str]] = []
+    sub = monitor.declare_subscriber(topics.key(ROBOT, "**"), inbox)
+    lsub = monitor.liveliness().declare_subscriber(
+        topics.alive(ROBOT, "**"), lambda s: alive.append((str(s.kind), str(s.key_expr))),
+        history=True)
+    tokens = []
+    try:
+        time.sleep(0.3)
+        tokens.append(gateway.liveliness().declare_token(topics.alive(ROBOT, "gateway")))
+        # an identity may not claim another process's liveliness
+        tokens.append(gateway.liveliness().declare_token(topics.alive(ROBOT, "controller")))
+        tokens.append(intruder.liveliness().declare_token(topics.alive(ROBOT, "robot")))
+        prox = topics.dumps({"v": 1, "seq": 0, "t_pub": 0.0, "board": 3})
+        gateway.put(topics.proximity(ROBOT, 3), prox)
+        controller.put(topics.proximity(ROBOT, 4), prox)  # not the controller's key
+        monitor2.put(topics.proximity(ROBOT, 5), prox)  # monitors only read
+        last = cmd("controller")
+        controller.put(CMD, last)
+        assert inbox.wait_for(last), "the monitor does not see the command key"
+        time.sleep(0.3)
+        keys = sorted(k for k, _ in inbox.items)
+        assert keys == sorted([topics.proximity(ROBOT, 3), CMD]), keys
+        seen = {k for kind, k in alive if kind.endswith("PUT")}
+        assert topics.alive(ROBOT, "gateway") in seen
+        assert topics.alive(ROBOT, "router") in seen  # the router's own token
+        assert topics.alive(ROBOT, "controller") not in seen
+        assert topics.alive(ROBOT, "robot") not in seen
+    finally:
+        for t in tokens:
+            t.undeclare()
+        lsub.undeclare()
+        sub.undeclare()
+        for s in (monitor, monitor2, gateway, intruder, controller):
+            s.close()
+
+
+def test_acl_file_loads_strictly(tmp_path):
+    good = bus.zenoh_config(ZenohConfig(router="tcp/127.0.0.1:1", access_control=str(ACL)),
+                            mode="router")
+    acl = json.loads(good.get_json("access_control"))
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    # a zenoh config holding an access_control object loads the same
+    wrapped = tmp_path / "wrapped.json5"
+    wrapped.write_text("{ // whole zenoh config\n access_control: " + ACL.read_text() + "}")
+    cfg = bus.zenoh_config(ZenohConfig(access_control=str(wrapped)), mode="router")
+    assert json.loads(cfg.get_json("access_control")) == acl
+    # a typo is an error naming the file and the key, never a silently open router
+    bad = tmp_path / "typo.json5"
+    bad.write_text(ACL.read_text().replace('permission: "allow"', 'permision: "allow"', 1))
+    with pytest.raises(ConfigError) as e:
+        bus.zenoh_config(ZenohConfig(access_control=str(bad)), mode="router")
+    assert str(bad) in str(e.value) and "zenoh.access_control" in str(e.value)
+    assert "permision" in str(e.value)
+
+
+def test_auth_settings_from_config_and_environment(tmp_path):
+    pw = tmp_path / "c.password"
+    pw.write_text("s3cret\nignored\n")
+    zc = ZenohConfig(auth=AuthConfig(user="controller", password_file=str(pw),
+                                     dictionary_file=str(tmp_path / "missing.txt")))
+    assert bus.auth_settings(zc, environ={}) == {"user": "controller", "password": "s3cret"}
+    with pytest.raises(ConfigError) as e:  # the router checks its dictionary exists
+        bus.auth_settings(zc, mode="router", environ={})
+    assert "zenoh.auth.dictionary_file" in str(e.value)
+    other = tmp_path / "g.password"
+    other.write_text("gpw")
+    env = {bus.ENV_USER: "gateway", bus.ENV_PASSWORD_FILE: str(other)}
+    assert bus.auth_settings(zc, environ=env) == {"user": "gateway", "password": "gpw"}
+    empty = tmp_path / "empty.password"
+    empty.write_text("\n")
+    with pytest.raises(ConfigError) as e:
+        bus.auth_settings(ZenohConfig(), environ={bus.ENV_USER: "x",
+                                                  bus.ENV_PASSWORD_FILE: str(empty)})
+    assert str(empty) in str(e.value)
+    with pytest.raises(ConfigError):  # a user without a password is refused, not ignored
+        bus.auth_settings(ZenohConfig(), environ={bus.ENV_USER: "x"})
+
+
+def test_config_auth_section_is_validated(tmp_path):
+    from proxgate import config
+
+    base = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    ok = config.merge(base, {"zenoh": {"auth": {"user": "robot", "password_file": "/p"}}})
+    cfg = config.loads(yaml.safe_dump(ok))
+    assert cfg.zenoh.auth.user == "robot" and cfg.zenoh.auth.password_file == "/p"
+    half = config.merge(base, {"zenoh": {"auth": {"user": "robot"}}})
+    with pytest.raises(ConfigError) as e:
+        config.loads(yaml.safe_dump(half), name="half.yaml")
+    assert "half.yaml" in str(e.value) and "zenoh.auth.password_file" in str(e.value)
+    typo = config.merge(base, {"zenoh": {"auth": {"usr": "robot"}}})
+    with pytest.raises(ConfigError) as e:
+        config.loads(yaml.safe_dump(typo))
+    assert "zenoh.auth.usr" in str(e.value)
+    assert Path(ACL).is_file()
