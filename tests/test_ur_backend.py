@@ -1,0 +1,612 @@
+"""The ur-cb2 backend: lock-step against the fake controller's model, then over TCP and zenoh.
+
+Lock-step tests run :class:`UrCb2Core` against :class:`FakeUrModel` on simulated time
+(exact tick counts).  The loopback tests run the backend as its own process against
+:class:`FakeUrServer` (port 0) and a zenoh router on a free port, with this test playing
+the controller: it answers every ``state/joints`` with a ``cmd/joint_velocity``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import queue
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from proxgate import bus, config, topics
+from proxgate.config import ConfigError
+from robot_iface import ur_rt
+from robot_iface.command_guard import UR10_QD_MAX, CommandGuard
+from robot_iface.fake_ur import FakeUrModel, FakeUrServer
+from robot_iface.ur_cb2 import Backoff, UrCb2Core, UrSettings, add_ur_arguments, settings_from
+
+REPO = Path(__file__).resolve().parent.parent
+PY = sys.executable
+DT = 1.0 / 125.0
+NUM = r"-?\d+\.\d{6}"
+SPEEDJ_RE = re.compile(rf"^speedj\(\[({NUM}), ({NUM}), ({NUM}), ({NUM}), ({NUM}), ({NUM})\], "
+                       rf"({NUM}), ({NUM})\)$")
+STOPJ_RE = re.compile(rf"^stopj\(({NUM})\)$")
+
+
+def speedj_values(text: str) -> tuple[list[float], float, float]:
+    m = SPEEDJ_RE.match(text)
+    assert m, f"not a well-formed speedj line: {text!r}"
+    v = [float(x) for x in m.groups()]
+    return v[:6], v[6], v[7]
+
+
+# ---------------------------------------------------------------------------
+# Lock-step: the pure core against the fake's pure model
+
+
+class LockStep:
+    """Core and model on simulated time; the test decides each tick's command."""
+
+    def __init__(self, version: str = "1.8", timeout_ticks: int = 3) -> None:
+        self.model = FakeUrModel(version=version, t0=0.0)
+        self.guard = CommandGuard(UR10_QD_MAX, DT, timeout_ticks, 8.0)
+        self.core = UrCb2Core(self.guard, UrSettings(speedj_t=(timeout_ticks + 2) * DT,
+                                                     accel=8.0, stop_accel=8.0))
+        self.t = 0.0
+        self.seq = 0
+        self.sent: list[tuple[int, str]] = []  # (tick, line)
+        self.states: list[dict] = []
+        self.n = 0
+        for line in self.core.on_connect(self.t):
+            self.model.on_line(line, self.t)
+
+    def command(self, qd: list[float], mode: str = "run", t_state: float | None = None,
+                seq: int | None = None) -> bool:
+        msg = {"v": 1, "seq": self.seq if seq is None else seq, "t_pub": self.t + 0.001,
+               "qd": qd, "algorithm": "test", "mode": mode, "reason": "",
+               "t_state": self.states[-1]["t_meas"] if t_state is None else t_state}
+        self.seq += 1
+        return self.core.on_command(msg, self.t + 0.002)
+
+    def tick(self, data: bytes | None = None) -> list[str]:
+        self.n += 1
+        self.t = self.n * DT
+        pkt = self.model.packet(self.t) if data is None else data
+        out = self.core.on_bytes(pkt, self.t + 0.0005)
+        self.states += out.states
+        for line in out.lines:
+            self.model.on_line(line, self.t + 0.001)
+            self.sent.append((self.n, line.strip()))
+        return [x.strip() for x in out.lines]
+
+
+@pytest.mark.parametrize("version", ur_rt.SUPPORTED_VERSIONS)
+def test_lockstep_streams_one_speedj_per_tick_and_the_arm_follows(version: str) -> None:
+    ls = LockStep(version)
+    q0 = list(ls.model.q)
+    ls.tick()
+    qd = [0.2, -0.1, 0.0, 0.05, 0.0, -0.3]
+    for _ in range(100):
+        assert ls.command(qd)
+        lines = ls.tick()
+        assert len(lines) == 1
+        v, a, t = speedj_values(lines[0])
+        assert v == pytest.approx(qd, abs=1e-6) and a == 8.0 and t == pytest.approx(0.04)
+    # every tick published one state with the controller's joint state
+    assert len(ls.states) == 101
+    assert [s["seq"] for s in ls.states] == list(range(101))
+    assert all(s["source"] == "ur-cb2" and s["ur_version"] == version for s in ls.states)
+    moved = np.array(ls.states[-1]["q"]) - np.array(q0)
+    assert moved == pytest.approx(np.array(qd) * 100 * DT, abs=0.02)
+    assert ls.states[-1]["qd"] == pytest.approx(qd, abs=1e-9)
+    assert ls.model.stats.program_end_stops == 0
+    assert ls.model.stats.speedj == 100
+
+
+def test_lockstep_no_command_no_script() -> None:
+    ls = LockStep()
+    for _ in range(20):
+        assert ls.tick() == []
+    assert ls.model.lines == [] and len(ls.states) == 20
+
+
+def test_lockstep_stopj_three_ticks_after_the_last_command_and_the_arm_stops() -> None:
+    ls = LockStep()
+    ls.tick()
+    for _ in range(30):
+        ls.command([0.5, 0.0, 0.0, 0.0, 0.0, -0.5])
+        ls.tick()
+    cmd_tick = ls.n - 1  # the last command arrived just after this tick's packet
+    after = [ls.tick() for _ in range(30)]
+    # the first tick after the command forwarded it, the second still holds it; the
+    # third is past the watchdog (3 ticks): one stopj, then silence
+    assert len(after[0]) == 1 and after[0][0].startswith("speedj")
+    assert STOPJ_RE.match(after[1][0]) and float(STOPJ_RE.match(after[1][0])[1]) == 8.0
+    assert all(x == [] for x in after[2:])
+    stop_tick = next(n for n, line in ls.sent if line.startswith("stopj"))
+    assert stop_tick - cmd_tick == 3
+    # the stopj came before the last speedj's t ran out: no abrupt program-end halt
+    assert ls.model.stats.program_end_stops == 0
+    assert ls.model.stats.stopj == 1
+    assert ls.states[-1]["qd"] == [0.0] * 6
+    assert ls.guard.stats["timeouts"] == 1
+
+
+def test_lockstep_without_stopj_the_fake_would_halt_hard() -> None:
+    # the fake's program-end check is live: a speedj left to run out is counted
+    m = FakeUrModel(t0=0.0)
+    m.on_line("speedj([0.5, 0, 0, 0, 0, 0], 8.0, 0.04)", 0.0)
+    m.packet(0.2)
+    assert m.stats.program_end_stops == 1 and not m.moving
+
+
+def test_lockstep_stopped_mode_sends_one_stopj() -> None:
+    ls = LockStep()
+    ls.tick()
+    for _ in range(5):
+        ls.command([0.3, 0, 0, 0, 0, 0])
+        ls.tick()
+    ls.command([0.0] * 6, mode="stopped")
+    assert ls.tick() == ["stopj(8.000000)"]
+    ls.command([0.0] * 6, mode="stopped")
+    assert ls.tick() == []
+
+
+def test_lockstep_bad_commands_never_reach_the_arm() -> None:
+    ls = LockStep()
+    ls.tick()
+    good = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert ls.command(good)
+    ls.tick()
+    t_state = ls.states[-1]["t_meas"]
+    raw_nan = (b'{"v":1,"seq":99,"t_pub":0,"qd":[NaN,0,0,0,0,0],"algorithm":"x",'
+               b'"mode":"run","reason":"","t_state":' + repr(t_state).encode() + b"}")
+    assert not ls.core.on_command(raw_nan, ls.t + 0.002)
+    assert not ls.core.on_command(b"not json", ls.t + 0.002)
+    assert not ls.command([0.1, 0.0, 0.0], seq=100)  # shape
+    assert not ls.command([10.0, 0, 0, 0, 0, 0], seq=101)  # far over the limit: rejected
+    assert ls.command([2.5, 1.0, 0, 0, 0, 0], seq=102)  # a little over: scaled into limits
+    lines = ls.tick()
+    v, _, _ = speedj_values(lines[0])
+    assert max(abs(x) / m for x, m in zip(v, UR10_QD_MAX, strict=True)) <= 1.0 + 1e-6
+    assert v[0] == pytest.approx(2.16, abs=1e-6) and v[1] == pytest.approx(2.16 / 2.5, abs=1e-6)
+    assert not ls.command([0.3, 0, 0, 0, 0, 0], seq=50)  # out of order
+    v, _, _ = speedj_values(ls.tick()[0])
+    assert v[0] == pytest.approx(2.16, abs=1e-6)
+    rej = ls.guard.stats["rejected"]
+    assert rej["non_finite"] == 1 and rej["malformed"] == 1 and rej["shape"] == 1
+    assert rej["over_limit"] == 1 and rej["out_of_order"] == 1
+    assert ls.guard.stats["clamped"] == 1
+    assert all("nan" not in line.lower() and "inf" not in line.lower() for _, line in ls.sent)
+    assert ls.model.stats.limit_violations == 0
+
+
+def test_lockstep_reconnection_stops_first_and_refuses_old_commands() -> None:
+    ls = LockStep()
+    ls.tick()
+    for _ in range(10):
+        ls.command([0.4, 0, 0, 0, 0, 0])
+        ls.tick()
+    old_t_state = ls.states[-1]["t_meas"]
+    n_states = len(ls.states)
+    ls.core.on_disconnect(ls.t, "test")
+    # while disconnected: bytes are ignored, nothing is published, commands are dropped
+    assert ls.tick() == []
+    assert len(ls.states) == n_states
+    assert not ls.command([0.4, 0, 0, 0, 0, 0], t_state=old_t_state)
+    assert ls.core.counts["cmd_while_disconnected"] == 1
+    # the controller's speedj ran out meanwhile (the fake halts it)
+    for _ in range(10):
+        ls.model.packet(ls.t + 0.1)
+    t_conn = ls.t + 0.1
+    lines = ls.core.on_connect(t_conn)
+    assert lines == ["stopj(8.000000)\n"]
+    assert ls.core.on_connect(t_conn + 0.01) == []  # stop is sent once
+    ls.t = t_conn + 0.02
+    ls.n = int(round(ls.t / DT))
+    ls.tick()
+    # a command computed from a state of the old connection is refused ...
+    assert not ls.command([0.4, 0, 0, 0, 0, 0], t_state=old_t_state)
+    assert ls.core.counts["cmd_before_connection"] == 1
+    assert ls.tick() == []
+    # ... and one from the new connection's state is obeyed
+    assert ls.command([0.4, 0, 0, 0, 0, 0])
+    assert ls.tick()[0].startswith("speedj([0.400000")
+
+
+def test_lockstep_fast_reconnection_still_refuses_commands_from_the_old_link() -> None:
+    # reconnected within the guard's state-age limit: only the connection epoch check
+    # tells that the command answers a state of the old link
+    ls = LockStep()
+    ls.tick()
+    ls.command([0.4, 0, 0, 0, 0, 0])
+    ls.tick()
+    old_t_state = ls.states[-1]["t_meas"]
+    ls.core.on_disconnect(ls.t + 0.001, "test")
+    assert ls.core.on_connect(ls.t + 0.002) == ["stopj(8.000000)\n"]
+    assert ls.guard.max_state_age_s > 0.004
+    assert not ls.core.on_command(
+        {"v": 1, "seq": 50, "t_pub": 0.0, "qd": [0.4, 0, 0, 0, 0, 0], "algorithm": "x",
+         "mode": "run", "reason": "", "t_state": old_t_state}, ls.t + 0.004)
+    assert ls.core.counts["cmd_before_connection"] == 1
+
+
+def test_lockstep_shutdown_sends_stopj_only_when_motion_was_commanded() -> None:
+    ls = LockStep()
+    ls.tick()
+    assert ls.core.on_shutdown(ls.t) == []
+    ls.command([0.2, 0, 0, 0, 0, 0])
+    ls.tick()
+    assert ls.core.on_shutdown(ls.t) == ["stopj(8.000000)\n"]
+
+
+def test_lockstep_link_expires_without_valid_packets() -> None:
+    ls = LockStep()
+    ls.tick()
+    assert not ls.core.expired(ls.t + 0.05)
+    assert ls.core.expired(ls.t + 0.11)
+    ls.tick(b"\x00\x00\x03\x2b" * 400)  # garbage with near-miss headers is no packet
+    assert ls.core.expired(ls.t + 0.101)
+
+
+@settings(max_examples=30, deadline=None)
+@given(cuts=st.lists(st.integers(min_value=1, max_value=811), min_size=1, max_size=6),
+       garbage=st.binary(max_size=40))
+def test_lockstep_chunked_stream_with_garbage_publishes_every_packet(
+        cuts: list[int], garbage: bytes) -> None:
+    ls = LockStep()
+    ls.tick()
+    pkts = [ls.model.packet((ls.n + 1 + i) * DT) for i in range(4)]
+    blob = pkts[0] + pkts[1] + garbage + pkts[2] + pkts[3]
+    edges = sorted({0, len(blob), *(c for c in cuts if c < len(blob))})
+    before = len(ls.states)
+    for a, b in zip(edges, edges[1:], strict=False):
+        ls.tick(blob[a:b])
+    got = ls.states[before:]
+    robot_t = [s["t_robot"] for s in got]
+    times = [ur_rt.parse(p).time for p in pkts]
+    # garbage can hide at most the packet right after it
+    assert set(robot_t) <= set(times)
+    assert {times[0], times[1], times[3]} <= set(robot_t)
+    assert robot_t == sorted(robot_t)
+    assert all(math.isfinite(x) for s in got for x in s["q"] + s["qd"])
+
+
+def test_lockstep_backlog_keeps_the_controller_spacing_in_t_meas() -> None:
+    ls = LockStep()
+    ls.tick()
+    blob = b"".join(ls.model.packet((ls.n + i) * DT) for i in range(1, 4))
+    out = ls.core.on_bytes(blob, 10.0)
+    assert [s["t_meas"] for s in out.states] == pytest.approx([10.0 - 2 * DT, 10.0 - DT, 10.0])
+    assert len(out.lines) == 0  # one tick per chunk: no command yet
+    assert len(out.states) == 3
+
+
+# ---------------------------------------------------------------------------
+# Settings
+
+
+def parse_ur_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    add_ur_arguments(p)
+    return p.parse_args(argv)
+
+
+def test_settings_defaults_follow_the_config() -> None:
+    cfg = config.load()
+    core, link = settings_from(cfg, parse_ur_args([]))
+    ticks = cfg.robot_iface.command_timeout_ticks
+    assert core.speedj_t == pytest.approx((ticks + 2) / cfg.controller.rate_hz)
+    assert core.accel == cfg.controller.max_joint_acceleration_rad_s2
+    assert core.version is None
+    assert (link.host, link.port, link.script_port) == (cfg.robot_iface.host, 30003, None)
+    core, link = settings_from(cfg, parse_ur_args(
+        ["--ur-port", "30013", "--ur-script-port", "30002", "--ur-version", "3.1",
+         "--speedj-t", "0.05"]))
+    assert (link.port, link.script_port, core.version, core.speedj_t) == (
+        30013, 30002, "3.1", 0.05)
+
+
+@pytest.mark.parametrize("argv, key, expected", [
+    (["--speedj-t", "0.004"], "--speedj-t", "> 0.008"),  # not longer than a tick
+    (["--speedj-t", "0.5"], "--speedj-t", "<= 0.2"),
+    (["--ur-accel", "0"], "--ur-accel", "> 0"),
+    (["--ur-stop-accel", "nan"], "--ur-stop-accel", "a number"),
+    (["--ur-state-timeout", "0.01"], "--ur-state-timeout", "> 0.016"),
+    (["--ur-port", "70000"], "--ur-port", "a TCP port"),
+])
+def test_settings_errors_name_the_option(argv: list[str], key: str, expected: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        settings_from(config.load(), parse_ur_args(argv))
+    assert e.value.key == key and expected in e.value.expected
+
+
+def test_backoff_doubles_to_the_maximum_and_resets() -> None:
+    b = Backoff(0.05, 0.3)
+    assert [b.next() for _ in range(5)] == [0.05, 0.1, 0.2, 0.3, 0.3]
+    b.reset()
+    assert b.next() == 0.05
+
+
+# ---------------------------------------------------------------------------
+# Over loopback: fake controller + zenoh router + the backend as its own process
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def router() -> Iterator[str]:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    zc = config.ZenohConfig(router=ep)
+    with bus.open_session(zc, mode="router", listen=[ep]):
+        yield ep
+
+
+class Cell:
+    """The test's side of a running backend: zenoh client + a scripted controller."""
+
+    def __init__(self, router: str, fake: FakeUrServer, extra: list[str] | None = None,
+                 robot: str = "ur10") -> None:
+        self.fake = fake
+        self.robot = robot
+        self.session = bus.open_session(config.ZenohConfig(router=router))
+        self.states: list[tuple[float, dict]] = []  # (monotonic receive time, payload)
+        self.status: list[dict] = []
+        self._q: queue.SimpleQueue[dict] = queue.SimpleQueue()
+        self.qd: list[float] | None = None
+        self.raw_next: bytes | None = None
+        self.last_cmd_mono: float | None = None
+        self.seq = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.subs = [
+            self.session.declare_subscriber(topics.joint_state(robot), self._on_state),
+            self.session.declare_subscriber(topics.robot_status(robot), self._on_status),
+        ]
+        self.pub = self.session.declare_publisher(topics.joint_velocity_cmd(robot))
+        self.ctl = threading.Thread(target=self._control, daemon=True)
+        self.ctl.start()
+        argv = [PY, "-m", "robot_iface.ur_cb2", "--router", router, "--ur-host", "127.0.0.1",
+                "--ur-port", str(fake.port), "--ur-backoff-max", "0.2", *(extra or [])]
+        self.proc = subprocess.Popen(argv, cwd=REPO, stderr=subprocess.PIPE, text=True,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def _on_state(self, sample: Any) -> None:
+        msg = json.loads(sample.payload.to_bytes())
+        with self._lock:
+            self.states.append((time.monotonic(), msg))
+        self._q.put(msg)
+
+    def _on_status(self, sample: Any) -> None:
+        with self._lock:
+            self.status.append(json.loads(sample.payload.to_bytes()))
+
+    def _control(self) -> None:
+        """Answer each joint state with the current command, like the controller."""
+        while not self._stop.is_set():
+            try:
+                st_msg = self._q.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if self.raw_next is not None:
+                self.pub.put(self.raw_next.replace(b"T_STATE", repr(st_msg["t_meas"]).encode()))
+                self.raw_next = None
+            qd = self.qd
+            if qd is None:
+                continue
+            msg = {"v": 1, "seq": self.seq, "t_pub": time.time(), "qd": qd,
+                   "algorithm": "test", "mode": "run", "reason": "",
+                   "t_state": st_msg["t_meas"]}
+            self.seq += 1
+            self.pub.put(topics.dumps(msg))
+            self.last_cmd_mono = time.monotonic()
+
+    def wait_for(self, pred, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if pred():
+                return
+            time.sleep(0.01)
+        raise AssertionError(f"timed out waiting for {what}; backend stderr so far: "
+                             f"{self.stderr_so_far()}")
+
+    def stderr_so_far(self) -> str:
+        if self.proc.poll() is not None and self.proc.stderr:
+            return self.proc.stderr.read()
+        return "(running)"
+
+    def n_states(self) -> int:
+        with self._lock:
+            return len(self.states)
+
+    def states_between(self, t0: float, t1: float) -> list[dict]:
+        with self._lock:
+            return [m for t, m in self.states if t0 <= t <= t1]
+
+    def last_status(self) -> dict:
+        with self._lock:
+            return self.status[-1]
+
+    def terminate(self) -> tuple[int, str]:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            _, err = self.proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            _, err = self.proc.communicate()
+        return self.proc.returncode, err
+
+    def close(self) -> None:
+        self._stop.set()
+        self.ctl.join(timeout=2)
+        if self.proc.poll() is None:
+            self.terminate()
+        for s in self.subs:
+            s.undeclare()
+        self.pub.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def cell(router: str, request: pytest.FixtureRequest) -> Iterator[Cell]:
+    opts = getattr(request, "param", {})
+    with FakeUrServer(version=opts.get("version", "1.8"), port=0,
+                      read_only=opts.get("read_only", False),
+                      script_port=opts.get("script_port", False)) as fake:
+        extra = list(opts.get("extra", []))
+        if opts.get("script_port"):
+            extra += ["--ur-script-port", str(fake.script_port)]
+        c = Cell(router, fake, extra)
+        try:
+            yield c
+        finally:
+            c.close()
+
+
+def test_backend_streams_stops_reconnects_and_stops_on_shutdown(cell: Cell) -> None:
+    fake = cell.fake
+    # 1. connects and publishes the controller's joint state at the packet rate
+    cell.wait_for(lambda: cell.n_states() >= 20, 15.0, "joint state")
+    t0 = time.monotonic()
+    time.sleep(1.0)
+    burst = cell.states_between(t0, t0 + 1.0)
+    assert 100 <= len(burst) <= 135, len(burst)  # 125 Hz
+    s = burst[-1]
+    assert s["source"] == "ur-cb2" and s["v"] == 1 and s["ur_version"] == "1.8"
+    q, _ = fake.snapshot()
+    assert s["q"] == pytest.approx(q, abs=1e-6)  # the fake is at rest
+    seqs = [m["seq"] for m in burst]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    assert fake.received() == []  # nothing is sent before a command comes
+
+    # 2. commands become well-formed speedj lines, one per tick
+    qd = [0.1, -0.05, 0.0, 0.0, 0.02, -0.1]
+    q_start, _ = fake.snapshot()
+    t_cmd = time.monotonic()
+    cell.qd = qd
+    time.sleep(1.0)
+    cell.qd = None
+    t_last = time.monotonic()
+    cell.wait_for(lambda: fake.received("stopj", since=t_cmd), 2.0, "stopj")
+    lines = fake.received("speedj", since=t_cmd)
+    assert len(lines) >= 100, len(lines)
+    for r in lines:
+        v, a, t = speedj_values(r.text)
+        assert v == pytest.approx(qd, abs=1e-6)
+        assert a == 8.0 and t == pytest.approx(0.04)
+    gaps = np.diff([r.t for r in lines])
+    assert float(np.median(gaps)) == pytest.approx(DT, abs=0.002)
+    assert len(lines) / (lines[-1].t - lines[0].t) == pytest.approx(125, rel=0.15)
+    q_end, _ = fake.snapshot()
+    assert (np.array(q_end) - q_start) == pytest.approx(np.array(qd) * 1.0, abs=0.1)
+
+    # 3. commands stopped: stopj within 3 ticks (+ scheduling margin) of the last one
+    stop = fake.received("stopj", since=t_cmd)[0]
+    assert stop.t - cell.last_cmd_mono <= 3 * DT + 0.06, stop.t - cell.last_cmd_mono
+    assert stop.t - lines[-1].t < 0.04  # before the last speedj's t ran out
+    assert stop.t <= t_last + 3 * DT + 0.06
+    assert float(STOPJ_RE.match(stop.text)[1]) == 8.0
+    assert fake.received("speedj", since=stop.t) == []
+    cell.wait_for(lambda: not fake.model.moving, 1.0, "the arm at rest")
+    assert fake.model.stats.program_end_stops == 0
+    st = cell.last_status()
+    assert st["backend"] == "ur-cb2" and st["connected"] and st["guard"]["timeouts"] >= 1
+
+    # 4. the controller drops the connection while the arm moves: no state while down,
+    #    stopj first on reconnection, then the stream resumes
+    cell.qd = [0.05, 0, 0, 0, 0, 0]
+    cell.wait_for(lambda: len(fake.received("speedj", since=stop.t)) > 20, 3.0, "motion")
+    conns = fake.connections
+    t_drop = time.monotonic()
+    fake.drop_connections(down_for=0.6)
+    cell.wait_for(lambda: fake.connections > conns, 10.0, "reconnection")
+    t_back = time.monotonic()
+    assert t_back - t_drop >= 0.55
+    during = cell.states_between(t_drop + 0.05, t_drop + 0.55)
+    assert during == [], f"{len(during)} joint states published while disconnected"
+    after_conn = fake.received(since=t_drop)
+    cell.wait_for(lambda: len(fake.received("speedj", since=t_back)) > 20, 5.0,
+                  "speedj after reconnection")
+    after_conn = fake.received(since=t_drop)
+    assert after_conn[0].cmd.kind == "stopj", [r.text for r in after_conn[:3]]
+    assert cell.states_between(t_back, time.monotonic())
+    st = cell.last_status()
+    assert st["counts"]["disconnects"] >= 1 and st["counts"]["connects"] >= 2
+
+    # 5. shutdown while moving: stopj, clean exit
+    t_term = time.monotonic()
+    rc, err = cell.terminate()
+    assert rc == 0, err
+    stops = fake.received("stopj", since=t_term)
+    assert stops, err
+    assert "connection lost" in err and "reconnect" in err
+    assert "Traceback" not in err
+
+
+def test_backend_survives_stalls_and_garbage(cell: Cell) -> None:
+    fake = cell.fake
+    cell.wait_for(lambda: cell.n_states() >= 20, 15.0, "joint state")
+    # garbage in the stream: resynchronised, state keeps coming on the same connection
+    conns = fake.connections
+    fake.inject(b"\x00\x00\x03\x2c" + b"\xff" * 50 + b"junk" * 100)
+    time.sleep(0.5)
+    t = time.monotonic()
+    time.sleep(0.3)
+    assert len(cell.states_between(t, t + 0.3)) >= 25
+    cell.wait_for(lambda: cell.last_status()["stream"]["resyncs"] >= 1, 2.0, "resync count")
+    assert fake.connections == conns
+    assert all(math.isfinite(x) for m in cell.states_between(0, time.monotonic())
+               for x in m["q"] + m["qd"])
+    # the controller stalls with the connection open: timeout, no state, reconnect
+    t_stall = time.monotonic()
+    fake.stall(0.5)
+    cell.wait_for(lambda: fake.connections > conns, 5.0, "reconnection after the stall")
+    assert cell.states_between(t_stall + 0.05, t_stall + 0.45) == []
+    cell.wait_for(lambda: cell.states_between(t_stall + 0.5, time.monotonic()), 5.0,
+                  "state after the stall")
+    # malformed commands over zenoh are counted, never sent
+    cell.raw_next = (b'{"v":1,"seq":5,"t_pub":0,"qd":[NaN,0,0,0,0,0],"algorithm":"x",'
+                     b'"mode":"run","reason":"","t_state":T_STATE}')
+    cell.wait_for(lambda: cell.last_status()["guard"]["rejected"]["non_finite"] >= 1, 3.0,
+                  "the NaN command counted")
+    assert fake.received() == []
+    rc, err = cell.terminate()
+    assert rc == 0 and "Traceback" not in err
+    assert "no valid packet" in err
+
+
+@pytest.mark.parametrize("cell", [
+    {"version": "3.2", "read_only": True, "script_port": True},
+    {"version": "3.0", "extra": ["--ur-version", "3.1"]},
+], indirect=True, ids=["cb3-3.2-read-only-port+script-port", "cb3-3.0"])
+def test_backend_cb3_layouts_and_separate_script_port(cell: Cell) -> None:
+    fake = cell.fake
+    version = fake.model.layout.version
+    cell.wait_for(lambda: cell.n_states() >= 10, 15.0, "joint state")
+    assert cell.states[-1][1]["ur_version"] == version
+    t0 = time.monotonic()
+    cell.qd = [0.0, 0.0, 0.1, 0.0, 0.0, 0.0]
+    cell.wait_for(lambda: len(fake.received("speedj", since=t0)) >= 30, 5.0, "speedj")
+    cell.qd = None
+    cell.wait_for(lambda: fake.received("stopj", since=t0), 2.0, "stopj")
+    ports = {r.port for r in fake.received(since=t0)}
+    assert ports == ({"script"} if fake.read_only else {"state"})
+    assert fake.model.stats.ignored == 0
+    qs = [m["q"][2] for m in cell.states_between(t0, time.monotonic())]
+    assert max(qs) - min(qs) > 0.01  # the backend saw the motion it commanded
