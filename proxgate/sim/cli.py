@@ -1,0 +1,119 @@
+"""``proxgate sim``: the whole simulated stack on a scenario (the main job)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from proxgate.common import add_config_args
+from proxgate.config import ALGORITHMS
+from proxgate.sim.metrics import TOUCH_FORCE_N, RunResult, format_result
+
+DEFAULT_SCENARIO = "static-metal"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.description = (
+        "Run the whole stack on a scenario: pybullet world -> simulated board firmware -> "
+        "CAN frames -> gateway -> controller -> robot.\n\n"
+        "Lock-step (default): one deterministic simulated clock, as fast as the machine "
+        "allows; the same seed gives the same result.\n"
+        "--realtime: every component on the wall clock, in its own thread, over zenoh "
+        "(a router in-process) and python-can's virtual bus; with --can socketcan:vcan0, "
+        "separate processes over vcan.\n\n"
+        "Reports: outcome (clear, touch or collision), minimum sensor distance, time to "
+        "complete the trajectory, peak contact force, TCP speed at the first contact and "
+        "the tank energy's range.")
+    add_config_args(p, can=True)
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, metavar="NAME_OR_PATH",
+                   help="a scenario of configs/scenarios (static-metal, dynamic-human, "
+                   "two-metals-one-link, two-humans-one-link, two-hands-two-links, "
+                   "hand-touch) or the path of a scenario file (docs/scenarios.md); "
+                   f"default {DEFAULT_SCENARIO}")
+    p.add_argument("--algorithm", choices=ALGORITHMS, default=None,
+                   help="controller variant (default: the config's controller.algorithm, "
+                   "vac+qp+fuzzy+vlim)")
+    p.add_argument("--speed", type=float, default=None, metavar="M_PER_S",
+                   help="maximum TCP speed of the reference trajectory (default: the "
+                   "scenario's)")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of the sensor noise (default 0)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated seconds at most (default: the scenario's duration_s)")
+    p.add_argument("--touch-force", type=float, default=TOUCH_FORCE_N, metavar="N",
+                   help="peak contact force up to which a contact counts as a touch "
+                   f"rather than a collision (default {TOUCH_FORCE_N} N)")
+    p.add_argument("--json", action="store_true",
+                   help="print the result as one JSON object (keys outcome, "
+                   "min_distance_mm, completion_time_s, peak_contact_force_n, "
+                   "contact_tcp_speed_m_s, tank_energy_j, ...)")
+    p.add_argument("--table", action="store_true",
+                   help="reproduce the paper's Table II: static-metal at 0.3 and 1.0 m/s "
+                   "under vac, vac+fuzzy, vac+qp and vac+qp+fuzzy, beside the paper's values")
+    p.add_argument("--plot", metavar="DIR", default=None,
+                   help="write PNG figures like the paper's Fig. 11 (paths), 13 (minimum "
+                   "distance and distance to target) and 15 (velocity at contact) to DIR")
+    p.add_argument("--gui", action="store_true", help="open pybullet's window")
+    p.add_argument("--realtime", action="store_true",
+                   help="run on the wall clock, each component its own thread (or process "
+                   "with --can socketcan:...)")
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    over: dict = {}
+    if args.speed is not None:
+        over.setdefault("trajectory", {})["max_tcp_speed_m_s"] = args.speed
+    if args.algorithm is not None:
+        over.setdefault("controller", {})["algorithm"] = args.algorithm
+    if getattr(args, "can", None):
+        from proxgate.config import parse_can_spec
+
+        over["can"] = parse_can_spec(args.can)
+    if getattr(args, "router", None):
+        over.setdefault("zenoh", {})["router"] = args.router
+    return over
+
+
+def run_one(args: argparse.Namespace, scenario_ref: str, algorithm: str | None,
+            speed: float | None, plot_dir: str | None = None) -> RunResult:
+    from proxgate.sim.lockstep import run_lockstep
+    from robot_iface.world import load_scenario, scenario_config
+
+    scenario = load_scenario(scenario_ref)
+    ns = argparse.Namespace(**{**vars(args), "speed": speed, "algorithm": algorithm})
+    cfg = scenario_config(scenario, args.config, _overrides(ns))
+    if args.realtime:
+        from proxgate.sim.realtime import run_realtime
+
+        result, log = run_realtime(cfg, scenario, seed=args.seed, duration_s=args.duration,
+                                   gui=args.gui, touch_force_n=args.touch_force)
+    else:
+        result, log = run_lockstep(cfg, scenario, seed=args.seed,
+                                   duration_s=args.duration, gui=args.gui,
+                                   touch_force_n=args.touch_force)
+    if plot_dir:
+        from proxgate.sim.plots import write_plots
+
+        for path in write_plots(plot_dir, result, log, scenario):
+            print(f"wrote {path}", file=sys.stderr)
+    return result
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.table:
+        from proxgate.sim.table import format_table, run_table, table_json
+
+        def one(v: float, a: str) -> RunResult:
+            r = run_one(args, "static-metal", a, v)
+            print(f"  {a:<14} {v} m/s: {r.outcome}, completion "
+                  f"{r.completion_time_s}", file=sys.stderr, flush=True)
+            return r
+
+        results = run_table(one)
+        print(json.dumps(table_json(results)) if args.json else format_table(results))
+        return 0
+    r = run_one(args, args.scenario, args.algorithm, args.speed, args.plot)
+    print(json.dumps(r.as_json()) if args.json else format_result(r))
+    return 0

@@ -1,0 +1,182 @@
+"""The whole stack in deterministic lock-step: world -> firmware -> CAN -> gateway ->
+controller -> robot, on one simulated clock, as fast as the machine allows.
+
+Every arrow carries what it carries on the robot: the firmware cores emit CAN frames
+(``can.Message`` with the bytes of protocol/proxgate.dbc), the gateway core decodes them,
+and the JSON payloads it would publish on zenoh are encoded and parsed again before the
+controller core sees them; the controller's commands go through the robot interface's
+command guard. Only the transports (SocketCAN, zenoh) are left out, so the same seed
+gives the same run.
+
+Timing: physics at ``robot_iface.physics_hz`` (1 kHz) in ``substeps`` per control tick
+(125 Hz); the boards' firmware and the gateway at 1 ms resolution; the world's ground
+truth is sampled once per control tick and held by the boards until the next one.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+import numpy as np
+
+from controller.core import ControllerCore
+from firmware_sim.board import Board
+from gateway.core import Gateway
+from proxgate import topics
+from proxgate.config import Config
+from proxgate.sim.metrics import TOUCH_FORCE_N, RunLog, RunResult, summarise
+from robot_iface.command_guard import CommandGuard
+from robot_iface.pybullet_arm import SimArm
+from robot_iface.world import Scenario
+
+FIRMWARE_DT = 0.001
+
+
+@dataclass
+class Hooks:
+    """Optional observers called once per tick (plots, tests)."""
+
+    on_tick: Callable[[float, LockstepStack], None] | None = None
+
+
+class LockstepStack:
+    def __init__(self, cfg: Config, scenario: Scenario, algorithm: str | None = None,
+                 seed: int = 0, gui: bool = False):
+        self.cfg = cfg
+        self.scenario = scenario
+        self.algorithm = algorithm or cfg.controller.algorithm
+        self.seed = seed
+        self.arm = SimArm(cfg, scenario, gui=gui)
+        self.boards = [Board(b, cfg.sensors, seed=seed * 1000 + b.id) for b in cfg.boards]
+        self.gateway = Gateway(cfg)
+        self.controller = ControllerCore(cfg, algorithm=self.algorithm)
+        self.guard = CommandGuard.from_config(cfg, qd_max=self.arm.qd_max)
+        self.dt = 1.0 / cfg.controller.rate_hz
+        self.fw_steps = max(1, int(round(self.dt / FIRMWARE_DT)))
+        self.t = 0.0
+        self.tick = 0
+        self.last_cmd: dict[str, Any] | None = None
+        self.last_status: dict[str, Any] | None = None
+        self.last_truth: dict[str, Any] | None = None
+        self.delivered = {"proximity": 0, "health": 0, "frames": 0, "malformed": 0}
+        self._prox_prefix = topics.key(cfg.robot, "proximity") + "/"
+        self._health_prefix = topics.key(cfg.robot, "health") + "/"
+        self._set_truth(self.arm.truth(0.0))
+
+    # -- the arrows ------------------------------------------------------------------
+
+    def _set_truth(self, truth: dict[str, Any]) -> None:
+        self.last_truth = truth
+        sensors = truth["sensors"]
+        for b in self.boards:
+            s = sensors.get(str(b.board_id)) or {}
+            b.set_truth(s.get("distance_mm"), s.get("material") or "none")
+
+    def _deliver(self, outputs: list[tuple[str, dict[str, Any]]], t: float) -> None:
+        for key, payload in outputs:
+            raw = self.gateway.encode(key, payload)
+            if key.startswith(self._prox_prefix):
+                self.controller.on_proximity(topics.loads(raw), t)
+                self.delivered["proximity"] += 1
+            elif key.startswith(self._health_prefix):
+                self.controller.on_health(topics.loads(raw), t)
+                self.delivered["health"] += 1
+
+    def _firmware_and_gateway(self, t0: float) -> None:
+        """Run the boards and the gateway over (t0, t0 + dt] at 1 ms resolution."""
+        for i in range(1, self.fw_steps + 1):
+            ts = round(t0 + i * FIRMWARE_DT, 9)
+            for b in self.boards:
+                for msg in b.step(ts):
+                    msg.timestamp = ts
+                    self.delivered["frames"] += 1
+                    self._deliver(self.gateway.on_message(msg, ts), ts)
+            self._deliver(self.gateway.poll(ts), ts)
+
+    def step(self) -> None:
+        """One control tick: state -> controller -> guard -> physics -> sensing -> CAN."""
+        t = self.t
+        js = self.arm.joint_state(t)
+        self.controller.on_joint_state(topics.loads(topics.dumps(js)), t)
+        cmd, status = self.controller.step(t)
+        self.last_cmd, self.last_status = cmd, status
+        self.guard.accept(topics.dumps(cmd), t)
+        self.arm.apply_velocity(self.guard.output(t))
+        self.arm.step_tick()
+        self.tick += 1
+        self.t = round(self.tick * self.dt, 9)
+        self._set_truth(self.arm.truth(self.t))
+        self._firmware_and_gateway(t)
+
+    def close(self) -> None:
+        self.arm.close()
+
+    def send_frame(self, msg: can.Message) -> None:  # pragma: no cover - used by tools
+        self._deliver(self.gateway.on_message(msg, self.t), self.t)
+
+
+def _min_truth_mm(truth: dict[str, Any] | None) -> float | None:
+    if not truth:
+        return None
+    ds = [s.get("distance_mm") for s in truth["sensors"].values()]
+    ds = [d for d in ds if d is not None]
+    return min(ds) if ds else None
+
+
+def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
+                 seed: int = 0, duration_s: float | None = None, gui: bool = False,
+                 touch_force_n: float = TOUCH_FORCE_N,
+                 hooks: Hooks | None = None) -> tuple[RunResult, RunLog]:
+    """Run one scenario to its end (or the trajectory's completion plus a settle time)."""
+    stack = LockstepStack(cfg, scenario, algorithm, seed, gui)
+    duration = duration_s if duration_s is not None else scenario.duration_s
+    goal = np.array(cfg.trajectory.waypoints[-1], dtype=float)
+    log = RunLog()
+    completion: float | None = None
+    wall0 = time.perf_counter()
+    try:
+        goal_xyz = _tcp_at(stack, goal)
+        n_ticks = int(round(duration / stack.dt))
+        for _ in range(n_ticks):
+            stack.step()
+            contacts = stack.arm.contacts()
+            peak = max((c.normal_force_n for c in contacts), default=0.0)
+            tcp = stack.arm.tcp_position()
+            status = stack.last_status or {}
+            log.t.append(stack.t)
+            log.min_distance_mm.append(_min_truth_mm(stack.last_truth))
+            log.target_distance_m.append(float(np.linalg.norm(tcp - goal_xyz)))
+            log.tcp_speed_m_s.append(stack.arm.tcp_speed())
+            log.tcp_xyz.append((float(tcp[0]), float(tcp[1]), float(tcp[2])))
+            if "tank_energy_j" in status:
+                log.tank_energy_j.append(float(status["tank_energy_j"]))
+            log.mode.append(str((stack.last_cmd or {}).get("mode", "run")))
+            log.peak_force_n.append(peak)
+            log.contacts.append(contacts[0].as_dict() if contacts else {})
+            if hooks and hooks.on_tick:
+                hooks.on_tick(stack.t, stack)
+            if completion is None and getattr(stack.controller, "done", False) \
+                    and log.target_distance_m[-1] < 0.01:
+                completion = stack.t
+            if completion is not None and stack.t >= completion + 0.5:
+                break
+    finally:
+        stack.close()
+    result = summarise(log, scenario=scenario.name, algorithm=stack.algorithm,
+                       speed=cfg.trajectory.max_tcp_speed_m_s, seed=seed,
+                       completion_time_s=completion,
+                       wall_time_s=time.perf_counter() - wall0, touch_force_n=touch_force_n)
+    return result, log
+
+
+def _tcp_at(stack: LockstepStack, q: np.ndarray) -> np.ndarray:
+    """TCP position at joint configuration ``q`` (controller kinematics: same model)."""
+    kin = stack.controller.kin
+    kin.update(q)
+    p = np.array(kin.tcp_position(), dtype=float)
+    kin.update(stack.arm.joint_positions())
+    return p
