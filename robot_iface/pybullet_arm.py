@@ -1,0 +1,485 @@
+"""The UR10 in pybullet with a scenario's obstacles: physics, sensing truth and contacts.
+
+``SimArm(cfg, scenario)`` owns one pybullet physics client (``DIRECT``, or ``GUI`` for a
+window), so several arms in one process do not interfere.  It has no clock: ``step_tick``
+advances the world by one control tick (``1 / controller.rate_hz``) in
+``robot_iface.physics_hz / controller.rate_hz`` physics substeps (8 x 1 ms at 125 Hz),
+moving the scripted obstacles at every substep.  The lock-step simulator and the
+real-time shell (``proxgate robot``) drive it the same way::
+
+    arm = SimArm(cfg, scenario)
+    arm.apply_velocity(qd)          # joint velocity motors, limited by the URDF efforts
+    t = arm.step_tick()             # scenario time after the tick [s]
+    arm.joint_state(t)              # state/joints payload
+    arm.truth(t)                    # world/truth payload
+    arm.contacts()                  # contacts of the last tick, with normal force
+
+Frames: board positions and normals in the config are in the URDF link frames of
+example-robot-data's ur10_robot.urdf.  pybullet's link position (``getLinkState[0]``) is
+the centre of mass; the URDF link frame is ``getLinkState[4:6]``, used here.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import re
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pybullet as pb
+
+from proxgate.config import Config, ConfigError
+from robot_iface import sensing
+from robot_iface.world import ApproachTrack, Obstacle, Scenario, quat_from_rpy, waypoint_pose
+
+URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur10_robot.urdf"
+SHARE_RELPATH = "cmeel.prefix/share"
+ROBOT_GROUP = 0x1
+OBSTACLE_GROUP = 0x2
+COLOURS = {"metal": (0.6, 0.62, 0.66, 1.0), "human": (0.9, 0.7, 0.55, 1.0),
+           "plastic": (0.95, 0.95, 0.9, 1.0)}
+GRAVITY = -9.81
+
+
+def ur10_urdf_path() -> Path:
+    """example-robot-data's UR10 URDF (its meshes use ``package://`` paths)."""
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError as e:
+        raise FileNotFoundError("the example-robot-data package is not installed") from e
+    p = Path(str(dist.locate_file(URDF_RELPATH)))
+    if not p.is_file():
+        raise FileNotFoundError(f"UR10 URDF not found at {p}")
+    return p
+
+
+def resolved_urdf_text(urdf: Path) -> str:
+    """The URDF with ``package://`` mesh paths made absolute (pybullet cannot resolve
+    ROS package paths).  example-robot-data's packages live under ``<prefix>/share``."""
+    share = urdf.parents[4]  # .../share/example-robot-data/robots/ur_description/urdf
+    text = urdf.read_text()
+    out = text.replace("package://", f"{share}/")
+    for fn in re.findall(r'<mesh\s+filename="([^"]+)"', out):
+        if not Path(fn).is_file():
+            raise FileNotFoundError(f"{urdf}: mesh {fn} not found")
+    return out
+
+
+@dataclass(frozen=True)
+class Contact:
+    """The strongest contact point of one arm link with one obstacle during a tick."""
+
+    link: str
+    obstacle: str
+    material: str
+    normal_force_n: float
+    position: tuple[float, float, float]  # on the arm, world frame [m]
+    normal: tuple[float, float, float]  # from the obstacle towards the arm
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"link": self.link, "obstacle": self.obstacle, "material": self.material,
+                "normal_force_n": round(self.normal_force_n, 4),
+                "position": [round(x, 5) for x in self.position],
+                "normal": [round(x, 5) for x in self.normal]}
+
+
+class SimArm:
+    """A velocity-controlled UR10 with the obstacles of ``scenario`` (see module doc)."""
+
+    def __init__(self, cfg: Config, scenario: Scenario | None = None, gui: bool = False,
+                 rays_per_sensor: int = 19, cone_half_angle_deg: float = 25.0,
+                 q0: Sequence[float] | None = None):
+        self.cfg = cfg
+        self.scenario = scenario
+        self.dt = 1.0 / cfg.controller.rate_hz
+        ratio = cfg.robot_iface.physics_hz / cfg.controller.rate_hz
+        self.substeps = int(round(ratio))
+        if self.substeps < 1 or abs(ratio - self.substeps) > 1e-9:
+            raise ConfigError(cfg.path, "robot_iface.physics_hz",
+                              f"a multiple of controller.rate_hz {cfg.controller.rate_hz}",
+                              cfg.robot_iface.physics_hz)
+        self.physics_dt = self.dt / self.substeps
+        self.range_m = cfg.sensors.max_range_mm / 1000.0
+
+        self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        if self.client < 0:
+            raise RuntimeError("pybullet: cannot connect a physics client")
+        c = self.client
+        try:
+            pb.resetSimulation(physicsClientId=c)
+            pb.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, numSubSteps=0,
+                                         deterministicOverlappingPairs=1, physicsClientId=c)
+            pb.setGravity(0, 0, GRAVITY, physicsClientId=c)
+            self._load_robot()
+            self._place_sensors(cfg)
+            self._make_obstacles(scenario)
+        except Exception:
+            pb.disconnect(physicsClientId=c)
+            raise
+        self.rays_per_sensor = rays_per_sensor
+        self._ray_dirs = sensing.cone_directions(
+            self._sensor_nrm_local, sensing.cone_offsets(rays_per_sensor, cone_half_angle_deg))
+
+        start = q0 if q0 is not None else (
+            scenario.q0 if scenario is not None and scenario.q0 is not None
+            else cfg.trajectory.waypoints[0])
+        self.reset(start)
+
+    # -- construction ------------------------------------------------------------------
+
+    def _load_robot(self) -> None:
+        c = self.client
+        urdf = ur10_urdf_path()
+        with tempfile.TemporaryDirectory(prefix="proxgate-urdf-") as d:
+            tmp = Path(d) / urdf.name
+            tmp.write_text(resolved_urdf_text(urdf))
+            self.robot = pb.loadURDF(str(tmp), useFixedBase=True,
+                                     flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        self.link_index: dict[str, int] = {}
+        self.joints: list[int] = []
+        self.joint_names: list[str] = []
+        qd_max, effort, lower, upper = [], [], [], []
+        for j in range(pb.getNumJoints(self.robot, physicsClientId=c)):
+            info = pb.getJointInfo(self.robot, j, physicsClientId=c)
+            self.link_index[info[12].decode()] = j
+            if info[2] == pb.JOINT_REVOLUTE:
+                self.joints.append(j)
+                self.joint_names.append(info[1].decode())
+                lower.append(info[8])
+                upper.append(info[9])
+                effort.append(info[10])
+                qd_max.append(info[11])
+        base = pb.getBodyInfo(self.robot, physicsClientId=c)[0].decode()
+        self.link_index[base] = -1
+        if len(self.joints) != 6:
+            raise RuntimeError(f"{urdf}: expected 6 revolute joints, got {len(self.joints)}")
+        self.qd_max = np.array(qd_max)
+        self.effort_max = np.array(effort)
+        self.q_lower = np.array(lower)
+        self.q_upper = np.array(upper)
+        for link in [-1, *range(pb.getNumJoints(self.robot, physicsClientId=c))]:
+            pb.setCollisionFilterGroupMask(self.robot, link, ROBOT_GROUP, OBSTACLE_GROUP,
+                                           physicsClientId=c)
+            pb.changeDynamics(self.robot, link, linearDamping=0.0, angularDamping=0.0,
+                              physicsClientId=c)
+        for j in self.joints:
+            pb.changeDynamics(self.robot, j, jointDamping=0.0, physicsClientId=c)
+        self.link_names = {i: n for n, i in self.link_index.items()}
+        self.tcp_link = self.link_index.get(self.cfg.controller.tcp_frame)
+        if self.tcp_link is None:
+            raise ConfigError(self.cfg.path, "controller.tcp_frame",
+                              f"a link of {urdf.name}: one of {sorted(self.link_index)}",
+                              self.cfg.controller.tcp_frame)
+
+    def _place_sensors(self, cfg: Config) -> None:
+        self.board_ids = tuple(b.id for b in cfg.boards)
+        links = []
+        for i, b in enumerate(cfg.boards):
+            if b.link not in self.link_index:
+                raise ConfigError(cfg.path, f"boards[{i}].link",
+                                  f"a link of the UR10: one of {sorted(self.link_index)}",
+                                  b.link)
+            links.append(self.link_index[b.link])
+        self._sensor_links = links
+        self._sensor_query = sorted(set(links))
+        self._sensor_pos_local = np.array([b.position for b in cfg.boards], dtype=float)
+        self._sensor_nrm_local = np.array([b.normal for b in cfg.boards], dtype=float)
+
+    def _shape(self, o: Obstacle) -> tuple[int, int]:
+        c = self.client
+        rgba = COLOURS[o.material]
+        if o.shape == "human_arm":
+            (hr, hl), (fr, fl) = o.hand, o.forearm
+            frames = [[0.0, 0.0, 0.0], [0.0, 0.0, -(hl + fl) / 2.0]]
+            col = pb.createCollisionShapeArray(
+                [pb.GEOM_CAPSULE, pb.GEOM_CAPSULE], radii=[hr, fr], lengths=[hl, fl],
+                collisionFramePositions=frames, physicsClientId=c)
+            vis = pb.createVisualShapeArray(
+                [pb.GEOM_CAPSULE, pb.GEOM_CAPSULE], radii=[hr, fr], lengths=[hl, fl],
+                visualFramePositions=frames, rgbaColors=[rgba, rgba], physicsClientId=c)
+            return col, vis
+        kind = {"box": pb.GEOM_BOX, "cylinder": pb.GEOM_CYLINDER,
+                "capsule": pb.GEOM_CAPSULE, "sphere": pb.GEOM_SPHERE}[o.shape]
+        kw: dict[str, Any] = {}
+        if o.shape == "box":
+            kw["halfExtents"] = [s / 2.0 for s in o.size]
+        else:
+            kw["radius"] = o.radius
+            if o.shape in ("cylinder", "capsule"):
+                kw["height"] = o.length
+        col = pb.createCollisionShape(kind, physicsClientId=c, **kw)
+        vkw = dict(kw)
+        if "height" in vkw:
+            vkw["length"] = vkw.pop("height")
+        vis = pb.createVisualShape(kind, rgbaColor=rgba, physicsClientId=c, **vkw)
+        return col, vis
+
+    def _make_obstacles(self, scenario: Scenario | None) -> None:
+        c = self.client
+        self.obstacles: list[Obstacle] = list(scenario.obstacles) if scenario else []
+        self.obstacle_ids: list[int] = []
+        self.material_of: dict[int, str] = {}
+        self.name_of: dict[int, str] = {}
+        self._tracks: dict[int, ApproachTrack] = {}
+        for o in self.obstacles:
+            if o.target is not None and o.target.link not in self.link_index:
+                raise ConfigError(scenario.path if scenario else "<scenario>",
+                                  f"{o.key}.target.link",
+                                  f"a link of the UR10: one of {sorted(self.link_index)}",
+                                  o.target.link)
+            col, vis = self._shape(o)
+            body = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col,
+                                      baseVisualShapeIndex=vis, basePosition=list(o.pos),
+                                      baseOrientation=quat_from_rpy(o.rpy),
+                                      physicsClientId=c)
+            pb.setCollisionFilterGroupMask(body, -1, OBSTACLE_GROUP, ROBOT_GROUP,
+                                           physicsClientId=c)
+            self.obstacle_ids.append(body)
+            self.material_of[body] = o.material
+            self.name_of[body] = o.name
+            if o.motion in ("approach", "touch"):
+                self._tracks[body] = ApproachTrack(o)
+
+    # -- state -------------------------------------------------------------------------
+
+    def reset(self, q: Sequence[float], qd: Sequence[float] | None = None) -> None:
+        """Put the arm at ``q`` (at rest unless ``qd``), the clock and obstacles at 0."""
+        q = np.asarray(q, dtype=float)
+        qd_arr = np.zeros(6) if qd is None else np.asarray(qd, dtype=float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"q: expected 6 finite joint positions, got {q!r}")
+        c = self.client
+        for j, qi, vi in zip(self.joints, q, qd_arr, strict=True):
+            pb.resetJointState(self.robot, j, float(qi), float(vi), physicsClientId=c)
+        self.ticks = 0
+        self.physics_steps = 0
+        self._qd_cmd = np.zeros(6)
+        self._seq: dict[str, int] = {}
+        self._last_contacts: list[Contact] = []
+        self._touching: set[int] = set()
+        self.contact_log: list[tuple[float, Contact]] = []
+        for body, tr in list(self._tracks.items()):
+            self._tracks[body] = ApproachTrack(tr.o)
+        self._place_obstacles(0.0, 0.0)
+        self._drive()
+
+    @property
+    def time(self) -> float:
+        """Scenario time [s]: ticks so far times the tick length."""
+        return self.ticks * self.dt
+
+    def _drive(self) -> None:
+        pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
+                                     targetVelocities=self._qd_cmd.tolist(),
+                                     forces=self.effort_max.tolist(),
+                                     physicsClientId=self.client)
+
+    def apply_velocity(self, qd: Sequence[float]) -> None:
+        """Command joint velocities [rad/s] from the next tick on.
+
+        Clipped to the URDF velocity limits as a last line of defence (the command guard
+        does the checking); the motors' torque is limited to the URDF efforts."""
+        qd = np.asarray(qd, dtype=float)
+        if qd.shape != (6,) or not np.all(np.isfinite(qd)):
+            raise ValueError(f"qd: expected 6 finite joint velocities, got {qd!r}")
+        self._qd_cmd = np.clip(qd, -self.qd_max, self.qd_max)
+        self._drive()
+
+    def _link_frame(self, link: int) -> tuple[np.ndarray, np.ndarray]:
+        """World position and rotation matrix of a link's URDF frame."""
+        c = self.client
+        if link == -1:
+            pos, orn = pb.getBasePositionAndOrientation(self.robot, physicsClientId=c)
+        else:
+            s = pb.getLinkState(self.robot, link, computeForwardKinematics=True,
+                                physicsClientId=c)
+            pos, orn = s[4], s[5]
+        rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return np.array(pos), rot
+
+    def _target_point(self, o: Obstacle) -> np.ndarray:
+        assert o.target is not None
+        pos, rot = self._link_frame(self.link_index[o.target.link])
+        return pos + rot @ np.array(o.target.offset)
+
+    def _gap(self, body: int, o: Obstacle) -> float:
+        assert o.target is not None
+        pts = pb.getClosestPoints(body, self.robot, distance=10.0,
+                                  linkIndexB=self.link_index[o.target.link],
+                                  physicsClientId=self.client)
+        return min((p[8] for p in pts), default=float("inf"))
+
+    def _place_obstacles(self, t: float, h: float) -> None:
+        c = self.client
+        for body, o in zip(self.obstacle_ids, self.obstacles, strict=True):
+            if o.motion == "static":
+                if h == 0.0:
+                    pb.resetBasePositionAndOrientation(body, list(o.pos), quat_from_rpy(o.rpy),
+                                                       physicsClientId=c)
+                continue
+            if o.motion == "waypoints":
+                pos, rpy = waypoint_pose(o, t)
+            else:
+                tr = self._tracks[body]
+                active = tr.phase == "approaching" or (tr.phase == "waiting" and t >= o.start_s)
+                point = self._target_point(o) if active else tr.pos
+                gap = self._gap(body, o) if active else float("inf")
+                pos = tr.update(t, h, point, gap, body in self._touching)
+                rpy = o.rpy
+            pb.resetBasePositionAndOrientation(body, pos.tolist(), quat_from_rpy(rpy),
+                                               physicsClientId=c)
+
+    def _collect_contacts(self, best: dict[tuple[int, int], Contact]) -> None:
+        c = self.client
+        self._touching = set()
+        for p in pb.getContactPoints(bodyA=self.robot, physicsClientId=c):
+            body = p[2]
+            # manifold points within the contact margin but apart carry no force
+            if body not in self.material_of or (p[8] > 0.0 and p[9] <= 0.0):
+                continue
+            self._touching.add(body)
+            link, force = p[3], float(p[9])
+            key = (link, body)
+            if key not in best or force > best[key].normal_force_n:
+                # contactNormalOnB points from B (obstacle) to A (arm)
+                best[key] = Contact(self.link_names.get(link, str(link)), self.name_of[body],
+                                    self.material_of[body], force, tuple(p[5]), tuple(p[7]))
+
+    def step_tick(self) -> float:
+        """Advance one control tick (``substeps`` physics steps); returns the new time."""
+        c = self.client
+        best: dict[tuple[int, int], Contact] = {}
+        t0 = self.time
+        for i in range(self.substeps):
+            self._place_obstacles(t0 + (i + 1) * self.physics_dt, self.physics_dt)
+            pb.stepSimulation(physicsClientId=c)
+            self.physics_steps += 1
+            self._collect_contacts(best)
+        self.ticks += 1
+        self._last_contacts = sorted(best.values(), key=lambda k: (k.link, k.obstacle))
+        t = self.time
+        for ct in self._last_contacts:
+            self.contact_log.append((t, ct))
+        return t
+
+    # -- readings ----------------------------------------------------------------------
+
+    def joint_positions(self) -> np.ndarray:
+        st = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
+        return np.array([s[0] for s in st])
+
+    def joint_velocities(self) -> np.ndarray:
+        st = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
+        return np.array([s[1] for s in st])
+
+    def joint_torques(self) -> np.ndarray:
+        """Motor torques [N m] applied during the last physics step."""
+        st = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
+        return np.array([s[3] for s in st])
+
+    def _next_seq(self, key: str) -> int:
+        n = self._seq.get(key, 0)
+        self._seq[key] = n + 1
+        return n
+
+    def joint_state(self, t: float) -> dict[str, Any]:
+        """``state/joints`` payload: measured at ``t`` (the caller's clock)."""
+        st = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
+        return {"v": 1, "seq": self._next_seq("joints"), "t_pub": t, "t_meas": t,
+                "q": [float(s[0]) for s in st], "qd": [float(s[1]) for s in st],
+                "tau": [float(s[3]) for s in st], "source": "pybullet"}
+
+    def tcp_position(self) -> np.ndarray:
+        return self._link_frame(self.tcp_link)[0]
+
+    def tcp_velocity(self) -> np.ndarray:
+        s = pb.getLinkState(self.robot, self.tcp_link, computeLinkVelocity=True,
+                            computeForwardKinematics=True, physicsClientId=self.client)
+        return np.array(s[6])
+
+    def tcp_speed(self) -> float:
+        return float(np.linalg.norm(self.tcp_velocity()))
+
+    def link_position(self, link: str) -> np.ndarray:
+        """World position of a link's URDF frame."""
+        return self._link_frame(self.link_index[link])[0]
+
+    def _sensor_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """World positions (n, 3) of the boards and rotations (n, 3, 3) of their links."""
+        c = self.client
+        states = pb.getLinkStates(self.robot, self._sensor_query,
+                                  computeForwardKinematics=True, physicsClientId=c)
+        frames = {}
+        for link, s in zip(self._sensor_query, states, strict=True):
+            frames[link] = (s[4], pb.getMatrixFromQuaternion(s[5]))
+        link_pos = np.array([frames[k][0] for k in self._sensor_links])
+        rot = np.array([frames[k][1] for k in self._sensor_links]).reshape(-1, 3, 3)
+        pos = link_pos + np.einsum("sij,sj->si", rot, self._sensor_pos_local)
+        return pos, rot
+
+    def sensor_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """World positions (n, 3) and outward normals (n, 3) of the boards, config order."""
+        pos, rot = self._sensor_frames()
+        return pos, np.einsum("sij,sj->si", rot, self._sensor_nrm_local)
+
+    def sense(self) -> list[tuple[float | None, str]]:
+        """Per board (config order): distance [m] to the nearest obstacle in its field
+        within range and its material, or (None, "none")."""
+        pos, rot = self._sensor_frames()
+        starts, ends = sensing.ray_segments(pos, rot, self._ray_dirs, self.range_m)
+        ids, fr = sensing.cast(pb, self.client, starts, ends, OBSTACLE_GROUP)
+        return sensing.reduce_hits(ids, fr, self.rays_per_sensor, self.range_m,
+                                   self.material_of)
+
+    def truth(self, t: float) -> dict[str, Any]:
+        """``world/truth`` payload at ``t``."""
+        return sensing.truth_payload(self.board_ids, self.sense(), self._next_seq("truth"), t)
+
+    def contacts(self) -> list[Contact]:
+        """Contacts between the arm and obstacles during the last tick (strongest point
+        per link and obstacle)."""
+        return list(self._last_contacts)
+
+    def contacts_payload(self, t: float) -> dict[str, Any]:
+        """``world/contacts`` payload of the last tick's contacts."""
+        return {"v": 1, "seq": self._next_seq("contacts"), "t_pub": t, "t_sim": self.time,
+                "contacts": [ct.as_dict() for ct in self._last_contacts]}
+
+    def obstacle_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Name -> (position, quaternion xyzw) of every obstacle now."""
+        out = {}
+        for body in self.obstacle_ids:
+            pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            out[self.name_of[body]] = (np.array(pos), np.array(orn))
+        return out
+
+    def obstacle_phase(self, name: str) -> str | None:
+        """The phase of an approach/touch obstacle (see world.ApproachTrack), else None."""
+        for body, tr in self._tracks.items():
+            if self.name_of[body] == name:
+                return tr.phase
+        return None
+
+    def min_gap(self, name: str, max_distance: float = 1.0) -> float:
+        """Closest distance [m] between obstacle ``name`` and the arm (< 0: penetration)."""
+        body = next(b for b in self.obstacle_ids if self.name_of[b] == name)
+        pts = pb.getClosestPoints(body, self.robot, distance=max_distance,
+                                  physicsClientId=self.client)
+        return min((p[8] for p in pts), default=float("inf"))
+
+    def close(self) -> None:
+        if self.client >= 0:
+            try:
+                pb.disconnect(physicsClientId=self.client)
+            finally:
+                self.client = -1
+
+    def __enter__(self) -> SimArm:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
