@@ -186,10 +186,12 @@ def joint_limit_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
                        dt: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Joint velocity bounds from eq. 15: no motion further out at or past a position limit.
 
-    With ``a_max`` the bound toward a limit also shrinks with the distance left, so that
-    the joint can still stop there decelerating at ``a_max`` (braking distance
-    v^2 / 2a + v dt / 2 <= distance): eq. 15 alone lets a joint reach its limit at full speed.
-    Always lb <= 0 <= ub, so qd = 0 satisfies them.
+    With ``a_max`` the bound toward a limit also shrinks with the distance s left, so that
+    the joint can still stop there decelerating at ``a_max`` by ``a dt`` per tick of ``dt``:
+    v <= sqrt(2 a s) - a dt / 2 (the discrete braking distance from v is at most
+    v^2 / 2a + v dt / 2 + a dt^2 / 8, and along this curve each tick's bound is exactly
+    a dt below the last, so it can be followed).  Eq. 15 alone lets a joint reach its
+    limit at full speed.  Always lb <= 0 <= ub, so qd = 0 satisfies them.
     """
     q = np.asarray(q, dtype=float)
     qd_max = np.abs(np.asarray(qd_max, dtype=float))
@@ -200,8 +202,8 @@ def joint_limit_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
         half = 0.5 * a * dt
         up = np.maximum(q_upper - q, 0.0)
         down = np.maximum(q - q_lower, 0.0)
-        ub = np.minimum(ub, -half + np.sqrt(half * half + 2.0 * a * up))
-        lb = np.maximum(lb, half - np.sqrt(half * half + 2.0 * a * down))
+        ub = np.minimum(ub, np.maximum(np.sqrt(2.0 * a * up) - half, 0.0))
+        lb = np.maximum(lb, np.minimum(half - np.sqrt(2.0 * a * down), 0.0))
     return lb, ub
 
 
@@ -390,6 +392,8 @@ def acceleration_limit(qd_prev: np.ndarray, qd: np.ndarray, a_max_joint: np.ndar
     for d, lim in zip(np.abs(dq).tolist(), step.tolist(), strict=True):
         if d > lim:
             s = min(s, lim / d)
+    if s >= 1.0:
+        return np.array(qd, dtype=float)
     return qd_prev + s * dq
 
 
