@@ -69,20 +69,31 @@ class Tick:
     lines: list[str] = field(default_factory=list)
 
 
-class UrCb2Core:
-    """The ur-cb2 backend's logic, without sockets or clocks (lock-step testable)."""
+# An arm action decided by the core: ("speedj", qd) or ("stopj", ()).
+Action = tuple[str, tuple[float, ...]]
+STOP: Action = ("stopj", ())
 
-    def __init__(self, guard: CommandGuard, settings: UrSettings, source: str = SOURCE):
+
+class UrCoreBase:
+    """What every UR backend shares, without I/O: the connection epoch, the command
+    path through the guard, the stream/stop rule, the state and status payloads.
+
+    Stream/stop rule, once per received state (one tick): while the guard is ``active``
+    send its output as a speed command; after that, once, a stop (watchdog fired or a
+    ``stopped`` command); nothing while idle.
+    """
+
+    def __init__(self, guard: CommandGuard, settings: UrSettings, source: str):
         self.guard = guard
         self.s = settings
         self.source = source
-        expected = ur_rt.layout(settings.version) if settings.version else None
-        self.parser = ur_rt.RTStreamParser(expected)
         self.connected = False
         self.t_connected: float | None = None
-        self.t_last_packet: float | None = None
-        self.last_packet: ur_rt.RTPacket | None = None
-        self._dirty = False         # a speedj is (or may be) in force on the controller
+        self.t_last_state: float | None = None
+        self.last_q: tuple[float, ...] | None = None
+        self.last_qd: tuple[float, ...] | None = None
+        self.last_version: str | None = None
+        self._dirty = False         # a speed command is (or may be) in force on the arm
         self._stop_pending = False  # motion was in force when the link went
         self._seq_state = 0
         self._seq_status = 0
@@ -93,21 +104,18 @@ class UrCb2Core:
         }
         self.last_disconnect: str | None = None
 
-    # -- connection events ---------------------------------------------------------------
+    # -- connection events
 
-    def on_connect(self, t: float) -> list[str]:
-        """A new TCP connection is up; returns lines to send at once."""
-        self.parser.reset()
+    def _connect(self, t: float) -> list[Action]:
         self.connected = True
         self.t_connected = t
-        self.t_last_packet = t
-        self.last_packet = None
+        self.t_last_state = t
+        self.last_q = self.last_qd = None
         self.counts["connects"] += 1
-        lines: list[str] = []
         if self._stop_pending:
-            lines.append(self._stopj())
             self._stop_pending = False
-        return lines
+            return [self._stop()]
+        return []
 
     def on_disconnect(self, t: float, reason: str) -> None:
         if not self.connected:
@@ -119,11 +127,11 @@ class UrCb2Core:
         self.last_disconnect = reason
 
     def expired(self, t: float) -> bool:
-        """True when a connected link has brought no valid packet for the state timeout."""
-        return (self.connected and self.t_last_packet is not None
-                and t - self.t_last_packet > self.s.state_timeout_s)
+        """True when a connected link has brought no valid state for the state timeout."""
+        return (self.connected and self.t_last_state is not None
+                and t - self.t_last_state > self.s.state_timeout_s)
 
-    # -- commands ------------------------------------------------------------------------
+    # -- commands
 
     def on_command(self, payload: dict[str, Any] | bytes | str, t: float) -> bool:
         """A ``cmd/joint_velocity`` message received at time ``t``; True if in force."""
@@ -143,7 +151,88 @@ class UrCb2Core:
             return False
         return self.guard.accept(payload, t)
 
-    # -- packets -------------------------------------------------------------------------
+    # -- states and the tick
+
+    def _state(self, q: tuple[float, ...], qd: tuple[float, ...], t_robot: float,
+               version: str | None, t_meas: float, t: float) -> dict[str, Any]:
+        msg = {
+            "v": topics.SCHEMA_VERSION, "seq": self._seq_state, "t_pub": t,
+            "t_meas": t_meas, "q": list(q), "qd": list(qd), "source": self.source,
+            "t_robot": t_robot, "ur_version": version,
+        }
+        self._seq_state += 1
+        self.counts["states"] += 1
+        self.t_last_state = t
+        self.last_q, self.last_qd, self.last_version = q, qd, version
+        return msg
+
+    def _stop(self) -> Action:
+        self.counts["stopj"] += 1
+        self._dirty = False
+        return STOP
+
+    def _decide(self, t: float) -> Action | None:
+        out = self.guard.output(t)
+        if self.guard.state == ACTIVE:
+            self.counts["speedj"] += 1
+            self._dirty = True
+            return ("speedj", tuple(float(x) for x in out))
+        if self._dirty:
+            return self._stop()
+        return None
+
+    def _shutdown(self) -> list[Action]:
+        moving = (self.last_qd is not None and self.counts["speedj"] > 0
+                  and bool(np.any(np.abs(self.last_qd) > 1e-4)))
+        if self.connected and (self._dirty or moving):
+            return [self._stop()]
+        return []
+
+    # -- reporting
+
+    def status(self, t: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The ``robot/status`` payload of this backend."""
+        msg: dict[str, Any] = {
+            "v": topics.SCHEMA_VERSION, "seq": self._seq_status, "t_pub": t,
+            "backend": self.source,
+            "connected": self.connected,
+            "ur_version": self.last_version,
+            "watchdog": self.guard.state,
+            "guard": self.guard.stats,
+            "counts": dict(self.counts),
+            "last_disconnect": self.last_disconnect,
+        }
+        if extra:
+            msg.update(extra)
+        self._seq_status += 1
+        return msg
+
+
+class UrCb2Core(UrCoreBase):
+    """The ur-cb2 backend's logic: realtime bytes in; state payloads and URScript lines
+    out (no sockets, no clock: lock-step testable)."""
+
+    def __init__(self, guard: CommandGuard, settings: UrSettings, source: str = SOURCE):
+        super().__init__(guard, settings, source)
+        expected = ur_rt.layout(settings.version) if settings.version else None
+        self.parser = ur_rt.RTStreamParser(expected)
+        self.last_packet: ur_rt.RTPacket | None = None
+
+    def _line(self, a: Action) -> str:
+        if a[0] == "speedj":
+            try:
+                return ur_script.speedj(a[1], self.s.accel, self.s.speedj_t)
+            except ValueError:
+                # cannot happen after the guard's checks; if it does, stop rather than go on
+                self.counts["format_errors"] += 1
+                return ur_script.stopj(self.s.stop_accel)
+        return ur_script.stopj(self.s.stop_accel)
+
+    def on_connect(self, t: float) -> list[str]:
+        """A new TCP connection is up; returns lines to send at once."""
+        self.parser.reset()
+        self.last_packet = None
+        return [self._line(a) for a in self._connect(t)]
 
     def on_bytes(self, data: bytes | bytearray | memoryview, t: float) -> Tick:
         """Bytes from the realtime port received at ``t``: one state per packet, and one
@@ -158,77 +247,22 @@ class UrCb2Core:
         for p in pkts:
             # a backlog of packets read at once keeps the controller's spacing
             t_meas = t - min(max(newest - p.time, 0.0), self.s.state_timeout_s)
-            tick.states.append(self._state(p, t_meas, t))
+            tick.states.append(self._state(p.q_actual, p.qd_actual, p.time, p.version,
+                                           t_meas, t))
         self.counts["packets"] += len(pkts)
-        self.t_last_packet = t
         self.last_packet = pkts[-1]
-        line = self._tick(t)
-        if line:
-            tick.lines.append(line)
+        a = self._decide(t)
+        if a is not None:
+            tick.lines.append(self._line(a))
         return tick
-
-    def _state(self, p: ur_rt.RTPacket, t_meas: float, t: float) -> dict[str, Any]:
-        msg = {
-            "v": topics.SCHEMA_VERSION, "seq": self._seq_state, "t_pub": t,
-            "t_meas": t_meas, "q": list(p.q_actual), "qd": list(p.qd_actual),
-            "source": self.source,
-            "t_robot": p.time, "ur_version": p.version,
-        }
-        self._seq_state += 1
-        self.counts["states"] += 1
-        return msg
-
-    def _stopj(self) -> str:
-        self.counts["stopj"] += 1
-        self._dirty = False
-        return ur_script.stopj(self.s.stop_accel)
-
-    def _tick(self, t: float) -> str | None:
-        out = self.guard.output(t)
-        if self.guard.state == ACTIVE:
-            try:
-                line = ur_script.speedj(out, self.s.accel, self.s.speedj_t)
-            except ValueError:
-                # cannot happen after the guard's checks; if it does, stop rather than go on
-                self.counts["format_errors"] += 1
-                return self._stopj()
-            self.counts["speedj"] += 1
-            self._dirty = True
-            return line
-        if self._dirty:
-            return self._stopj()
-        return None
 
     def on_shutdown(self, t: float) -> list[str]:
         """Lines to send before closing: ``stopj`` if motion may be in force."""
-        if self.connected and (self._dirty or self._moving()):
-            return [self._stopj()]
-        return []
-
-    def _moving(self) -> bool:
-        p = self.last_packet
-        return (p is not None and self.counts["speedj"] > 0
-                and bool(np.any(np.abs(p.qd_actual) > 1e-4)))
-
-    # -- reporting -----------------------------------------------------------------------
+        return [self._line(a) for a in self._shutdown()]
 
     def status(self, t: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-        """The ``robot/status`` payload of this backend."""
-        p = self.last_packet
-        msg: dict[str, Any] = {
-            "v": topics.SCHEMA_VERSION, "seq": self._seq_status, "t_pub": t,
-            "backend": self.source,
-            "connected": self.connected,
-            "ur_version": p.version if p is not None else None,
-            "watchdog": self.guard.state,
-            "guard": self.guard.stats,
-            "stream": self.parser.stats.as_dict(),
-            "counts": dict(self.counts),
-            "last_disconnect": self.last_disconnect,
-        }
-        if extra:
-            msg.update(extra)
-        self._seq_status += 1
+        msg = super().status(t, extra)
+        msg["stream"] = self.parser.stats.as_dict()
         return msg
 
 
@@ -276,6 +310,15 @@ def add_ur_arguments(p: argparse.ArgumentParser) -> None:
                    "at 0.05 s and doubles [2.0]")
     g.add_argument("--ur-connect-timeout", metavar="S", type=float, default=1.0,
                    help="TCP connect timeout per attempt [1.0]")
+    r = p.add_argument_group(
+        "UR controller via ur_rtde (--backend ur-rtde)",
+        "CB3 3.3+ and e-Series through the optional ur_rtde library (`pip install "
+        "ur-rtde`, not installed by proxgate; this backend is untested against a robot). "
+        "It also uses --ur-host, --speedj-t (its watchdog period), --ur-accel, "
+        "--ur-stop-accel, --ur-state-timeout and --ur-backoff-max.")
+    r.add_argument("--ur-rtde-hz", metavar="HZ", type=float, default=None,
+                   help="RTDE and loop frequency in Hz, 10 to 500 (default: "
+                   "controller.rate_hz; e-Series can run 500)")
 
 
 def _arg_num(args: argparse.Namespace, name: str, default: float, lo: float,
@@ -401,80 +444,122 @@ class Backoff:
         self._next = self.first
 
 
-def _log(msg: str) -> None:
-    print(f"proxgate robot (ur-cb2): {msg}", file=sys.stderr, flush=True)
+def _log(msg: str, backend: str = SOURCE) -> None:
+    print(f"proxgate robot ({backend}): {msg}", file=sys.stderr, flush=True)
+
+
+class RobotBus:
+    """The zenoh side of a UR backend: liveliness token, state and status publishers,
+    commands queued with their arrival time (the subscriber callback only stamps and
+    queues), status at 10 Hz and the systemd watchdog."""
+
+    STATUS_PERIOD_S = 0.1
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self._cmds: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
+        self._next_status = 0.0
+        self._wd_period = sdnotify.watchdog_period()
+        self._next_wd = 0.0
+
+    def __enter__(self) -> RobotBus:
+        from proxgate import bus  # zenoh only when actually running
+
+        robot = self.cfg.robot
+        self.session = bus.open_session(self.cfg.zenoh)
+        self.token = self.session.liveliness().declare_token(topics.alive(robot, "robot"))
+        self.pub_state = self.session.declare_publisher(topics.joint_state(robot))
+        self.pub_status = self.session.declare_publisher(topics.robot_status(robot))
+        self.sub = self.session.declare_subscriber(topics.joint_velocity_cmd(robot),
+                                                   self._on_cmd)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for x in (self.sub, self.token):
+            with contextlib.suppress(Exception):
+                x.undeclare()
+        self.session.close()
+
+    def _on_cmd(self, sample: Any) -> None:
+        self._cmds.put((time.time(), sample.payload.to_bytes()))
+
+    def drain(self, core: UrCoreBase) -> None:
+        """Hand every queued command to the core, with its arrival time."""
+        while True:
+            try:
+                t_rx, raw = self._cmds.get_nowait()
+            except queue.Empty:
+                return
+            core.on_command(raw, t_rx)
+
+    def publish_states(self, states: list[dict[str, Any]]) -> None:
+        for st in states:
+            self.pub_state.put(topics.dumps(st))
+
+    def housekeeping(self, core: UrCoreBase, extra: dict[str, Any], force: bool = False
+                     ) -> None:
+        now = time.time()
+        if force or now >= self._next_status:
+            self.pub_status.put(topics.dumps(core.status(now, extra)))
+            self._next_status = now + self.STATUS_PERIOD_S
+        if self._wd_period is not None and now >= self._next_wd:
+            sdnotify.watchdog()
+            self._next_wd = now + self._wd_period
 
 
 def run_ur(cfg: Config, args: argparse.Namespace) -> int:
-    """Run the ur-cb2 backend until SIGTERM/SIGINT; returns the exit status."""
-    from proxgate import bus  # zenoh only when actually running
+    """Run the UR backend until SIGTERM/SIGINT; returns the exit status.
 
+    ``ur-cb2`` (this module) unless the backend chosen (``args.backend`` or
+    ``robot_iface.backend``) is ``ur-rtde``, which goes to :mod:`robot_iface.ur_rtde`.
+    """
+    backend = getattr(args, "backend", None) or cfg.robot_iface.backend
+    if backend == "ur-rtde":
+        from robot_iface import ur_rtde
+
+        return ur_rtde.run_rtde(cfg, args)
     core_s, link_s = settings_from(cfg, args)
-    guard = CommandGuard.from_config(cfg)
-    core = UrCb2Core(guard, core_s)
+    core = UrCb2Core(CommandGuard.from_config(cfg), core_s)
     link = UrLink(link_s)
     backoff = Backoff(maximum=link_s.backoff_max_s)
     stop = StopFlag().install()
-    cmds: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
-    robot = cfg.robot
     where = f"{link_s.host}:{link_s.port}" + (
         f" (script port {link_s.script_port})" if link_s.script_port else "")
     extra = {"host": link_s.host, "port": link_s.port, "script_port": link_s.script_port,
              "speedj_t": core_s.speedj_t}
+    next_connect = 0.0
+    had_packet = False
+    reported_refusal = False
 
-    def on_cmd(sample: Any) -> None:  # zenoh thread: stamp and queue only
-        cmds.put((time.time(), sample.payload.to_bytes()))
+    def lost(reason: str) -> None:
+        nonlocal next_connect
+        now = time.time()
+        core.on_disconnect(now, reason)
+        link.close()
+        delay = backoff.next()
+        next_connect = now + delay
+        _log(f"connection lost ({reason}); no joint state published; "
+             f"reconnecting in {delay:.2f} s")
 
-    with bus.open_session(cfg.zenoh) as session:
-        token = session.liveliness().declare_token(topics.alive(robot, "robot"))
-        pub_state = session.declare_publisher(topics.joint_state(robot))
-        pub_status = session.declare_publisher(topics.robot_status(robot))
-        sub = session.declare_subscriber(topics.joint_velocity_cmd(robot), on_cmd)
+    with RobotBus(cfg) as rb:
         _log(f"controller {where}; speedj t={core_s.speedj_t:g} s, a={core_s.accel:g}, "
              f"stopj a={core_s.stop_accel:g}; command timeout "
              f"{cfg.robot_iface.command_timeout_ticks} ticks")
         sdnotify.ready(f"connecting to {where}")
-        next_connect = 0.0
-        next_status = 0.0
-        wd_period = sdnotify.watchdog_period()
-        next_wd = 0.0
-        had_packet = False
-        last_connected = None
-
-        def drain() -> None:
-            while True:
-                try:
-                    t_rx, raw = cmds.get_nowait()
-                except queue.Empty:
-                    return
-                core.on_command(raw, t_rx)
-
-        def lost(reason: str) -> None:
-            nonlocal next_connect
-            now = time.time()
-            core.on_disconnect(now, reason)
-            link.close()
-            delay = backoff.next()
-            next_connect = now + delay
-            _log(f"connection lost ({reason}); no joint state published; "
-                 f"reconnecting in {delay:.2f} s")
-
         try:
             while not stop.is_set():
-                now = time.time()
-                if not core.connected and now >= next_connect:
+                if not core.connected and time.time() >= next_connect:
                     try:
                         link.connect()
                     except OSError as e:
-                        delay = backoff.next()
-                        next_connect = time.time() + delay
-                        if last_connected is not False:
+                        next_connect = time.time() + backoff.next()
+                        if not reported_refusal:
                             _log(f"cannot connect to {where}: {e}; retrying with backoff "
                                  f"up to {link_s.backoff_max_s:g} s")
-                        last_connected = False
+                            reported_refusal = True
                     else:
                         had_packet = False
-                        last_connected = True
+                        reported_refusal = False
                         try:
                             link.send(core.on_connect(time.time()))
                         except OSError as e:
@@ -482,15 +567,13 @@ def run_ur(cfg: Config, args: argparse.Namespace) -> int:
                 if core.connected:
                     try:
                         readable = link.wait_readable(0.02)
-                        drain()
+                        rb.drain(core)
                         if readable:
                             data = link.recv()
                             if not data:
                                 raise ConnectionError("closed by the controller")
-                            t_rx = time.time()
-                            tick = core.on_bytes(data, t_rx)
-                            for st in tick.states:
-                                pub_state.put(topics.dumps(st))
+                            tick = core.on_bytes(data, time.time())
+                            rb.publish_states(tick.states)
                             link.send(tick.lines)
                             if tick.states and not had_packet:
                                 had_packet = True
@@ -509,27 +592,21 @@ def run_ur(cfg: Config, args: argparse.Namespace) -> int:
                     except (OSError, ConnectionError) as e:
                         lost(str(e) or type(e).__name__)
                 else:
-                    drain()
+                    rb.drain(core)
                     stop.wait(max(0.0, min(0.02, next_connect - time.time())))
-                now = time.time()
-                if now >= next_status:
-                    pub_status.put(topics.dumps(core.status(now, extra)))
-                    next_status = now + 0.1
-                if wd_period is not None and now >= next_wd:
-                    sdnotify.watchdog()
-                    next_wd = now + wd_period
+                rb.housekeeping(core, extra)
         finally:
             sdnotify.stopping()
             lines = core.on_shutdown(time.time())
             if lines:
-                with contextlib.suppress(OSError):
+                try:
                     link.send(lines)
                     _log("sent stopj on shutdown")
+                except OSError as e:
+                    _log(f"could not send stopj on shutdown: {e}")
             link.close()
             with contextlib.suppress(Exception):
-                pub_status.put(topics.dumps(core.status(time.time(), extra)))
-            sub.undeclare()
-            token.undeclare()
+                rb.housekeeping(core, extra, force=True)
     return 0
 
 

@@ -31,10 +31,18 @@ from hypothesis import strategies as st
 
 from proxgate import bus, config, topics
 from proxgate.config import ConfigError
-from robot_iface import ur_rt
+from robot_iface import ur_rt, ur_script
 from robot_iface.command_guard import UR10_QD_MAX, CommandGuard
 from robot_iface.fake_ur import FakeUrModel, FakeUrServer
-from robot_iface.ur_cb2 import Backoff, UrCb2Core, UrSettings, add_ur_arguments, settings_from
+from robot_iface.ur_cb2 import (
+    Backoff,
+    UrCb2Core,
+    UrSettings,
+    add_ur_arguments,
+    run_ur,
+    settings_from,
+)
+from robot_iface.ur_rtde import UrRtdeCore
 
 REPO = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -292,6 +300,63 @@ def test_lockstep_backlog_keeps_the_controller_spacing_in_t_meas() -> None:
     assert [s["t_meas"] for s in out.states] == pytest.approx([10.0 - 2 * DT, 10.0 - DT, 10.0])
     assert len(out.lines) == 0  # one tick per chunk: no command yet
     assert len(out.states) == 3
+
+
+# ---------------------------------------------------------------------------
+# ur-rtde (optional backend): its core in lock-step; the library itself is not installed
+
+
+def test_rtde_core_streams_and_stops_like_cb2() -> None:
+    model = FakeUrModel(t0=0.0)
+    guard = CommandGuard(UR10_QD_MAX, DT, 3, 8.0)
+    core = UrRtdeCore(guard, UrSettings(speedj_t=0.04, accel=8.0, stop_accel=8.0))
+    assert core.on_connect(0.0) == []
+    seq = 0
+    actions = []
+    for n in range(1, 40):
+        t = n * DT
+        model.step(t)
+        state, action = core.on_sample(model.q, model.qd, t, t + 0.0005)
+        assert state is not None and state["source"] == "ur-rtde"
+        assert state["q"] == pytest.approx(model.q)
+        actions.append(action)
+        if action is not None and action[0] == "speedj":
+            model.on_line(ur_script.speedj(action[1], 8.0, 0.04), t + 0.001)
+        elif action is not None:
+            model.on_line(ur_script.stopj(8.0), t + 0.001)
+        if n < 20:
+            core.on_command({"v": 1, "seq": seq, "t_pub": t, "qd": [0.3, 0, 0, 0, 0, 0],
+                             "algorithm": "x", "mode": "run", "reason": "",
+                             "t_state": state["t_meas"]}, t + 0.002)
+            seq += 1
+    kinds = [a[0] if a else None for a in actions]
+    assert kinds[0] is None and kinds[1:20] == ["speedj"] * 19
+    assert kinds[20:22] == ["speedj", "stopj"]  # 3 ticks after the last command
+    assert set(kinds[22:]) == {None}
+    assert actions[5][1] == pytest.approx((0.3, 0, 0, 0, 0, 0))
+    assert model.stats.program_end_stops == 0
+
+
+def test_rtde_core_publishes_only_fresh_finite_samples() -> None:
+    core = UrRtdeCore(CommandGuard(UR10_QD_MAX, DT, 3, 8.0), UrSettings())
+    q = [0.0] * 6
+    assert core.on_sample(q, q, 1.0, 1.0) == (None, None)  # not connected
+    core.on_connect(1.0)
+    assert core.on_sample(q, q, 1.0, 1.0)[0] is not None
+    assert core.on_sample(q, q, 1.0, 1.008) == (None, None)  # the robot clock stood still
+    assert core.on_sample([0.0, math.nan, 0, 0, 0, 0], q, 1.016, 1.016) == (None, None)
+    assert core.on_sample([0.0] * 5, q, 1.016, 1.016) == (None, None)
+    assert core.counts["stale_samples"] == 1 and core.counts["malformed_samples"] == 2
+    assert core.expired(1.0 + 0.11)
+
+
+def test_rtde_backend_without_the_library_says_how_to_install_it(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setitem(sys.modules, "rtde_control", None)  # import fails
+    args = parse_ur_args([])
+    args.backend = "ur-rtde"
+    assert run_ur(config.load(), args) == 2
+    assert "pip install ur-rtde" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------
