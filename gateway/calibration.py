@@ -1,0 +1,158 @@
+"""Capacitance -> distance calibration of one board (pure).
+
+Model (docs/gateway.md): the capacitance the board measures with a target of material m at
+distance d is
+
+    C(d) = baseline + A_m * exp(-d / lambda)            [fF, mm]
+
+so the shift above the baseline inverts to
+
+    d = lambda * ln(A_m / (C - baseline))               clamped to [0, max_range]
+
+A shift below the curve's value at ``max_range`` (or below the noise threshold) means that
+nothing is within range: the distance is ``None``.  Which amplitude ``A_m`` to use is the
+classifier's call; the human curve is the conservative one (it has the smaller amplitude,
+so the same shift reads as a *nearer* object).
+
+The baseline comes from the config when it is non-zero, else it is learned as the median
+of the first samples after start-up, and it is replaced when the board acknowledges a
+re-baseline command.  Until it exists no distance can be computed.
+"""
+
+from __future__ import annotations
+
+import math
+from statistics import median
+
+from proxgate.config import Calibration
+
+_log = math.log
+
+#: Capacitive noise threshold (fF): about 5 sigma of the 0.3 fF RMS front-end noise.
+DEFAULT_NOISE_FF = 1.5
+#: Samples whose median becomes the learned baseline at start-up.
+DEFAULT_LEARN_SAMPLES = 16
+#: The curve used when the inductive channel cannot tell the material.
+DEFAULT_MATERIAL = "human"
+
+
+def capacitance_shift_ff(d_mm: float, amplitude_ff: float, decay_mm: float) -> float:
+    """C(d) - baseline for a target at ``d_mm``: the forward model."""
+    return amplitude_ff * math.exp(-d_mm / decay_mm)
+
+
+def distance_mm(shift_ff: float, amplitude_ff: float, decay_mm: float, max_range_mm: float,
+                threshold_ff: float = 0.0) -> float | None:
+    """The inverse of :func:`capacitance_shift_ff`, clamped to [0, max_range_mm].
+
+    ``None`` (nothing within range) when the shift is at or below ``threshold_ff`` or below
+    the curve's value at ``max_range_mm``.
+    """
+    if shift_ff <= threshold_ff or shift_ff <= 0.0:
+        return None
+    d = decay_mm * math.log(amplitude_ff / shift_ff)
+    if d > max_range_mm:
+        return None
+    return d if d > 0.0 else 0.0
+
+
+class BoardCalibration:
+    """One board's baselines and curves; learns the baselines when the config has none."""
+
+    __slots__ = ("cap_baseline_ff", "ind_baseline_raw", "amplitude_ff", "decay_mm",
+                 "max_range_mm", "noise_ff", "threshold_ff", "exit_threshold_ff",
+                 "learn_samples", "_cap_samples", "_ind_samples", "_cfg_cap", "_cfg_ind")
+
+    def __init__(self, cal: Calibration, max_range_mm: float,
+                 noise_ff: float = DEFAULT_NOISE_FF,
+                 learn_samples: int = DEFAULT_LEARN_SAMPLES,
+                 exit_ratio: float = 0.8):
+        if learn_samples < 1:
+            raise ValueError("learn_samples must be >= 1")
+        if not 0.0 < exit_ratio <= 1.0:
+            raise ValueError("exit_ratio must be in (0, 1]")
+        self.amplitude_ff = dict(cal.cap_amplitude_ff)
+        self.amplitude_ff.setdefault(DEFAULT_MATERIAL, 420.0)
+        self.amplitude_ff.setdefault("metal", self.amplitude_ff[DEFAULT_MATERIAL])
+        self.decay_mm = float(cal.cap_decay_mm)
+        self.max_range_mm = float(max_range_mm)
+        self.noise_ff = float(noise_ff)
+        # Presence threshold: the conservative (smallest-amplitude) of human and metal at
+        # max range, never below the noise threshold.  Plastic (tiny amplitude) is only
+        # seen close up, and then reads as a human farther away (docs/gateway.md).
+        a_min = min(self.amplitude_ff.get("human", math.inf), self.amplitude_ff.get("metal",
+                                                                                    math.inf))
+        at_range = capacitance_shift_ff(self.max_range_mm, a_min, self.decay_mm)
+        self.threshold_ff = max(self.noise_ff, at_range)
+        # Hysteresis on presence: an object already seen stays until the shift falls below
+        # this lower threshold (it then reads as at max range, the conservative side).
+        self.exit_threshold_ff = max(self.noise_ff * exit_ratio, self.threshold_ff * exit_ratio)
+        self.learn_samples = learn_samples
+        self._cfg_cap = float(cal.cap_baseline_ff) or None
+        self._cfg_ind = float(cal.ind_baseline) or None
+        self.cap_baseline_ff: float | None = self._cfg_cap
+        self.ind_baseline_raw: float | None = self._cfg_ind
+        self._cap_samples: list[float] = []
+        self._ind_samples: list[float] = []
+
+    @property
+    def ready(self) -> bool:
+        """True once both baselines exist (configured, learned or re-baselined)."""
+        return self.cap_baseline_ff is not None and self.ind_baseline_raw is not None
+
+    def learn(self, cap_ff: float, ind_raw: int) -> bool:
+        """Feed a start-up sample; return True when this sample completed the baselines."""
+        done = False
+        if self.cap_baseline_ff is None:
+            self._cap_samples.append(cap_ff)
+            if len(self._cap_samples) >= self.learn_samples:
+                self.cap_baseline_ff = float(median(self._cap_samples))
+                self._cap_samples = []
+                done = True
+        if self.ind_baseline_raw is None and ind_raw > 0:
+            self._ind_samples.append(float(ind_raw))
+            if len(self._ind_samples) >= self.learn_samples:
+                self.ind_baseline_raw = float(median(self._ind_samples))
+                self._ind_samples = []
+                done = True
+        return done and self.ready
+
+    def set_baseline(self, cap_ff: float | None, ind_raw: float | None) -> None:
+        """Adopt a new baseline (re-baseline acknowledgement); ``None`` keeps that one."""
+        if cap_ff is not None and math.isfinite(cap_ff):
+            self.cap_baseline_ff = float(cap_ff)
+            self._cap_samples = []
+        if ind_raw is not None and math.isfinite(ind_raw) and ind_raw > 0:
+            self.ind_baseline_raw = float(ind_raw)
+            self._ind_samples = []
+
+    def relearn(self) -> None:
+        """Forget the learned baselines (back to the config's, else learn again)."""
+        self.cap_baseline_ff = self._cfg_cap
+        self.ind_baseline_raw = self._cfg_ind
+        self._cap_samples = []
+        self._ind_samples = []
+
+    def amplitude(self, material: str) -> float:
+        return self.amplitude_ff.get(material, self.amplitude_ff[DEFAULT_MATERIAL])
+
+    def present(self, shift_ff: float, was_present: bool) -> bool:
+        """Whether a shift shows an object, with hysteresis (lower exit threshold)."""
+        return shift_ff > (self.exit_threshold_ff if was_present else self.threshold_ff)
+
+    def distance(self, shift_ff: float, material: str) -> float:
+        """Distance (mm) of an object known to be present, with ``material``'s curve.
+
+        Clamped to [0, max_range_mm]: a shift too small for the curve (an object leaving,
+        within the presence hysteresis) reads as at max range.
+        """
+        if shift_ff <= 0.0:
+            return self.max_range_mm
+        d = self.decay_mm * _log(self.amplitude_ff[material] / shift_ff)
+        if d >= self.max_range_mm:
+            return self.max_range_mm
+        return d if d > 0.0 else 0.0
+
+    def shift_for(self, d_mm: float, material: str) -> float:
+        """Forward model: the capacitance shift (fF) at ``d_mm`` for ``material``."""
+        return capacitance_shift_ff(d_mm, self.amplitude(material), self.decay_mm)
