@@ -451,7 +451,8 @@ def _log(msg: str, backend: str = SOURCE) -> None:
 class RobotBus:
     """The zenoh side of a UR backend: liveliness token, state and status publishers,
     commands queued with their arrival time (the subscriber callback only stamps and
-    queues), status at 10 Hz and the systemd watchdog."""
+    queues), status at 10 Hz and at once when the link or the watchdog state changes,
+    and the systemd watchdog."""
 
     STATUS_PERIOD_S = 0.1
 
@@ -461,6 +462,7 @@ class RobotBus:
         self._next_status = 0.0
         self._wd_period = sdnotify.watchdog_period()
         self._next_wd = 0.0
+        self._last_key: tuple[bool, str] | None = None
 
     def __enter__(self) -> RobotBus:
         from proxgate import bus  # zenoh only when actually running
@@ -499,9 +501,11 @@ class RobotBus:
     def housekeeping(self, core: UrCoreBase, extra: dict[str, Any], force: bool = False
                      ) -> None:
         now = time.time()
-        if force or now >= self._next_status:
+        key = (core.connected, core.guard.state)
+        if force or now >= self._next_status or key != self._last_key:
             self.pub_status.put(topics.dumps(core.status(now, extra)))
             self._next_status = now + self.STATUS_PERIOD_S
+            self._last_key = key
         if self._wd_period is not None and now >= self._next_wd:
             sdnotify.watchdog()
             self._next_wd = now + self._wd_period

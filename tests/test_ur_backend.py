@@ -427,7 +427,7 @@ class Cell:
     """The test's side of a running backend: zenoh client + a scripted controller."""
 
     def __init__(self, router: str, fake: FakeUrServer, extra: list[str] | None = None,
-                 robot: str = "ur10") -> None:
+                 robot: str = "ur10", standalone: bool = False) -> None:
         self.fake = fake
         self.robot = robot
         self.session = bus.open_session(config.ZenohConfig(router=router))
@@ -447,7 +447,9 @@ class Cell:
         self.pub = self.session.declare_publisher(topics.joint_velocity_cmd(robot))
         self.ctl = threading.Thread(target=self._control, daemon=True)
         self.ctl.start()
-        argv = [PY, "-m", "robot_iface.ur_cb2", "--router", router, "--ur-host", "127.0.0.1",
+        entry = (["-m", "robot_iface.ur_cb2"] if standalone
+                 else ["-m", "proxgate.cli", "robot", "--backend", "ur-cb2"])
+        argv = [PY, *entry, "--router", router, "--ur-host", "127.0.0.1",
                 "--ur-port", str(fake.port), "--ur-backoff-max", "0.2", *(extra or [])]
         self.proc = subprocess.Popen(argv, cwd=REPO, stderr=subprocess.PIPE, text=True,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -537,7 +539,8 @@ def cell(router: str, request: pytest.FixtureRequest) -> Iterator[Cell]:
         extra = list(opts.get("extra", []))
         if opts.get("script_port"):
             extra += ["--ur-script-port", str(fake.script_port)]
-        c = Cell(router, fake, extra)
+        # `proxgate robot --backend ur-cb2`, or the module alone (same code path)
+        c = Cell(router, fake, extra, standalone=opts.get("standalone", False))
         try:
             yield c
         finally:
@@ -658,7 +661,7 @@ def test_backend_survives_stalls_and_garbage(cell: Cell) -> None:
 
 @pytest.mark.parametrize("cell", [
     {"version": "3.2", "read_only": True, "script_port": True},
-    {"version": "3.0", "extra": ["--ur-version", "3.1"]},
+    {"version": "3.0", "extra": ["--ur-version", "3.1"], "standalone": True},
 ], indirect=True, ids=["cb3-3.2-read-only-port+script-port", "cb3-3.0"])
 def test_backend_cb3_layouts_and_separate_script_port(cell: Cell) -> None:
     fake = cell.fake
