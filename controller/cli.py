@@ -1,0 +1,327 @@
+"""``proxgate controller``: the controller process (the thin shell around ControllerCore).
+
+zenoh callbacks (background threads) only parse, stamp and store: the latest joint state,
+the latest proximity message per board, and every health message in order (they are rare
+and a short-lived ``lost`` must not be overwritten before the loop sees it); malformed
+payloads are queued as (key, reason) for ``core.count_malformed``.  The loop runs on
+absolute ``time.monotonic`` deadlines (no drift; missed ticks are skipped, not caught up),
+hands the inputs to the core, steps it with the wall-clock time, and publishes the
+command and the status.  SIGTERM, SIGINT or ``--duration``: the core stops the arm under
+the acceleration limit, then a last zero-velocity ``stopped`` command goes out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import math
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from proxgate import bus, sdnotify, topics
+from proxgate.common import StopFlag, add_config_args, load_config
+from proxgate.config import ALGORITHMS, Config
+
+# Longest a shutdown waits for the core's controlled stop before the final zero command.
+STOP_TIMEOUT_S = 2.0
+# Ticks in the rolling window of the jitter and compute-time percentiles.
+TIMING_WINDOW = 1024
+# At most this many malformed events are kept between two ticks (the rest only counted).
+MAX_MALFORMED_QUEUE = 10_000
+
+
+def _positive_float(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not math.isfinite(v) or v <= 0.0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {s!r}")
+    return v
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Run the constrained variable admittance controller (the paper's algorithm): "
+        "subscribe to proxgate/<robot>/proximity/*, health/* and state/joints, follow the "
+        "config's reference trajectory, and publish cmd/joint_velocity and "
+        "controller/status every tick. Any stale or lost input stops the arm under the "
+        "acceleration limit until every input is fresh again. Exits cleanly on SIGTERM "
+        "with a last zero-velocity command (mode stopped).")
+    add_config_args(p)
+    p.add_argument("--algorithm", choices=ALGORITHMS, default=None,
+                   help="control law variant, overriding controller.algorithm: vac, "
+                   "vac+fuzzy (damped least squares, no constraints), vac+qp, vac+qp+fuzzy "
+                   "(QP with joint and obstacle constraints), vac+qp+fuzzy+vlim (and the "
+                   "Cartesian velocity limit); +fuzzy = fuzzy damping ratio")
+    p.add_argument("--rate", metavar="HZ", type=_positive_float, default=None,
+                   help="control rate, overriding controller.rate_hz (default 125 as a "
+                   "UR CB2/CB3; up to 500 as a UR e-Series)")
+    p.add_argument("--speed", metavar="M_PER_S", type=_positive_float, default=None,
+                   help="maximum TCP speed of the reference trajectory, overriding "
+                   "trajectory.max_tcp_speed_m_s (the paper uses 0.3 and 1.0)")
+    p.add_argument("--duration", metavar="S", type=_positive_float, default=None,
+                   help="stop the arm and exit after S seconds (default: run until SIGTERM)")
+    p.add_argument("--exit-when-done", action="store_true",
+                   help="stop and exit once the reference trajectory has finished")
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    over: dict[str, Any] = {}
+    if args.algorithm is not None:
+        over.setdefault("controller", {})["algorithm"] = args.algorithm
+    if args.rate is not None:
+        over.setdefault("controller", {})["rate_hz"] = args.rate
+    if args.speed is not None:
+        over.setdefault("trajectory", {})["max_tcp_speed_m_s"] = args.speed
+    return over
+
+
+class Inbox:
+    """Hand-over from the zenoh callback threads to the control loop (lock-protected).
+
+    ``put`` runs in a callback: parse (JSON and envelope only; the core checks the
+    fields), stamp, store; nothing that blocks.  Keys are kept relative to
+    ``proxgate/<robot>/`` (``proximity/3``), as the core counts them.
+    """
+
+    def __init__(self, robot: str) -> None:
+        self._lock = threading.Lock()
+        self._prefix = topics.key(robot, "")
+        self._joint: tuple[float, dict] | None = None
+        self._prox: dict[str, tuple[float, dict]] = {}
+        self._health: list[tuple[str, float, dict]] = []
+        self._malformed: list[tuple[str, str]] = []
+        self.malformed_dropped = 0  # malformed events beyond MAX_MALFORMED_QUEUE
+        self.received = 0
+
+    def put(self, key: str, raw: bytes, t_rx: float) -> None:
+        rel = key[len(self._prefix):] if key.startswith(self._prefix) else key
+        kind, _, board = rel.partition("/")
+        try:
+            msg = topics.loads(raw)
+            if kind in ("proximity", "health") and (
+                    not board.isdigit() or msg.get("board") != int(board)):
+                raise topics.PayloadError(f"board {msg.get('board')!r} does not match the key")
+        except topics.PayloadError as e:
+            with self._lock:
+                if len(self._malformed) < MAX_MALFORMED_QUEUE:
+                    self._malformed.append((rel, str(e)))
+                else:
+                    self.malformed_dropped += 1
+            return
+        with self._lock:
+            self.received += 1
+            if kind == "proximity":
+                self._prox[rel] = (t_rx, msg)
+            elif kind == "health":
+                self._health.append((rel, t_rx, msg))
+            elif rel == "state/joints":
+                self._joint = (t_rx, msg)
+
+    def take(self) -> tuple[tuple[float, dict] | None, list[tuple[str, float, dict]],
+                            list[tuple[str, float, dict]], list[tuple[str, str]]]:
+        """Everything new since the last call: joint state, proximity, health, malformed."""
+        with self._lock:
+            joint, self._joint = self._joint, None
+            prox = [(k, t, m) for k, (t, m) in self._prox.items()]
+            self._prox = {}
+            health, self._health = self._health, []
+            bad, self._malformed = self._malformed, []
+        return joint, prox, health, bad
+
+
+class LoopTiming:
+    """Tick jitter (wake-up after the deadline) and compute time, over a rolling window."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self.ticks = 0
+        self.missed = 0      # deadlines skipped because a tick ran past the next one
+        self.overruns = 0    # ticks whose compute time exceeded the period
+        self._jit = np.zeros(TIMING_WINDOW)
+        self._cmp = np.zeros(TIMING_WINDOW)
+        self.jitter_us = 0.0
+        self.compute_us = 0.0
+        self.jitter_max_us = 0.0
+        self.compute_max_us = 0.0
+        self._summary: dict[str, float] = {}
+
+    def record(self, jitter_s: float, compute_s: float) -> None:
+        i = self.ticks % TIMING_WINDOW
+        self.ticks += 1
+        self.jitter_us = jitter_s * 1e6
+        self.compute_us = compute_s * 1e6
+        self._jit[i] = self.jitter_us
+        self._cmp[i] = self.compute_us
+        self.jitter_max_us = max(self.jitter_max_us, self.jitter_us)
+        self.compute_max_us = max(self.compute_max_us, self.compute_us)
+        if compute_s > self.period:
+            self.overruns += 1
+        if self.ticks % 125 == 0 or not self._summary:  # percentiles about once a second
+            n = min(self.ticks, TIMING_WINDOW)
+            j50, j99 = np.percentile(self._jit[:n], [50, 99]).tolist()
+            c50, c99 = np.percentile(self._cmp[:n], [50, 99]).tolist()
+            self._summary = {"jitter_p50_us": round(j50, 1), "jitter_p99_us": round(j99, 1),
+                             "compute_p50_us": round(c50, 1), "compute_p99_us": round(c99, 1)}
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "rate_hz": round(1.0 / self.period, 3), "ticks": self.ticks,
+            "missed_deadlines": self.missed, "overruns": self.overruns,
+            "jitter_us": round(self.jitter_us, 1), "compute_us": round(self.compute_us, 1),
+            "jitter_max_us": round(self.jitter_max_us, 1),
+            "compute_max_us": round(self.compute_max_us, 1),
+            **self._summary,
+        }
+
+
+def _feed(core: Any, inbox: Inbox, joint_key: str, dropped_seen: list[int]) -> None:
+    """Hand everything that arrived to the core; a message the core rejects is counted."""
+    joint, prox, health, bad = inbox.take()
+    for key, reason in bad:
+        core.count_malformed(key, reason)
+    extra = inbox.malformed_dropped - dropped_seen[0]
+    if extra > 0:
+        dropped_seen[0] += extra
+        for _ in range(extra):
+            core.count_malformed("(overflow)", "malformed message queue full")
+    # In arrival order: a proximity message's own health field must not overwrite a
+    # later health message (or the reverse).
+    events = [(t_rx, 0, key, msg) for key, t_rx, msg in health]
+    events += [(t_rx, 1, key, msg) for key, t_rx, msg in prox]
+    events.sort(key=lambda e: e[0])
+    for t_rx, kind, key, msg in events:
+        _deliver(core, core.on_proximity if kind else core.on_health, key, msg, t_rx)
+    if joint is not None:
+        _deliver(core, core.on_joint_state, joint_key, joint[1], joint[0])
+
+
+def _deliver(core: Any, handler: Any, key: str, msg: dict, t_rx: float) -> None:
+    try:
+        handler(msg, t_rx)
+    except (topics.PayloadError, KeyError, TypeError, ValueError) as e:
+        core.count_malformed(key, f"{type(e).__name__}: {e}")
+
+
+def _stop_command(cmd: dict | None, qd: list[float], t: float, mode: str,
+                  algorithm: str) -> dict:
+    """A command of the shutdown stop, continuing the core's ``seq`` on that key."""
+    out = dict(cmd) if cmd else {"v": topics.SCHEMA_VERSION, "seq": -1,
+                                 "algorithm": algorithm, "t_state": None}
+    out.update(seq=int(out["seq"]) + 1, t_pub=t, qd=qd, mode=mode, reason="shutdown")
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args, _overrides(args))
+    # Imported here so that `proxgate controller --help` does not load pinocchio.
+    from controller.core import ControllerCore
+    from controller.kinematics import Kinematics
+
+    kin = Kinematics(cfg)
+    core = ControllerCore(cfg, kin, cfg.controller.algorithm)
+    stop = StopFlag().install()
+    return _serve(cfg, core, stop, args.duration, args.exit_when_done)
+
+
+def _log(msg: str) -> None:
+    print(f"proxgate controller: {msg}", file=sys.stderr, flush=True)
+
+
+def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
+           exit_when_done: bool) -> int:
+    import zenoh
+
+    robot = cfg.robot
+    period = 1.0 / cfg.controller.rate_hz
+    inbox = Inbox(robot)
+    joint_key = "state/joints"
+    algorithm = cfg.controller.algorithm
+
+    def on_sample(sample: zenoh.Sample) -> None:  # zenoh thread: parse, stamp, store only
+        inbox.put(str(sample.key_expr), sample.payload.to_bytes(), time.time())
+
+    from controller.qp import controlled_stop
+
+    with bus.open_session(cfg.zenoh) as session:
+        token = session.liveliness().declare_token(topics.alive(robot, "controller"))
+        pub_cmd = session.declare_publisher(
+            topics.joint_velocity_cmd(robot), congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME, express=True)
+        pub_status = session.declare_publisher(
+            topics.controller_status(robot), congestion_control=zenoh.CongestionControl.DROP)
+        subs = [session.declare_subscriber(k, on_sample) for k in (
+            topics.proximity(robot), topics.health(robot), topics.joint_state(robot))]
+        timing = LoopTiming(period)
+        wd_period = sdnotify.watchdog_period()
+        _log(f"{cfg.controller.algorithm} at {cfg.controller.rate_hz:g} Hz, "
+             f"max TCP speed {cfg.trajectory.max_tcp_speed_m_s:g} m/s, "
+             f"router {cfg.zenoh.router}")
+        gc.collect()
+        gc.freeze()  # start-up objects out of the collector's way: shorter GC pauses
+        sdnotify.ready(f"{cfg.controller.algorithm} at {cfg.controller.rate_hz:g} Hz")
+
+        dropped_seen = [0]
+        cmd: dict | None = None
+        t_start = time.monotonic()
+        t_wd = t_start
+        k = 0
+        try:
+            while True:
+                k += 1
+                deadline = t_start + k * period
+                now = time.monotonic()
+                if now < deadline:
+                    time.sleep(deadline - now)
+                    now = time.monotonic()
+                elif now - deadline >= period:  # late by a whole tick: skip, don't burst
+                    skip = int((now - deadline) / period)
+                    timing.missed += skip
+                    k += skip
+                    deadline += skip * period
+                jitter = now - deadline
+
+                _feed(core, inbox, joint_key, dropped_seen)
+                cmd, status = core.step(time.time())
+                status["loop"] = timing.status()
+                pub_cmd.put(topics.dumps(cmd))
+                pub_status.put(topics.dumps(status))
+                timing.record(jitter, time.monotonic() - now)
+
+                if wd_period is not None and now - t_wd >= wd_period:
+                    sdnotify.watchdog()
+                    t_wd = now
+                if (stop.is_set() or (duration is not None and now - t_start >= duration)
+                        or (exit_when_done and bool(getattr(core, "done", False)))):
+                    break
+            sdnotify.stopping()
+            # Shutdown: decelerate from the last command within the acceleration limit
+            # (eq. 18), on the same deadlines, then the final zero command.
+            qd = np.asarray(cmd["qd"] if cmd else np.zeros(6), dtype=float)
+            a = cfg.controller.max_joint_acceleration_rad_s2
+            t_stop = time.monotonic()
+            while np.any(qd) and time.monotonic() - t_stop < STOP_TIMEOUT_S:
+                k += 1
+                deadline = t_start + k * period
+                now = time.monotonic()
+                if now < deadline:
+                    time.sleep(deadline - now)
+                qd = controlled_stop(qd, a, period)
+                cmd = _stop_command(cmd, qd.tolist(), time.time(), "stopping", algorithm)
+                pub_cmd.put(topics.dumps(cmd))
+        finally:
+            # Always (also after an exception in the loop): zero velocity, mode stopped.
+            pub_cmd.put(topics.dumps(_stop_command(cmd, [0.0] * 6, time.time(), "stopped",
+                                                   algorithm)))
+            for s in subs:
+                s.undeclare()
+            token.undeclare()
+            pub_cmd.undeclare()
+            pub_status.undeclare()
+    _log(f"stopped after {timing.ticks} ticks ({timing.missed} missed deadlines)")
+    return 0
