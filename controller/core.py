@@ -1,0 +1,551 @@
+"""The controller's pure core: messages and time in, command and status payloads out.
+
+``ControllerCore`` runs the paper's constrained variable admittance control once per
+``step(t)``: reference trajectory -> admittance (eq. 2) with the sensors' virtual forces
+(eq. 13), stiffness through the energy tank (eqs. 7-12), damping from the fuzzy
+controller (Fig. 8) or fixed, stacked task rows solved by damped least squares (eq. 14,
+variants ``vac``/``vac+fuzzy``) or by the QP (eqs. 14-17, 19, ``vac+qp*``), then the
+acceleration limit (eq. 18).  No threads, no clock: ``t`` is an argument everywhere, so
+the same core runs in the real-time process (controller/cli.py) and in lock-step
+simulation.  docs/controller.md, "Core step and fail-safe", describes the design.
+
+Fail-safe: joint state older than ``controller.joint_state_max_age_ticks`` ticks, any
+board lost or in fault, or any board's proximity older than ``sensors.stale_periods``
+sensor periods -> a controlled stop (deceleration within the joint acceleration limit,
+mode ``stopping`` then ``stopped``); it stays stopped until every input is fresh again,
+and then re-plans the reference from the arm's pose.  Malformed messages are counted per
+key and dropped.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from controller import qp as qpmod
+from controller.fuzzy import DISTANCE_MM, FuzzyDamping
+from controller.kinematics import Kinematics
+from controller.tank import EnergyTank
+from controller.trajectory import JointTrajectory, RefSample
+from controller.vac import (
+    MATERIAL_CODES,
+    MATERIAL_NAMES,
+    METAL,
+    NONE,
+    VacStep,
+    VariableAdmittance,
+    buffer_distance,
+    repulsive_force,
+    stiffness_schedule,
+)
+from proxgate import topics
+from proxgate.config import ALGORITHMS, Config
+
+HEALTH_STATES = ("ok", "stale", "lost", "fault", "unknown")
+BAD_HEALTH = ("lost", "fault")
+
+# Task weights of eq. 14's stacked rows (w_k) and the gain that closes each task's
+# position loop (commanded point velocity = reference velocity + admittance velocity +
+# TASK_GAIN * position error), 1/s.
+W_TCP = 1.0
+W_SENSOR = 10.0
+W_POSTURE = 0.05
+TASK_GAIN_1_S = 4.0
+# A sensor's virtual force is felt by the TCP admittance too when the sensor is within
+# TCP_COUPLING_NEAR_M of the TCP, fading out by TCP_COUPLING_FAR_M (wrist and end-cap
+# boards: they and the TCP yield together; an upper-arm board does not drag the TCP).
+TCP_COUPLING_NEAR_M = 0.15
+TCP_COUPLING_FAR_M = 0.30
+# A sensor's 1-D admittance is "at rest" (row dropped, state cleared) below these.
+REST_POSITION_M = 1e-4
+REST_SPEED_M_S = 1e-3
+# Fraction of the TCP acceleration limit (Table I) the reference trajectory may use.
+REF_TCP_ACCEL_FRACTION = 0.5
+_VLIM_NAMES = [f"vlim:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
+# Status fields that only a running tick computes (null while stopped).
+_NO_RUN_STATUS: dict[str, Any] = {"tcp_error_m": None, "admittance_offset_m": None,
+                                  "tcp_force_n": None, "sensor_force_n": {},
+                                  "v_allowed_m_s": None}
+
+
+def _num(msg: dict[str, Any], field: str) -> float:
+    x = msg.get(field)
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        raise topics.PayloadError(f"{field}: expected a finite number, got {x!r}")
+    return float(x)
+
+
+def _int(msg: dict[str, Any], field: str) -> int:
+    x = msg.get(field)
+    if isinstance(x, bool) or not isinstance(x, int):
+        raise topics.PayloadError(f"{field}: expected an integer, got {x!r}")
+    return x
+
+
+class ControllerCore:
+    """The controller as a pure function of its inputs and time (see module docstring)."""
+
+    def __init__(self, cfg: Config, kin: Kinematics | None = None,
+                 algorithm: str | None = None) -> None:
+        alg = algorithm or cfg.controller.algorithm
+        if alg not in ALGORITHMS:
+            raise ValueError(f"algorithm: expected one of {list(ALGORITHMS)}, got {alg!r}")
+        self.cfg = cfg
+        self.algorithm = alg
+        self.use_qp = "+qp" in alg
+        self.use_fuzzy = "+fuzzy" in alg
+        self.use_vlim = alg.endswith("+vlim")
+        self.kin = kin if kin is not None else Kinematics(cfg)
+        c = cfg.controller
+        self.period = 1.0 / c.rate_hz
+        self.board_ids: tuple[int, ...] = tuple(self.kin.board_ids)
+        self._row = dict(self.kin.board_index)
+        n = len(self.board_ids)
+        self.n = n
+        self.k0 = c.stiffness_n_m
+        self.alpha0 = c.damping_ns_m / math.sqrt(c.mass_kg * c.stiffness_n_m)
+        self.d_des = c.desired_distance_mm / 1000.0
+        self.d_lim = c.detection_limit_mm / 1000.0
+        self.a_joint = c.max_joint_acceleration_rad_s2
+        self.a_cart = c.max_acceleration_m_s2
+        self.js_max_age = c.joint_state_max_age_ticks * self.period
+        self.prox_max_age = cfg.sensors.stale_periods / cfg.sensors.rate_hz
+        self.tank = EnergyTank(c.tank_min_j, c.tank_max_j, c.tank_initial_j)
+        self.vac = VariableAdmittance(3 + n, c.mass_kg, c.stiffness_n_m, self.tank,
+                                      self.alpha0)
+        self.fuzzy = FuzzyDamping() if self.use_fuzzy else None
+        self.limits = qpmod.SafetyLimits.from_config(c)
+        self.qp = (qpmod.SafetyQP(6, max_rows=n + qpmod.CARTESIAN_ROWS, mu=c.mu)
+                   if self.use_qp else None)
+        self.mu = c.mu
+        self.q_lower = np.asarray(self.kin.q_lower, float)
+        self.q_upper = np.asarray(self.kin.q_upper, float)
+        self.qd_max = np.asarray(self.kin.qd_max, float)
+
+        # Inputs (latest accepted).
+        self._q: np.ndarray | None = None
+        self._qd_meas = np.zeros(6)
+        self._t_meas: float | None = None
+        self._t_js: float | None = None
+        self._dist = np.full(n, np.inf)          # m; inf = nothing in range
+        self._mat = np.zeros(n, dtype=int)
+        self._app = np.zeros(n)                  # approach speed, m/s
+        self._t_prox = np.full(n, -np.inf)       # min(arrival, t_rx) of the latest frame
+        self._t_rx_last = np.full(n, -np.inf)
+        self._health = ["unknown"] * n
+        self._t_health = np.full(n, -np.inf)
+        self.malformed: dict[str, int] = {}
+        self.last_malformed: str = ""
+        self.dropped: dict[str, int] = {}
+
+        # Output state.
+        self.mode = "stopped"
+        self.reason = "starting"
+        self.qd_cmd = np.zeros(6)
+        self.done = False
+        self.tick = 0
+        self.passivity_violations = 0
+        self._halted = True          # input fail-safe active (re-plan on resume)
+        self._t_last: float | None = None
+        self._seq_cmd = 0
+        self._seq_status = 0
+        self.traj: JointTrajectory | None = None
+        self.tau = 0.0
+        self._wp_next = 0            # first config waypoint not yet reached
+        self._traj_base = 0          # config index of the trajectory's second waypoint
+        self._last_vac: VacStep | None = None
+
+        # Preallocated task stack: TCP (3), sensors (n), posture (6).
+        k = 3 + n + 6
+        self._J = np.zeros((k, 6))
+        self._J[3 + n:, :] = np.eye(6)
+        self._x = np.zeros(k)
+        self._w = np.zeros(k)
+        self._w[:3] = W_TCP
+        self._w[3 + n:] = W_POSTURE
+        self._force = np.zeros(3 + n)
+        self._status_extra: dict[str, Any] = dict(_NO_RUN_STATUS)
+
+    # -- inputs --------------------------------------------------------------------
+
+    def count_malformed(self, key: str, reason: str) -> None:
+        """Count a malformed message on ``key`` (the shell reports undecodable ones)."""
+        self.malformed[key] = self.malformed.get(key, 0) + 1
+        self.last_malformed = f"{key}: {reason}"
+
+    def _drop(self, key: str) -> None:
+        self.dropped[key] = self.dropped.get(key, 0) + 1
+
+    def _board_row(self, msg: dict[str, Any]) -> tuple[int, int]:
+        b = _int(msg, "board")
+        if b not in self._row:
+            raise topics.PayloadError(f"board {b} is not in the config")
+        return b, self._row[b]
+
+    @staticmethod
+    def _board_key(topic: str, msg: Any) -> str:
+        b = msg.get("board") if isinstance(msg, dict) else None
+        return f"{topic}/{b}" if isinstance(b, int) and not isinstance(b, bool) else topic
+
+    def on_joint_state(self, msg: dict[str, Any], t: float) -> None:
+        """A ``state/joints`` payload received at time ``t``."""
+        key = "state/joints"
+        try:
+            if not isinstance(msg, dict) or msg.get("v") != topics.SCHEMA_VERSION:
+                raise topics.PayloadError("not a version 1 payload")
+            q = topics.finite_vector(msg, "q", 6)
+            qd = topics.finite_vector(msg, "qd", 6)
+            t_meas = _num(msg, "t_meas")
+        except topics.PayloadError as e:
+            self.count_malformed(key, str(e))
+            return
+        if self._t_meas is not None and t_meas < self._t_meas:
+            self._drop(key)  # older than the state we have: reordered
+            return
+        self._q = np.array(q)
+        self._qd_meas[:] = qd
+        self._t_meas = t_meas
+        self._t_js = float(t)
+
+    def on_proximity(self, msg: dict[str, Any], t: float) -> None:
+        """A ``proximity/<board>`` payload received at time ``t``."""
+        key = self._board_key("proximity", msg)
+        try:
+            if not isinstance(msg, dict) or msg.get("v") != topics.SCHEMA_VERSION:
+                raise topics.PayloadError("not a version 1 payload")
+            _, i = self._board_row(msg)
+            t_rx = _num(msg, "t_rx")
+            d = msg.get("distance_mm")
+            if d is not None:
+                d = _num(msg, "distance_mm")
+            mat = msg.get("material")
+            if mat not in MATERIAL_CODES:
+                raise topics.PayloadError(f"material: unknown {mat!r}")
+            app = _num(msg, "approach_speed_mm_s")
+            health = msg.get("health")
+            if health not in HEALTH_STATES:
+                raise topics.PayloadError(f"health: unknown {health!r}")
+        except topics.PayloadError as e:
+            self.count_malformed(key, str(e))
+            return
+        if t_rx < self._t_rx_last[i]:
+            self._drop(key)
+            return
+        self._t_rx_last[i] = t_rx
+        none = d is None or mat == "none"
+        self._dist[i] = np.inf if none else max(float(d), 0.0) / 1000.0
+        self._mat[i] = NONE if none else MATERIAL_CODES[mat]
+        self._app[i] = 0.0 if none else app / 1000.0
+        # Age counts from the frame's reception when that is earlier than the message's
+        # arrival here: a backlog of old frames never looks fresh.
+        self._t_prox[i] = min(float(t), t_rx)
+        self._health[i] = health
+        self._t_health[i] = float(t)
+
+    def on_health(self, msg: dict[str, Any], t: float) -> None:
+        """A ``health/<board>`` payload received at time ``t``."""
+        key = self._board_key("health", msg)
+        try:
+            if not isinstance(msg, dict) or msg.get("v") != topics.SCHEMA_VERSION:
+                raise topics.PayloadError("not a version 1 payload")
+            _, i = self._board_row(msg)
+            state = msg.get("state")
+            if state not in HEALTH_STATES:
+                raise topics.PayloadError(f"state: unknown {state!r}")
+        except topics.PayloadError as e:
+            self.count_malformed(key, str(e))
+            return
+        self._health[i] = state
+        self._t_health[i] = float(t)
+
+    # -- fail-safe -----------------------------------------------------------------
+
+    def input_problems(self, t: float) -> list[str]:
+        """Why the inputs do not allow motion at ``t`` (empty: all fresh)."""
+        probs = []
+        tol = 1e-9
+        if self._t_js is None:
+            probs.append("no joint state")
+        elif t - self._t_js > self.js_max_age + tol:
+            probs.append(f"joint state stale ({t - self._t_js:.3f} s)")
+        for bid, i in self._row.items():
+            h = self._health[i]
+            if h in BAD_HEALTH:
+                probs.append(f"board {bid} {h}")
+            elif not math.isfinite(self._t_prox[i]):
+                probs.append(f"board {bid} no proximity")
+            elif t - self._t_prox[i] > self.prox_max_age + tol:
+                probs.append(f"board {bid} proximity stale ({t - self._t_prox[i]:.3f} s)")
+        return probs
+
+    # -- trajectory ----------------------------------------------------------------
+
+    def _points(self, q: np.ndarray) -> np.ndarray:
+        kin = self.kin
+        kin.update(q)
+        return np.vstack([kin.tcp_position()[None, :], kin.sensor_positions()])
+
+    def _plan(self, q: np.ndarray) -> None:
+        """Reference from the arm's pose through the waypoints not yet reached."""
+        wps = self.cfg.trajectory.waypoints
+        rest = [np.asarray(w, float) for w in wps[self._wp_next:]] or [np.asarray(wps[-1])]
+        self.traj = JointTrajectory(
+            [q, *rest], self._points, self.cfg.trajectory.max_tcp_speed_m_s, self.qd_max,
+            self.a_joint, REF_TCP_ACCEL_FRACTION * self.a_cart,
+            dwell_s=self.cfg.trajectory.dwell_s)
+        self._traj_base = self._wp_next
+        self.tau = 0.0
+
+    def _waypoint_reached(self) -> None:
+        """Advance ``_wp_next`` past the waypoints the reference has reached."""
+        assert self.traj is not None
+        reached = self.traj.waypoints_reached(self.tau)  # in traj indexing, start = 0
+        self._wp_next = max(self._wp_next, min(self._traj_base + reached,
+                                               len(self.cfg.trajectory.waypoints)))
+
+    # -- the tick ------------------------------------------------------------------
+
+    def step(self, t: float) -> tuple[dict[str, Any], dict[str, Any]]:
+        """One control tick at time ``t``: (cmd/joint_velocity, controller/status)."""
+        t = float(t)
+        if self._t_last is None:
+            dt = self.period
+        else:
+            dt = min(max(t - self._t_last, 1e-6), 2.0 * self.period)
+        self._t_last = t
+        self.tick += 1
+        self._status_extra = dict(_NO_RUN_STATUS)
+        probs = self.input_problems(t)
+        qp_info: dict[str, Any] = {"qp_status": "idle", "qp_ok": True, "qp_iterations": 0,
+                                   "qp_active": []}
+        if probs:
+            if not self._halted:
+                self.vac.reset()
+            self._halted = True
+            self._stop(dt)
+            self.reason = "; ".join(probs)
+        else:
+            assert self._q is not None
+            if self._halted:
+                self._halted = False
+                self.vac.reset()
+                self._plan(self._q)
+            qp_info = self._run(dt)
+        return self._cmd_payload(t), self._status_payload(t, qp_info)
+
+    def _stop(self, dt: float) -> None:
+        self.qd_cmd = qpmod.controlled_stop(self.qd_cmd, self.a_joint, dt)
+        self.mode = "stopping" if np.any(self.qd_cmd) else "stopped"
+
+    def _run(self, dt: float) -> dict[str, Any]:
+        assert self._q is not None and self.traj is not None
+        kin, n = self.kin, self.n
+        q = self._q
+        ref = self.traj.sample(self.tau)
+        kin.update(q)
+        x_tcp = kin.tcp_position()
+        J_tcp = kin.tcp_jacobian()
+        P = kin.sensor_positions()
+        N = kin.sensor_normals()
+        Js = kin.sensor_jacobians()
+
+        # Obstacles: eq. 13 per sensor, buffer growing as a human approaches.
+        dist, mat, app = self._dist, self._mat, self._app
+        seen = dist < self.d_lim
+        F = repulsive_force(dist, buffer_distance(mat, app), self.k0, self.d_des, self.d_lim)
+        U = -N                                            # avoidance directions
+        rel = P - x_tcp
+        coupling = (TCP_COUPLING_FAR_M - np.sqrt(np.einsum("ki,ki->k", rel, rel))) \
+            * (1.0 / (TCP_COUPLING_FAR_M - TCP_COUPLING_NEAR_M))
+        np.minimum(np.maximum(coupling, 0.0, out=coupling), 1.0, out=coupling)
+        force = self._force
+        coupling *= F
+        force[:3] = coupling @ U
+        force[3:] = F
+        i_min = int(np.argmin(dist))
+        d_min = float(dist[i_min])
+        if not d_min < self.d_lim:
+            i_min, d_min = -1, math.inf
+
+        # Damping ratio (Fig. 8) and stiffness schedule (Sec. III-D).
+        if self.fuzzy is not None:
+            qd_m = self._qd_meas
+            v_pts = Js @ qd_m
+            v_tcp = J_tcp @ qd_m
+            robot_speed = math.sqrt(max(float(v_tcp @ v_tcp),
+                                        float(np.einsum("ki,ki->k", v_pts, v_pts).max())))
+            d_mm = DISTANCE_MM[1] if i_min < 0 else 1000.0 * d_min
+            o_mm_s = 0.0 if i_min < 0 else 1000.0 * float(app[i_min])
+            alpha = self.fuzzy.ratio(d_mm, robot_speed, o_mm_s)
+        else:
+            alpha = self.alpha0
+        f3 = force[:3]
+        f_peak = max(math.sqrt(float(f3 @ f3)), float(F.max()))
+        k_des = stiffness_schedule(d_min, f_peak, self.k0, self.d_des, self.d_lim)
+        vs = self.vac.step(force, k_des, alpha, dt)
+        self._last_vac = vs
+        if not vs.passive:
+            self.passivity_violations += 1
+        z, zd = self.vac.z, self.vac.zd
+
+        # Sensors whose 1-D admittance is at rest and see nothing: no row, state cleared.
+        active = (F > 0.0) | (np.abs(z[3:]) > REST_POSITION_M) | (np.abs(zd[3:]) > REST_SPEED_M_S)
+        rest = ~active
+        if rest.any():
+            self.vac.reset(np.flatnonzero(rest) + 3)
+
+        # Stacked tasks (eq. 14): TCP, sensor points along -n_i, posture.
+        Jst, x, w = self._J, self._x, self._w
+        Jst[:3] = J_tcp
+        x[:3] = (ref.points_vel[0] + zd[:3]
+                 + TASK_GAIN_1_S * (ref.points[0] + z[:3] - x_tcp))
+        Jst[3:3 + n] = np.einsum("ki,kij->kj", U, Js)
+        y_act = np.einsum("ki,ki->k", U, P - ref.points[1:])
+        x[3:3 + n] = (np.einsum("ki,ki->k", U, ref.points_vel[1:]) + zd[3:]
+                      + TASK_GAIN_1_S * (z[3:] - y_act))
+        w[3:3 + n] = np.where(active, W_SENSOR, 0.0)
+        x[3 + n:] = ref.qd + TASK_GAIN_1_S * (ref.q - q)
+
+        lb, ub = qpmod.joint_limit_bounds(q, self.q_lower, self.q_upper, self.qd_max,
+                                          self.a_joint, dt)
+        info: dict[str, Any]
+        if self.qp is None:
+            qd = qpmod.damped_least_squares(Jst, x, w, self.mu)
+            qd = np.clip(qpmod.scale_into_bounds(qd, -self.qd_max, self.qd_max), lb, ub)
+            info = {"qp_status": "dls", "qp_ok": True, "qp_iterations": 0, "qp_active": []}
+            v_allowed = None
+        else:
+            G, h, names, v_allowed = self._constraints(seen, N, Js, J_tcp, dist, mat, i_min,
+                                                      d_min, dt)
+            res = self.qp.solve(Jst, x, w, lb, ub, G, h)
+            info = {"qp_status": res.status, "qp_ok": res.ok,
+                    "qp_iterations": res.iterations,
+                    "qp_active": [names[i] for i in res.active]
+                    + [f"joint:{j}" for j in res.active_bounds]}
+            if not res.ok:
+                self._stop(dt)
+                self.reason = f"qp {res.status}"
+                self._status_extra = self._run_status(ref, x_tcp, d_min, i_min, v_allowed)
+                return info
+            qd = res.qd
+
+        # Eq. 18, then the TCP's Cartesian acceleration (Table I) on the same segment.
+        qd = qpmod.acceleration_limit(self.qd_cmd, qd, self.a_joint, dt)
+        dv = float(np.linalg.norm(J_tcp @ (qd - self.qd_cmd)))
+        if dv > self.a_cart * dt:
+            qd = self.qd_cmd + (self.a_cart * dt / dv) * (qd - self.qd_cmd)
+        if not np.all(np.isfinite(qd)):
+            self._stop(dt)
+            self.reason = "non-finite command"
+            return info
+        self.qd_cmd = qd
+        self.mode = "run"
+        self.reason = ""
+        self.tau = min(self.tau + dt, self.traj.duration)
+        self._waypoint_reached()
+        self.done = self._wp_next >= len(self.cfg.trajectory.waypoints) \
+            and self.tau >= self.traj.duration
+        self._status_extra = self._run_status(ref, x_tcp, d_min, i_min, v_allowed)
+        return info
+
+    def _constraints(self, seen: np.ndarray, N: np.ndarray, Js: np.ndarray,
+                     J_tcp: np.ndarray, dist: np.ndarray, mat: np.ndarray, i_min: int,
+                     d_min: float, dt: float
+                     ) -> tuple[np.ndarray, np.ndarray, list[str], float | None]:
+        """G qd <= h: eq. 19 per sensor seeing an obstacle, eqs. 16-17 with +vlim."""
+        Gs, hs, names = [], [], []
+        idx = np.flatnonzero(seen)
+        if idx.size:
+            G, h = qpmod.obstacle_rows_batch(N[idx], Js[idx], 1000.0 * dist[idx],
+                                             mat[idx] == METAL, self.qd_cmd, dt,
+                                             self.limits)
+            Gs.append(G)
+            hs.append(h)
+            names += [f"obstacle:{self.board_ids[i]}" for i in idx]
+        v_allowed = None
+        if self.use_vlim and i_min >= 0:
+            v = qpmod.cartesian_speed_limit(1000.0 * d_min, MATERIAL_NAMES[int(mat[i_min])],
+                                            self.limits)
+            if math.isfinite(v):
+                v_allowed = v
+                G, h = qpmod.cartesian_velocity_rows(J_tcp, v)
+                Gs.append(G)
+                hs.append(h)
+                names += _VLIM_NAMES
+        if not Gs:
+            return np.zeros((0, 6)), np.zeros(0), names, v_allowed
+        return np.vstack(Gs), np.concatenate(hs), names, v_allowed
+
+    # -- payloads ------------------------------------------------------------------
+
+    def _run_status(self, ref: RefSample, x_tcp: np.ndarray, d_min: float, i_min: int,
+                    v_allowed: float | None) -> dict[str, Any]:
+        F = self._force[3:]
+        return {
+            "tcp_error_m": float(np.linalg.norm(ref.points[0] - x_tcp)),
+            "admittance_offset_m": float(np.linalg.norm(self.vac.z[:3])),
+            "tcp_force_n": [float(v) for v in self._force[:3]],
+            "sensor_force_n": {str(self.board_ids[i]): float(F[i])
+                               for i in np.flatnonzero(F > 0.0)},
+            "v_allowed_m_s": v_allowed,
+        }
+
+    def _cmd_payload(self, t: float) -> dict[str, Any]:
+        msg = {"v": topics.SCHEMA_VERSION, "seq": self._seq_cmd, "t_pub": t,
+               "qd": [float(v) for v in self.qd_cmd], "algorithm": self.algorithm,
+               "mode": self.mode, "reason": self.reason, "t_state": self._t_meas}
+        self._seq_cmd += 1
+        return msg
+
+    def _status_payload(self, t: float, qp_info: dict[str, Any]) -> dict[str, Any]:
+        vs = self._last_vac
+        seen = self._dist < self.d_lim
+        if seen.any():
+            i = int(np.argmin(self._dist))
+            nearest_mm: float | None = 1000.0 * float(self._dist[i])
+            nearest_board: int | None = self.board_ids[i]
+            nearest_mat = MATERIAL_NAMES[int(self._mat[i])]
+            nearest_app: float | None = 1000.0 * float(self._app[i])
+        else:
+            nearest_mm = nearest_board = nearest_app = None
+            nearest_mat = "none"
+        ages = [t - tp for tp in self._t_prox]
+        bad = [bid for bid, i in self._row.items()
+               if self._health[i] in BAD_HEALTH or not math.isfinite(ages[i])
+               or ages[i] > self.prox_max_age + 1e-9]
+        msg: dict[str, Any] = {
+            "v": topics.SCHEMA_VERSION, "seq": self._seq_status, "t_pub": t,
+            "mode": self.mode, "reason": self.reason, "algorithm": self.algorithm,
+            "tick": self.tick, "t_state": self._t_meas,
+            "traj_time_s": self.tau,
+            "traj_duration_s": self.traj.duration if self.traj is not None else None,
+            "waypoint_next": self._wp_next, "done": self.done,
+            "tank_energy_j": self.tank.energy,
+            "stiffness_n_m": self.vac.k, "damping_ns_m": self.vac.d,
+            "mass_kg": self.vac.m, "alpha": self.vac.alpha,
+            "damping_ratio": self.vac.alpha / 2.0,
+            "nearest_mm": nearest_mm, "nearest_material": nearest_mat,
+            "nearest_board": nearest_board, "nearest_approach_mm_s": nearest_app,
+            "qd_cmd": [float(v) for v in self.qd_cmd],
+            "joint_state_age_s": None if self._t_js is None else t - self._t_js,
+            "proximity_age_s": max(ages) if all(map(math.isfinite, ages)) else None,
+            "boards_bad": bad,
+            "malformed": dict(self.malformed), "dropped": dict(self.dropped),
+            "passivity_violations": self.passivity_violations,
+        }
+        msg.update(qp_info)
+        if vs is not None:
+            msg.update({
+                "stiffness_desired_n_m": vs.k_desired, "tank_sigma": vs.tank.sigma,
+                "tank_gamma": vs.tank.gamma, "tank_limited": vs.tank.limited,
+                "tank_paid_j": vs.tank.paid, "tank_stored_j": vs.tank.stored,
+                "tank_returned_j": vs.tank.returned,
+                "V_j": vs.v, "T_j": vs.t, "W_j": vs.w, "dW_j": vs.dw,
+                "port_power_w": vs.port_power, "dissipated_power_w": vs.dissipated_power,
+                "passive": vs.passive,
+            })
+        msg.update(self._status_extra)
+        self._seq_status += 1
+        return msg
