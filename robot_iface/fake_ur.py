@@ -28,6 +28,7 @@ import socket
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -69,6 +70,7 @@ class FakeUrModel:
     q0: Sequence[float] = DEFAULT_Q0
     qd_max: Sequence[float] = UR10_QD_MAX
     t0: float = 0.0
+    max_records: int = 200_000  # received lines kept (about 27 min at 125 Hz)
     q: list[float] = field(init=False)
     qd: list[float] = field(init=False)
     target: list[float] = field(init=False)
@@ -76,7 +78,7 @@ class FakeUrModel:
     deadline: float | None = field(init=False, default=None)
     stopping: bool = field(init=False, default=False)
     t_last: float = field(init=False)
-    lines: list[Received] = field(init=False, default_factory=list)
+    lines: deque[Received] = field(init=False)
     stats: ModelStats = field(init=False, default_factory=ModelStats)
 
     def __post_init__(self) -> None:
@@ -85,6 +87,7 @@ class FakeUrModel:
         self.qd = [0.0] * 6
         self.target = [0.0] * 6
         self.t_last = self.t0
+        self.lines = deque(maxlen=self.max_records)
 
     def on_line(self, text: str, t: float, conn: int = 0, read_only: bool = False,
                 port: str = "state") -> Received:

@@ -127,7 +127,7 @@ def test_lockstep_no_command_no_script() -> None:
     ls = LockStep()
     for _ in range(20):
         assert ls.tick() == []
-    assert ls.model.lines == [] and len(ls.states) == 20
+    assert len(ls.model.lines) == 0 and len(ls.states) == 20
 
 
 def test_lockstep_stopj_three_ticks_after_the_last_command_and_the_arm_stops() -> None:
@@ -158,6 +158,75 @@ def test_lockstep_without_stopj_the_fake_would_halt_hard() -> None:
     m.on_line("speedj([0.5, 0, 0, 0, 0, 0], 8.0, 0.04)", 0.0)
     m.packet(0.2)
     assert m.stats.program_end_stops == 1 and not m.moving
+
+
+def test_fake_model_ramps_with_a_and_stopj_decelerates() -> None:
+    m = FakeUrModel(q0=[0.0] * 6, t0=0.0)
+    m.on_line("speedj([0.5, -0.2, 0, 0, 0, 0], 2.0, 1.0)", 0.0)
+    m.step(0.1)
+    assert m.qd[:2] == pytest.approx([0.2, -0.2])  # joint 0 still ramping at 2 rad/s^2
+    assert m.q[0] == pytest.approx(0.5 * 2.0 * 0.1**2)
+    m.step(0.5)
+    assert m.qd[0] == pytest.approx(0.5)
+    m.on_line("stopj(1.0)", 0.5)
+    m.step(0.8)
+    assert m.qd[0] == pytest.approx(0.2) and m.qd[1] == pytest.approx(0.0)
+    m.step(2.0)
+    assert not m.moving and m.stats.program_end_stops == 0
+    m.on_line("speedj([9.0, 0, 0, 0, 0, 0], 2.0, 0.1)", 2.0)  # over the UR10 limit
+    m.on_line("movej([0,0,0,0,0,0])", 2.0)
+    assert m.stats.limit_violations == 1 and m.stats.unknown == 1
+    assert [r.cmd.kind for r in m.lines][-2:] == ["speedj", "unknown"]
+
+
+def test_fake_ur_command_line_streams_and_obeys_speedj() -> None:
+    proc = subprocess.Popen([PY, "-m", "robot_iface.fake_ur", "--version", "3.2", "--port",
+                             "0", "--rate", "500"], cwd=REPO, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stderr is not None
+        first = proc.stderr.readline()
+        m = re.search(r"fake UR 3\.2 \(1060-byte packets, 500 Hz\) listening on "
+                      r"127\.0\.0\.1:(\d+)", first)
+        assert m, first
+        with socket.create_connection(("127.0.0.1", int(m[1])), timeout=5) as s:
+            s.settimeout(5)
+            parser = ur_rt.RTStreamParser()
+            pkts: list[ur_rt.RTPacket] = []
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 1.0:
+                pkts += parser.feed(s.recv(65536))
+            assert all(p.version == "3.2" for p in pkts)
+            assert 400 <= len(pkts) <= 520, len(pkts)
+            assert float(np.median(np.diff([p.time for p in pkts]))) == pytest.approx(
+                0.002, abs=3e-4)
+            q0 = pkts[-1].q_actual[5]
+            s.sendall(ur_script.speedj([0, 0, 0, 0, 0, 0.5], 8.0, 0.2).encode())
+            pkts = []
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 0.1:
+                pkts += parser.feed(s.recv(65536))
+            assert max(p.qd_actual[5] for p in pkts) == pytest.approx(0.5)
+            assert pkts[-1].q_actual[5] > q0 + 0.02
+            s.sendall(b"stopj(8.0)\n")
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0
+        assert "1 connections, 1 speedj, 1 stopj, 0 unknown lines, 0 program-end stops" in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def test_fake_ur_command_line_rejects_bad_options() -> None:
+    r = subprocess.run([PY, "-m", "robot_iface.fake_ur", "--q0", "1,2,3"], cwd=REPO,
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "--q0: expected 6 finite comma-separated numbers" in r.stderr
+    r = subprocess.run([PY, "-m", "robot_iface.fake_ur", "--rate", "0"], cwd=REPO,
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "--rate" in r.stderr
 
 
 def test_lockstep_stopped_mode_sends_one_stopj() -> None:
