@@ -1,0 +1,179 @@
+"""``proxgate gateway``: the daemon between the boards' CAN bus and zenoh.
+
+The I/O shell around ``gateway.core.Gateway``: reads frames (``gateway.canio``), feeds the
+core, publishes what it returns on zenoh, forwards command requests from
+``gateway/command/<board>`` to the bus, and speaks systemd's notify protocol (READY once
+CAN and zenoh are up, WATCHDOG from the receive loop, STOPPING on SIGTERM).
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import sys
+import time
+from typing import Any
+
+import zenoh
+
+from gateway.canio import open_can
+from gateway.core import Gateway
+from protocol import codec
+from proxgate import bus, sdnotify, topics
+from proxgate.common import StopFlag, add_config_args, load_config
+
+#: Longest the loop blocks in recv: bounds the latency of commands, timeouts and SIGTERM.
+MAX_WAIT_S = 0.005
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Decode the proximity boards' CAN frames (DLC, CRC, alive counter), turn them into "
+        "distance, material and approach speed with each board's calibration, track each "
+        "board's health, and publish proxgate/<robot>/proximity/<board>, health/<board> and "
+        "gateway/stats on zenoh (docs/topics.md). Command requests on "
+        "gateway/command/<board> are sent to the board; the result is published on "
+        "gateway/command_ack/<board>. Under systemd (Type=notify) it reports READY once CAN "
+        "and zenoh are up and feeds the watchdog from its receive loop (docs/gateway.md).")
+    add_config_args(p, can=True)
+    p.add_argument("--duration", metavar="S", type=float, default=None,
+                   help="exit 0 after S seconds (default: run until SIGTERM/SIGINT)")
+    p.add_argument("--status-every", metavar="S", type=float, default=10.0,
+                   help="print a one-line summary to stderr every S seconds (0: never; "
+                   "default 10)")
+
+
+class _Publishers:
+    """One declared zenoh publisher per key, declared on first use."""
+
+    def __init__(self, session: zenoh.Session, robot: str):
+        self.session = session
+        self._pubs: dict[str, Any] = {}
+        self._prox = topics.proximity(robot, "")
+        self._health = topics.health(robot, "")
+        self.errors = 0
+
+    def get(self, key: str) -> Any:
+        pub = self._pubs.get(key)
+        if pub is None:
+            if key.startswith(self._prox):
+                # one message per frame: under congestion the next frame (10 ms) replaces it
+                pub = self.session.declare_publisher(
+                    key, priority=zenoh.Priority.INTERACTIVE_HIGH,
+                    congestion_control=zenoh.CongestionControl.DROP)
+            elif key.startswith(self._health):
+                pub = self.session.declare_publisher(
+                    key, priority=zenoh.Priority.INTERACTIVE_HIGH,
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+            else:
+                pub = self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._pubs[key] = pub
+        return pub
+
+    def undeclare(self) -> None:
+        for pub in self._pubs.values():
+            try:
+                pub.undeclare()
+            except Exception:  # noqa: BLE001 - best effort at shutdown
+                pass
+        self._pubs.clear()
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args)
+    robot = cfg.robot
+    ids = [base + b for b in cfg.board_ids
+           for base in (codec.DATA_BASE, codec.STATUS_BASE, codec.ACK_BASE)]
+    try:
+        io = open_can(cfg.can, ids)
+    except (OSError, ValueError, ImportError) as e:
+        print(f"proxgate gateway: cannot open CAN {cfg.can.interface}:{cfg.can.channel}: {e}",
+              file=sys.stderr)
+        return 1
+    try:
+        return _serve(args, cfg, io, robot)
+    finally:
+        io.close()
+
+
+def _serve(args: argparse.Namespace, cfg: Any, io: Any, robot: str) -> int:
+    print(f"proxgate gateway: CAN {io.describe()}; connecting to zenoh {cfg.zenoh.router}",
+          file=sys.stderr, flush=True)
+    with bus.open_session(cfg.zenoh) as session:  # blocks until the router answers
+        stop = StopFlag().install()
+        token = session.liveliness().declare_token(topics.alive(robot, "gateway"))
+        requests: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+
+        def on_request(sample: zenoh.Sample) -> None:
+            # zenoh's thread: hand over only, the core is single-threaded
+            requests.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+        sub = session.declare_subscriber(topics.gateway_command(robot, "*"), on_request)
+        pubs = _Publishers(session, robot)
+        t_start = time.time()
+        gw = Gateway(cfg, t0=t_start)
+        sdnotify.ready(f"CAN {io.describe()}, zenoh {cfg.zenoh.router}")
+        print(f"proxgate gateway: up, {len(cfg.boards)} boards, publishing "
+              f"{topics.proximity(robot)}", file=sys.stderr, flush=True)
+        try:
+            _loop(args, gw, io, pubs, requests, stop, t_start)
+        finally:
+            sdnotify.stopping()
+            sub.undeclare()
+            pubs.undeclare()
+            token.undeclare()
+    print("proxgate gateway: stopped", file=sys.stderr, flush=True)
+    return 0
+
+
+def _loop(args: argparse.Namespace, gw: Gateway, io: Any, pubs: _Publishers,
+          requests: queue.SimpleQueue, stop: StopFlag, t_start: float) -> None:
+    wd = sdnotify.watchdog_period()
+    clock = time.time
+    now = clock()
+    next_wd = now
+    end = t_start + args.duration if args.duration is not None else float("inf")
+    every = args.status_every
+    next_status = now + every if every and every > 0 else float("inf")
+    on_message = gw.on_message
+    encode = gw.encode
+    get_pub = pubs.get
+    cache: dict[str, Any] = {}
+    while not stop.is_set() and now < end:
+        wait = gw.next_deadline() - now
+        msgs = io.recv(MAX_WAIT_S if wait > MAX_WAIT_S else (wait if wait > 0 else 0.0))
+        for m in msgs:
+            for key, payload in on_message(m, clock()):
+                pub = cache.get(key)
+                if pub is None:
+                    pub = cache[key] = get_pub(key)
+                pub.put(encode(key, payload))
+        now = clock()
+        while True:
+            try:
+                key, raw = requests.get_nowait()
+            except queue.Empty:
+                break
+            frame, out = gw.on_command_request(key.rsplit("/", 1)[-1], raw, now)
+            if frame is not None:
+                try:
+                    io.send(frame)
+                except Exception as e:  # noqa: BLE001 - a failed send is reported, not fatal
+                    print(f"proxgate gateway: cannot send {frame}: {e}", file=sys.stderr)
+            for k, p in out:
+                get_pub(k).put(encode(k, p))
+        gw.set_kernel_drops(io.kernel_drops)
+        for k, p in gw.poll(now):
+            get_pub(k).put(encode(k, p))
+        if wd is not None and now >= next_wd:
+            sdnotify.watchdog()
+            next_wd = now + wd
+        if now >= next_status:
+            next_status = now + every
+            c = gw.counts()
+            dropped = {r: n for r, n in c["dropped"].items() if n}
+            states = " ".join(f"{b}:{gw.health_state(b)}" for b in gw.board_ids)
+            print(f"proxgate gateway: frames {c['total']} decoded {c['decoded']} dropped "
+                  f"{dropped} kernel_drops {io.kernel_drops} health {states}",
+                  file=sys.stderr, flush=True)

@@ -1,0 +1,682 @@
+"""The gateway's pure core: CAN frames in, (zenoh key, payload) pairs out.
+
+``Gateway(cfg)`` holds every board's calibration, classifier, speed estimator, alive
+counter check and health state machine.  It never reads a clock: ``on_message`` stamps
+``t_rx`` from the frame's (kernel) receive timestamp, ``poll(t)`` runs the timeouts and
+the 1 Hz publications, and the shell (``gateway.cli``) or a lock-step simulation passes the
+time.  Nothing raises on bad input: every frame is counted as decoded (by kind) or as
+dropped (by reason), see ``counts()``.
+
+Payloads are documented in docs/topics.md; ``encode(key, payload)`` renders them as JSON
+(a fast template for the per-frame proximity messages).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from gateway import health as hm
+from gateway.calibration import DEFAULT_LEARN_SAMPLES, DEFAULT_NOISE_FF, BoardCalibration
+from gateway.classifier import (
+    DEBOUNCE,
+    HUMAN,
+    HUMAN_ENTER_PPM,
+    HUMAN_EXIT_PPM,
+    METAL_ENTER_PPM,
+    METAL_EXIT_PPM,
+    NONE,
+    MaterialClassifier,
+)
+from gateway.speed import ALPHA, MAX_GAP_S, MAX_JUMP_MM, ApproachSpeed
+from protocol import codec, units
+from proxgate import topics
+from proxgate.config import Config
+
+SCHEMA_VERSION = 1
+
+#: Why a frame was dropped: the codec's reasons plus the gateway's stateful checks.
+DROP_REASONS = (*codec.REASONS, "counter", "rate", "unknown_board")
+#: Frames that decoded, by kind.
+DECODED_KINDS = ("data", "status", "ack", "command")
+#: Drop reasons that are held against the board whose id the frame carries.
+BOARD_FAULT_REASONS = frozenset({"remote_frame", "dlc", "crc", "bad_value", "counter", "rate"})
+COMMANDS = tuple(codec.COMMAND_CODES)
+
+
+@dataclass(frozen=True)
+class GatewayParams:
+    """Tunables of the gateway that are not per-robot config (docs/gateway.md)."""
+
+    noise_ff: float = DEFAULT_NOISE_FF
+    learn_samples: int = DEFAULT_LEARN_SAMPLES
+    presence_exit_ratio: float = 0.8
+    metal_enter_ppm: float = METAL_ENTER_PPM
+    metal_exit_ppm: float = METAL_EXIT_PPM
+    human_enter_ppm: float = HUMAN_ENTER_PPM
+    human_exit_ppm: float = HUMAN_EXIT_PPM
+    debounce: int = DEBOUNCE
+    speed_alpha: float = ALPHA
+    speed_max_gap_s: float = MAX_GAP_S
+    speed_max_jump_mm: float = MAX_JUMP_MM
+    # a board may send at most rate_limit_factor x its data rate (token bucket, burst
+    # frames); the excess is dropped as "rate" and counts toward a fault ("babble")
+    rate_limit_factor: float = 2.0
+    rate_burst: int = 20
+    command_timeout_s: float = 1.0
+    health_period_s: float = 1.0
+    stats_period_s: float = 1.0
+
+
+Output = list[tuple[str, dict[str, Any]]]
+
+
+class _Board:
+    __slots__ = ("id", "k_prox", "k_health", "k_ack", "cal", "clf", "speed", "health",
+                 "last_counter", "tokens", "tok_t", "rate_limit", "burst", "prox_seq",
+                 "health_seq", "ack_seq", "frames", "frames_at_stats", "bad", "gaps",
+                 "ind_cache", "ind_base", "rate_hz", "stale_periods", "crc_seed", "learning")
+
+    def __init__(self, cfg: Config, bid: int, p: GatewayParams, t0: float):
+        robot = cfg.robot
+        s = cfg.sensors
+        self.id = bid
+        self.crc_seed = _crc_seed(codec.data_id(codec.DATA_BASE + bid))
+        self.k_prox = topics.proximity(robot, bid)
+        self.k_health = topics.health(robot, bid)
+        self.k_ack = topics.key(robot, "gateway", "command_ack", bid)
+        self.cal = BoardCalibration(cfg.board(bid).calibration, s.max_range_mm,
+                                    noise_ff=p.noise_ff, learn_samples=p.learn_samples,
+                                    exit_ratio=p.presence_exit_ratio)
+        self.clf = MaterialClassifier(p.metal_enter_ppm, p.metal_exit_ppm, p.human_enter_ppm,
+                                      p.human_exit_ppm, p.debounce)
+        self.speed = ApproachSpeed(p.speed_alpha, max_gap_s=p.speed_max_gap_s,
+                                   max_jump_mm=p.speed_max_jump_mm)
+        self.stale_periods = s.stale_periods
+        self.health = hm.BoardHealth(bid, t0, stale_s=s.stale_periods / s.rate_hz,
+                                     heartbeat_timeout_s=s.heartbeat_timeout_s,
+                                     fault_bad_frames=s.fault_bad_frames,
+                                     fault_window_s=s.fault_window_s)
+        self.health.baseline_ready = self.cal.ready
+        self.last_counter: int | None = None
+        self.burst = float(p.rate_burst)
+        self.tokens = self.burst
+        self.tok_t: float | None = None
+        self.rate_hz = s.rate_hz
+        self.rate_limit = p.rate_limit_factor * s.rate_hz
+        self.prox_seq = 0
+        self.health_seq = 0
+        self.ack_seq = 0
+        self.frames = 0
+        self.frames_at_stats = 0
+        self.bad: dict[str, int] = {}
+        self.gaps = 0
+        self.ind_cache: dict[int, float] = {}
+        self.ind_base = self.cal.ind_baseline_raw
+        self.learning = not self.cal.ready
+
+    def set_rate(self, rate_hz: float, factor: float) -> None:
+        if rate_hz > 0 and rate_hz != self.rate_hz:
+            self.rate_hz = rate_hz
+            self.rate_limit = factor * rate_hz
+            self.health.stale_s = self.stale_periods / rate_hz
+
+    def reset_tracking(self) -> None:
+        self.clf.reset()
+        self.speed.reset()
+        self.baselines_changed()
+
+    def baselines_changed(self) -> None:
+        cal = self.cal
+        if self.ind_base != cal.ind_baseline_raw:
+            self.ind_base = cal.ind_baseline_raw
+            self.ind_cache.clear()
+        self.learning = not cal.ready
+        self.health.baseline_ready = cal.cap_baseline_ff is not None
+
+    def ind_ppm(self, ind_raw: int) -> float:
+        """Inductance shift (ppm) of ``ind_raw`` against the baseline (cached per word)."""
+        c = self.ind_cache
+        if len(c) >= 4096:
+            c.clear()
+        ppm = c[ind_raw] = units.ind_shift_ppm(ind_raw, self.ind_base)
+        return ppm
+
+
+_FLAG_NAMES: dict[int, list[str]] = {}
+_FLAG_JSON: dict[int, bytes] = {}
+for _f in range(codec.FLAGS_MASK + 1):
+    _FLAG_NAMES[_f] = codec.flag_names(_f)
+    _FLAG_JSON[_f] = json.dumps(_FLAG_NAMES[_f], separators=(",", ":")).encode()
+
+
+
+def _field(name: str) -> tuple[int, int]:
+    f = codec.LAYOUT["data"][name]
+    return f.start, f.mask
+
+
+# The data frame's layout, from the DBC via codec.LAYOUT (the fast path must agree with
+# codec.decode: tests/test_gateway_core.py checks it on random frames).
+_CNT_SH, _CNT_MASK = _field("Counter")
+_M_SH, _M_MASK = _field("Mode")
+_CAP_SH, _CAP_MASK = _field("CapRaw")
+_IND_SH, _IND_MASK = _field("IndRaw")
+_FL_SH = min(codec.LAYOUT["data"][n].start for n in (
+    "CapWatchdog", "CapAmplitude", "IndUnderRange", "IndOverRange", "IndWatchdog",
+    "IndAmplitude"))
+_FL_MASK = codec.FLAGS_MASK
+assert _CNT_MASK == 15, "the alive counter is 4 bits"
+_DATA_MODES = frozenset(k for k, v in codec.MODES.items() if v != "standby")
+_CRC_TABLE = codec.CRC_TABLE
+_from_bytes = int.from_bytes
+
+
+def _crc_seed(data_id: int) -> int:
+    """CRC state after the 2-byte Data ID (codec.crc8's first two steps)."""
+    t = _CRC_TABLE
+    return t[t[0xFF ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)]
+
+
+def fast_data_fields(aid: int, data: bytes) -> tuple[int, int, int, int] | None:
+    """(cap_raw, ind_raw, flags, counter) if the gateway's fast path accepts this data
+    frame, else None (it then asks codec.decode).  For tests of the fast path."""
+    if not codec.DATA_BASE < aid <= codec.DATA_BASE + codec.BOARD_MAX or len(data) != 8:
+        return None
+    if codec.crc8(bytes(data[1:8]), codec.data_id(aid)) != data[0]:
+        return None
+    v = _from_bytes(data, "little")
+    if (v >> _M_SH) & _M_MASK not in _DATA_MODES:
+        return None
+    return ((v >> _CAP_SH) & _CAP_MASK, (v >> _IND_SH) & _IND_MASK, (v >> _FL_SH) & _FL_MASK,
+            (v >> _CNT_SH) & 15)
+
+
+_CAP_CACHE: dict[int, float] = {}
+_CAP_CACHE_MAX = 1 << 16
+_NO_FLAGS: list[str] = []
+_CAP_ERR = codec.CAP_ERROR_FLAGS
+_IND_ERR = codec.IND_ERROR_FLAGS
+_K_DATA = "data"
+
+
+def _cap_ff(raw: int) -> float:
+    c = _CAP_CACHE.get(raw)
+    if c is None:
+        if len(_CAP_CACHE) >= _CAP_CACHE_MAX:
+            _CAP_CACHE.clear()
+        c = _CAP_CACHE[raw] = units.cap_raw_to_ff(raw)
+    return c
+
+
+class Gateway:
+    """The gateway's state for one robot's boards.  Not thread-safe: one caller."""
+
+    def __init__(self, cfg: Config, params: GatewayParams | None = None,
+                 t0: float | None = None):
+        self.cfg = cfg
+        self.params = p = params or GatewayParams()
+        self.robot = cfg.robot
+        self._t0 = t0
+        self._boards: dict[int, _Board] = {
+            b.id: _Board(cfg, b.id, p, 0.0 if t0 is None else t0) for b in cfg.boards}
+        self._by_data_id = {codec.DATA_BASE + b: bd for b, bd in self._boards.items()}
+        self._prox_keys = frozenset(bd.k_prox for bd in self._boards.values())
+        self.k_stats = topics.gateway_stats(cfg.robot)
+        self.frames_total = 0
+        self.decoded = dict.fromkeys(DECODED_KINDS, 0)
+        self.dropped = dict.fromkeys(DROP_REASONS, 0)
+        self.kernel_drops = 0
+        self.commands_sent = 0
+        self.commands_rejected = 0
+        self.acks_unmatched = 0
+        self._stats_seq = 0
+        self._token = 0
+        self._pending: dict[tuple[int, int], tuple[str, int, float, int | None]] = {}
+        self._next_health = None if t0 is None else t0 + p.health_period_s
+        self._next_stats = None if t0 is None else t0 + p.stats_period_s
+        self._t_stats: float | None = t0
+        self._t_last = 0.0 if t0 is None else t0
+
+    # ------------------------------------------------------------------ helpers
+
+    def _start(self, t: float) -> None:
+        self._t0 = t
+        for bd in self._boards.values():
+            h = bd.health
+            h.t_start = h.since = t
+        self._next_health = t + self.params.health_period_s
+        self._next_stats = t + self.params.stats_period_s
+        self._t_stats = t
+
+    @property
+    def board_ids(self) -> tuple[int, ...]:
+        return tuple(self._boards)
+
+    def health_state(self, board: int) -> str:
+        return self._boards[board].health.state
+
+    def calibration(self, board: int) -> BoardCalibration:
+        return self._boards[board].cal
+
+    def set_kernel_drops(self, total: int) -> None:
+        """The shell's kernel drop count (SO_RXQ_OVFL), reported in the stats."""
+        self.kernel_drops = int(total)
+
+    def counts(self) -> dict[str, Any]:
+        """Frame accounting: ``total == sum(decoded) + sum(dropped)`` always holds."""
+        return {"total": self.frames_total, "decoded": dict(self.decoded),
+                "dropped": dict(self.dropped)}
+
+    def _drop(self, reason: str, aid: int, t: float, t_pub: float) -> Output:
+        self.dropped[reason] += 1
+        if reason in BOARD_FAULT_REASONS:
+            kind = codec.frame_kind(aid)
+            bd = self._boards.get(kind[1]) if kind is not None else None
+            if bd is not None and kind[0] != "command":
+                bd.bad[reason] = bd.bad.get(reason, 0) + 1
+                h = bd.health
+                h.on_bad_frame(t, reason)
+                if h.evaluate(t):
+                    return [self._health_msg(bd, t_pub)]
+        return []
+
+    # ------------------------------------------------------------------ frames
+
+    def on_message(self, msg: can.Message, t: float | None = None) -> Output:
+        """Check and decode one frame; return what to publish.
+
+        ``t`` is the publish time (``t_pub``); default: the frame's receive timestamp.
+        """
+        t_rx = msg.timestamp
+        if t is None:
+            t = t_rx
+        self._t_last = t
+        if self._t0 is None:
+            self._start(t_rx)
+        self.frames_total += 1
+        aid = msg.arbitration_id
+        bd = self._by_data_id.get(aid)
+        if bd is not None and not (msg.is_error_frame or msg.is_remote_frame
+                                   or msg.is_extended_id):
+            # fast path for the 100 Hz data frames (see _fast_data_fields); anything it
+            # does not accept goes through codec.decode for the verdict
+            d = msg.data
+            if len(d) == 8:
+                tb = _CRC_TABLE
+                c = tb[bd.crc_seed ^ d[1]]
+                c = tb[c ^ d[2]]
+                c = tb[c ^ d[3]]
+                c = tb[c ^ d[4]]
+                c = tb[c ^ d[5]]
+                c = tb[c ^ d[6]]
+                if tb[c ^ d[7]] ^ 0xFF == d[0]:
+                    v = _from_bytes(d, "little")
+                    if (v >> _M_SH) & _M_MASK in _DATA_MODES:
+                        return self._on_data(bd, (v >> _CAP_SH) & _CAP_MASK,
+                                             (v >> _IND_SH) & _IND_MASK,
+                                             (v >> _FL_SH) & _FL_MASK, (v >> _CNT_SH) & 15,
+                                             t_rx, t)
+        try:
+            fr = codec.decode(aid, msg.data, is_extended_id=msg.is_extended_id,
+                              is_remote_frame=msg.is_remote_frame,
+                              is_error_frame=msg.is_error_frame)
+        except codec.DecodeError as e:
+            return self._drop(e.reason, aid, t_rx, t)
+        except Exception:  # noqa: BLE001 - a frame must never crash the gateway
+            return self._drop("bad_value", aid, t_rx, t)
+        if type(fr) is codec.DataFrame:
+            bd = self._by_data_id.get(aid)
+            if bd is None:
+                return self._drop("unknown_board", aid, t_rx, t)
+            return self._on_data(bd, fr.cap_raw, fr.ind_raw, fr.flags, fr.counter, t_rx, t)
+        bd = self._boards.get(fr.board)
+        if type(fr) is codec.CommandFrame:
+            # another tool commanding a board: legitimate bus traffic, nothing to do
+            self.decoded["command"] += 1
+            return []
+        if bd is None:
+            return self._drop("unknown_board", aid, t_rx, t)
+        if type(fr) is codec.StatusFrame:
+            self.decoded["status"] += 1
+            return self._on_status(bd, fr, t_rx, t)
+        self.decoded["ack"] += 1
+        return self._on_ack(bd, fr, t_rx, t)
+
+    def _on_data(self, bd: _Board, cap_raw: int, ind_raw: int, flags: int, cnt: int,
+                 t_rx: float, t: float) -> Output:
+        # babble guard: token bucket on the receive stamps
+        tt = bd.tok_t
+        if tt is None:
+            bd.tok_t = t_rx
+        elif t_rx > tt:
+            tok = bd.tokens + (t_rx - tt) * bd.rate_limit
+            bd.tokens = tok if tok < bd.burst else bd.burst
+            bd.tok_t = t_rx
+        if bd.tokens < 1.0:
+            return self._drop("rate", codec.DATA_BASE + bd.id, t_rx, t)
+        bd.tokens -= 1.0
+        last = bd.last_counter
+        if last is not None:
+            delta = (cnt - last) & 15
+            if delta == 0:
+                return self._drop("counter", codec.DATA_BASE + bd.id, t_rx, t)
+            if delta != 1:
+                bd.gaps += delta - 1
+        bd.last_counter = cnt
+        self.decoded["data"] += 1
+        bd.frames += 1
+        if flags or not cap_raw or not ind_raw or bd.learning:
+            return self._on_data_checked(bd, cap_raw, ind_raw, flags, cnt, t_rx, t)
+        # the common case: both words valid, baselines known
+        cap_ff = _CAP_CACHE.get(cap_raw)
+        if cap_ff is None:
+            cap_ff = _cap_ff(cap_raw)
+        ppm = bd.ind_cache.get(ind_raw)
+        if ppm is None:
+            ppm = bd.ind_ppm(ind_raw)
+        return self._measure(bd, cnt, cap_ff, ppm, _NO_FLAGS, None, t_rx, t)
+
+    def _on_data_checked(self, bd: _Board, cap_raw: int, ind_raw: int, flags: int, cnt: int,
+                         t_rx: float, t: float) -> Output:
+        """A data frame with error flags, a disabled channel, or before the baselines."""
+        cal = bd.cal
+        flag_names = _FLAG_NAMES[flags]
+        errs = flag_names or None
+        cap_ok = cap_raw > 0 and not flags & _CAP_ERR
+        ind_ok = ind_raw > 0 and not flags & _IND_ERR
+        if cap_raw == 0:
+            # capacitive channel disabled (set_mode ind_only): no distance, a fault
+            errs = [*flag_names, "cap_disabled"]
+        cap_ff = _cap_ff(cap_raw) if cap_raw > 0 else 0.0
+        if bd.learning and cap_ok:
+            # start-up: learn the baselines (with the inductive channel disabled, cap_only,
+            # the capacitive one suffices: the material is then always the safe default)
+            cal.learn(cap_ff, ind_raw if ind_ok else 0)
+            bd.baselines_changed()
+        ppm = bd.ind_ppm(ind_raw) if ind_ok and bd.ind_base is not None else 0.0
+        if cap_ok and cal.cap_baseline_ff is not None:
+            return self._measure(bd, cnt, cap_ff, ppm, flag_names, errs, t_rx, t)
+        # cannot measure (no baseline yet, capacitive word invalid): the nearest, most
+        # careful reading, with a health state that is not ok
+        bd.speed.reset()
+        bd.clf.reset()
+        return self._publish(bd, cnt, cap_ff, ppm, 0.0, HUMAN, False, 0.0, flag_names, errs,
+                             t_rx, t)
+
+    def _measure(self, bd: _Board, cnt: int, cap_ff: float, ppm: float,
+                 flag_names: list[str], errs: list[str] | None, t_rx: float,
+                 t: float) -> Output:
+        cal = bd.cal
+        shift = cap_ff - cal.cap_baseline_ff
+        clf = bd.clf
+        prev = clf.material
+        present = shift > (cal.exit_threshold_ff if prev != NONE else cal.threshold_ff)
+        mat = clf.update(present, ppm)
+        if mat == NONE:
+            dist = None
+        else:
+            dist = cal.distance(shift, mat)
+            if prev != mat and prev != NONE:
+                # a new curve moves the distance scale: not a motion of the object
+                bd.speed.shift(dist - cal.distance(shift, prev))
+        speed = bd.speed.update(t_rx, dist)
+        return self._publish(bd, cnt, cap_ff, ppm, dist, mat, clf.confirmed, speed,
+                             flag_names, errs, t_rx, t)
+
+    def _publish(self, bd: _Board, cnt: int, cap_ff: float, ppm: float,
+                 dist: float | None, mat: str, confirmed: bool, speed: float,
+                 flag_names: list[str], errs: list[str] | None, t_rx: float,
+                 t: float) -> Output:
+        h = bd.health
+        out: Output = []
+        if errs is None and h.state == "ok":
+            if h.t_last_data is None or t_rx > h.t_last_data:
+                h.t_last_data = t_rx
+        else:
+            h.on_data(t_rx, errs)
+            if h.evaluate(t_rx):
+                out.append(self._health_msg(bd, t))
+        seq = bd.prox_seq
+        bd.prox_seq = seq + 1
+        out.append((bd.k_prox, {
+            "v": 1, "seq": seq, "t_pub": t, "board": bd.id, "t_rx": t_rx, "counter": cnt,
+            "distance_mm": dist, "material": mat, "material_confirmed": confirmed,
+            "approach_speed_mm_s": speed, "cap_ff": cap_ff,
+            "ind_shift_ppm": ppm, "sensor_flags": flag_names, "health": h.state,
+        }))
+        return out
+
+    def _on_status(self, bd: _Board, fr: codec.StatusFrame, t_rx: float, t: float) -> Output:
+        h = bd.health
+        was_rebooting = h.rebooting
+        h.on_status(t_rx, fr.state, fr.fw_version, fr.temperature_c, fr.error_count)
+        if h.rebooting and not was_rebooting:
+            # counters restart at boot; the obstacle track restarts with them
+            bd.last_counter = None
+            bd.speed.reset()
+            bd.clf.reset()
+        if fr.rate_hz:
+            bd.set_rate(float(fr.rate_hz), self.params.rate_limit_factor)
+        if h.evaluate(t_rx):
+            return [self._health_msg(bd, t)]
+        return []
+
+    def _on_ack(self, bd: _Board, fr: codec.AckFrame, t_rx: float, t: float) -> Output:
+        pend = self._pending.pop((bd.id, fr.token), None)
+        if pend is None:
+            self.acks_unmatched += 1
+            req_seq = None
+            latency = None
+        else:
+            req_seq = pend[3]
+            latency = t_rx - pend[2]
+        out: Output = []
+        if fr.command == "rebaseline" and fr.result == "ok":
+            cap = _safe(units.cap_raw_to_ff, fr.value)
+            ind = float(fr.value2) if fr.value2 > 0 else None
+            bd.cal.set_baseline(cap, ind)
+            bd.reset_tracking()
+            h = bd.health
+            if h.evaluate(t_rx):
+                out.append(self._health_msg(bd, t))
+        out.append(self._ack_msg(bd, t, fr.command, fr.result, fr.value, fr.value2, fr.token,
+                                 req_seq, latency))
+        return out
+
+    # ------------------------------------------------------------------ time
+
+    def poll(self, t: float) -> Output:
+        """Timeouts and periodic publications at time ``t``; call at least every few ms."""
+        if self._t0 is None:
+            self._start(t)
+        self._t_last = t
+        out: Output = []
+        periodic = self._next_health is not None and t >= self._next_health
+        for bd in self._boards.values():
+            if bd.health.evaluate(t) or periodic:
+                out.append(self._health_msg(bd, t))
+        if periodic:
+            self._next_health = max(self._next_health + self.params.health_period_s,
+                                    t + 0.5 * self.params.health_period_s)
+        if self._pending:
+            tmo = self.params.command_timeout_s
+            for k, (cmd, value, t_sent, req_seq) in list(self._pending.items()):
+                if t - t_sent > tmo:
+                    del self._pending[k]
+                    out.append(self._ack_msg(self._boards[k[0]], t, cmd, "timeout", value, 0,
+                                             k[1], req_seq, None))
+        if self._next_stats is not None and t >= self._next_stats:
+            out.append((self.k_stats, self.stats(t)))
+            self._next_stats = max(self._next_stats + self.params.stats_period_s,
+                                   t + 0.5 * self.params.stats_period_s)
+        return out
+
+    def next_deadline(self) -> float:
+        """Earliest time ``poll`` has something to do (for the shell's receive timeout)."""
+        cands = [bd.health.next_deadline() for bd in self._boards.values()]
+        if self._next_health is not None:
+            cands.append(self._next_health)
+        if self._next_stats is not None:
+            cands.append(self._next_stats)
+        tmo = self.params.command_timeout_s
+        cands.extend(p[2] + tmo for p in self._pending.values())
+        return min(cands)
+
+    # ------------------------------------------------------------------ commands
+
+    def command(self, board: int, command: str, value: int = 0, t: float | None = None,
+                request_seq: int | None = None) -> can.Message:
+        """The CAN frame that sends ``command`` to ``board``; its ack is matched later.
+
+        ``t``: the send time (for the ack timeout); default the latest time this core saw.
+        Raises ``ValueError`` for an unknown board, command or out-of-range value.
+        """
+        if t is None:
+            t = self._t_last
+        if board not in self._boards:
+            raise ValueError(f"board {board!r} is not in the config (boards "
+                             f"{sorted(self._boards)})")
+        if command not in codec.COMMAND_CODES:
+            raise ValueError(f"command {command!r}: expected one of {list(COMMANDS)}")
+        self._token = (self._token + 1) & 0xFF
+        aid, data = codec.encode_command(board, command, value, self._token)
+        self._pending[(board, self._token)] = (command, value, t, request_seq)
+        self.commands_sent += 1
+        return can.Message(arbitration_id=aid, data=data, is_extended_id=False, timestamp=t)
+
+    def on_command_request(self, board: int | str, raw: bytes | str,
+                           t: float) -> tuple[can.Message | None, Output]:
+        """A request from ``gateway/command/<board>`` (docs/topics.md): the frame to send,
+        or ``None`` and a ``rejected`` acknowledgement saying why."""
+        self._t_last = t
+        try:
+            bid: int | None = int(board)
+        except (TypeError, ValueError):
+            bid = None
+        bd = self._boards.get(bid) if bid is not None else None
+        req_seq = None
+        cmd = None
+        try:
+            msg = topics.loads(raw, required=("command",))
+            s = msg.get("seq")
+            req_seq = s if isinstance(s, int) and not isinstance(s, bool) else None
+            cmd = msg["command"]
+            if bd is None:
+                raise ValueError(f"board {board!r} is not in the config")
+            value = msg.get("value", 0)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"value: expected an integer, got {value!r}")
+            return self.command(bd.id, cmd, value, t, req_seq), []
+        except (ValueError, TypeError) as e:
+            self.commands_rejected += 1
+            if bd is None:
+                return None, []
+            return None, [self._ack_msg(bd, t, str(cmd), "rejected", 0, 0, None, req_seq,
+                                        None, error=str(e))]
+
+    # ------------------------------------------------------------------ payloads
+
+    def _health_msg(self, bd: _Board, t: float) -> tuple[str, dict[str, Any]]:
+        h = bd.health
+        seq = bd.health_seq
+        bd.health_seq = seq + 1
+        cal = bd.cal
+        return bd.k_health, {
+            "v": 1, "seq": seq, "t_pub": t, "board": bd.id, "state": h.state,
+            "reason": h.reason, "since": h.since, "t_last_frame": h.t_last_data,
+            "board_state": h.board_state, "fw_version": h.fw_version,
+            "temperature_c": h.temperature_c, "board_errors": h.board_errors,
+            "reboots": h.reboots, "bad_frames": h.bad_frames,
+            "cap_baseline_ff": cal.cap_baseline_ff, "ind_baseline_raw": cal.ind_baseline_raw,
+        }
+
+    def _ack_msg(self, bd: _Board, t: float, command: str, result: str, value: int,
+                 value2: int, token: int | None, req_seq: int | None,
+                 latency: float | None, error: str | None = None) -> tuple[str, dict]:
+        seq = bd.ack_seq
+        bd.ack_seq = seq + 1
+        p: dict[str, Any] = {"v": 1, "seq": seq, "t_pub": t, "board": bd.id,
+                             "command": command, "result": result, "value": value,
+                             "value2": value2, "token": token, "request_seq": req_seq,
+                             "latency_s": latency}
+        if error is not None:
+            p["error"] = error
+        return bd.k_ack, p
+
+    def stats(self, t: float) -> dict[str, Any]:
+        """The ``gateway/stats`` payload at ``t`` (advances the frames/s window)."""
+        dt = t - self._t_stats if self._t_stats is not None and t > self._t_stats else 0.0
+        fps: dict[str, float] = {}
+        for bid, bd in self._boards.items():
+            n = bd.frames - bd.frames_at_stats
+            fps[str(bid)] = round(n / dt, 2) if dt > 0 else 0.0
+            bd.frames_at_stats = bd.frames
+        self._t_stats = t
+        seq = self._stats_seq
+        self._stats_seq = seq + 1
+        return {
+            "v": 1, "seq": seq, "t_pub": t,
+            "uptime_s": t - self._t0 if self._t0 is not None else 0.0,
+            "frames_total": self.frames_total,
+            "decoded": dict(self.decoded),
+            "dropped": dict(self.dropped),
+            "kernel_drops": self.kernel_drops,
+            "frames_per_s": fps,
+            "frames": {str(b): bd.frames for b, bd in self._boards.items()},
+            "bad_frames": {str(b): dict(bd.bad) for b, bd in self._boards.items() if bd.bad},
+            "counter_gaps": {str(b): bd.gaps for b, bd in self._boards.items() if bd.gaps},
+            "commands": {"sent": self.commands_sent, "rejected": self.commands_rejected,
+                         "pending": len(self._pending), "acks_unmatched": self.acks_unmatched},
+        }
+
+    def encode(self, key: str, payload: dict[str, Any]) -> bytes:
+        """JSON bytes of a payload this gateway produced (fast path for proximity)."""
+        if key in self._prox_keys:
+            return encode_proximity(payload)
+        return topics.dumps(payload)
+
+
+_PROX_T = (b'{"v":1,"seq":%d,"t_pub":%.6f,"board":%d,"t_rx":%.6f,"counter":%d,'
+           b'"distance_mm":%s,"material":"%s","material_confirmed":%s,'
+           b'"approach_speed_mm_s":%.1f,"cap_ff":%.3f,'
+           b'"ind_shift_ppm":%.1f,"sensor_flags":%s,"health":"%s"}')
+_MAT_B = {"none": b"none", "human": b"human", "metal": b"metal"}
+_HEALTH_B = {s: s.encode() for s in hm.STATES}
+_BOOL_B = {True: b"true", False: b"false"}
+_isfinite = math.isfinite
+
+
+def encode_proximity(p: dict[str, Any]) -> bytes:
+    """A proximity payload as JSON, by template (~2x faster than json.dumps).
+
+    Rounded: times to 1 us, distance 0.01 mm, speed 0.1 mm/s, capacitance 0.001 fF,
+    inductance shift 0.1 ppm.  Falls back to ``topics.dumps`` for anything unusual.
+    """
+    d = p["distance_mm"]
+    try:
+        fl = p["sensor_flags"]
+        flags = _FLAG_JSON[codec.flags_from_names(fl)] if fl else b"[]"
+        s, c, ind, tp, tr = (p["approach_speed_mm_s"], p["cap_ff"], p["ind_shift_ppm"],
+                             p["t_pub"], p["t_rx"])
+        # one check for all: a sum of finite floats is finite unless it overflows
+        if not _isfinite(s + c + ind + tp + tr + (0.0 if d is None else d)):
+            raise ValueError
+        return _PROX_T % (p["seq"], tp, p["board"], tr, p["counter"],
+                          b"null" if d is None else b"%.2f" % d, _MAT_B[p["material"]],
+                          _BOOL_B[p["material_confirmed"]], s, c, ind, flags,
+                          _HEALTH_B[p["health"]])
+    except (KeyError, ValueError, TypeError):
+        return topics.dumps(p)
+
+
+def _safe(f: Any, x: Any) -> float | None:
+    try:
+        v = f(x)
+    except (ValueError, ZeroDivisionError, OverflowError):
+        return None
+    return v if math.isfinite(v) else None

@@ -1,0 +1,454 @@
+"""The gateway's pure core: frames in, payloads out (no I/O, time as an argument)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gateway.core import DROP_REASONS, Gateway, GatewayParams, fast_data_fields
+from protocol import codec, units
+from proxgate import config, topics
+
+CFG = config.load()
+ROBOT = CFG.robot
+CAL = CFG.boards[0].calibration
+A_H = CAL.cap_amplitude_ff["human"]
+A_M = CAL.cap_amplitude_ff["metal"]
+LAM = CAL.cap_decay_mm
+BASE_C = 8000.0
+BASE_L = units.NOMINAL_IND_RAW
+T0 = 1000.0
+
+
+def msg(aid: int, data: bytes, t: float, **kw: object) -> can.Message:
+    return can.Message(timestamp=t, arbitration_id=aid, data=data, is_extended_id=False, **kw)
+
+
+class Board:
+    """Frames of one simulated board (a test double of the firmware, nothing more)."""
+
+    def __init__(self, bid: int):
+        self.bid = bid
+        self.counter = 0
+        self.scounter = 0
+
+    def data(self, t: float, d: float | None = None, material: str = "human",
+             ind_ppm: float = 0.0, flags: int = 0, cap_ff: float | None = None) -> can.Message:
+        if cap_ff is None:
+            cap_ff = BASE_C
+            if d is not None:
+                cap_ff += (A_H if material == "human" else A_M) * math.exp(-d / LAM)
+        ind_raw = ind_raw_for_ppm(ind_ppm)
+        aid, data = codec.encode_data(self.bid, units.cap_ff_to_raw(cap_ff), ind_raw, flags,
+                                      self.counter)
+        self.counter = (self.counter + 1) % 16
+        return msg(aid, data, t)
+
+    def status(self, t: float, state: str = "operational", rate_hz: int = 100) -> can.Message:
+        aid, data = codec.encode_status(self.bid, state, "1.2.3", 31.5, 0, self.scounter,
+                                        rate_hz=rate_hz)
+        self.scounter = (self.scounter + 1) % 16
+        return msg(aid, data, t)
+
+
+def ind_raw_for_ppm(ppm: float) -> int:
+    return units.ind_uh_to_raw(units.ind_raw_to_uh(BASE_L) * (1.0 + ppm * 1e-6))
+
+
+def by_key(out: list[tuple[str, dict]], kind: str) -> list[dict]:
+    return [p for k, p in out if k.split("/")[2] == kind]
+
+
+def started(boards: tuple[int, ...] = (3,), learn: bool = True) -> tuple[Gateway, dict, float]:
+    """A gateway whose boards are operational and calibrated, at time t."""
+    gw = Gateway(CFG, t0=T0)
+    sims = {b: Board(b) for b in boards}
+    t = T0
+    for b in boards:
+        gw.on_message(sims[b].status(t))
+    for _ in range(20 if learn else 0):
+        t += 0.01
+        for b in boards:
+            gw.on_message(sims[b].data(t))
+    return gw, sims, t
+
+
+# --------------------------------------------------------------------------- decoding
+
+
+@settings(max_examples=300)
+@given(board=st.integers(0, 16), raw=st.binary(min_size=0, max_size=9),
+       fix_crc=st.booleans(), mode=st.integers(0, 3))
+def test_fast_path_agrees_with_codec_decode(board: int, raw: bytes, fix_crc: bool,
+                                            mode: int) -> None:
+    aid = codec.DATA_BASE + board
+    data = bytearray(raw)
+    if len(data) == 8:
+        v = int.from_bytes(data, "little")
+        f = codec.LAYOUT["data"]["Mode"]
+        v = (v & ~(f.mask << f.start)) | (mode << f.start)
+        data = bytearray(v.to_bytes(8, "little"))
+        if fix_crc and 1 <= board <= 15:
+            data[0] = codec.crc8(bytes(data[1:]), codec.data_id(aid))
+    try:
+        fr = codec.decode(aid, bytes(data))
+    except codec.DecodeError:
+        fr = None
+    fast = fast_data_fields(aid, bytes(data))
+    if isinstance(fr, codec.DataFrame):
+        assert fast == (fr.cap_raw, fr.ind_raw, fr.flags, fr.counter)
+    else:
+        assert fast is None
+
+
+@settings(max_examples=200)
+@given(cap=st.integers(1, codec.CAP_RAW_MAX), ind=st.integers(1, codec.IND_RAW_MAX),
+       flags=st.integers(0, codec.FLAGS_MASK), counter=st.integers(0, 15))
+def test_core_reports_the_decoded_fields(cap: int, ind: int, flags: int, counter: int) -> None:
+    gw = Gateway(CFG, t0=T0)
+    aid, data = codec.encode_data(5, cap, ind, flags, counter)
+    out = gw.on_message(msg(aid, data, T0 + 0.01))
+    (p,) = by_key(out, "proximity")
+    assert p["counter"] == counter
+    assert p["cap_ff"] == units.cap_raw_to_ff(cap)
+    assert p["sensor_flags"] == codec.flag_names(flags)
+    assert p["board"] == 5 and p["t_rx"] == T0 + 0.01
+
+
+def test_bad_frames_counted_by_reason_and_never_raised() -> None:
+    gw, sims, t = started()
+    b = sims[3]
+    good = b.data(t + 0.01)
+    bad_crc = bytearray(good.data)
+    bad_crc[0] ^= 0x55
+    cases = {
+        "crc": msg(good.arbitration_id, bytes(bad_crc), t),
+        "dlc": msg(good.arbitration_id, bytes(good.data[:7]), t),
+        "unknown_id": msg(0x123, bytes(8), t),
+        "extended_id": can.Message(timestamp=t, arbitration_id=0x103, data=bytes(8),
+                                   is_extended_id=True),
+        "remote_frame": msg(0x103, b"", t, is_remote_frame=True, dlc=8),
+        "error_frame": can.Message(timestamp=t, arbitration_id=0x4, is_error_frame=True,
+                                   data=bytes(8)),
+        "unknown_board": Board(13).data(t),
+    }
+    for reason, m in cases.items():
+        before = gw.counts()["dropped"][reason]
+        out = gw.on_message(m)
+        assert not by_key(out, "proximity")
+        assert gw.counts()["dropped"][reason] == before + 1, reason
+    c = gw.counts()
+    assert c["total"] == sum(c["decoded"].values()) + sum(c["dropped"].values())
+    assert set(c["dropped"]) == set(DROP_REASONS)
+
+
+def test_alive_counter_repeat_dropped_gap_counted_wrap_accepted() -> None:
+    gw, sims, t = started()
+    b = sims[3]
+    m1 = b.data(t + 0.01)
+    assert by_key(gw.on_message(m1), "proximity")
+    # the same counter again (a frozen counter): dropped
+    m_rep = msg(m1.arbitration_id, bytes(m1.data), t + 0.02)
+    assert not by_key(gw.on_message(m_rep), "proximity")
+    assert gw.counts()["dropped"]["counter"] == 1
+    # skip 3 frames: accepted, 3 counted as lost
+    for _ in range(3):
+        b.data(t)
+    assert by_key(gw.on_message(b.data(t + 0.03)), "proximity")
+    assert gw.stats(t + 0.03)["counter_gaps"] == {"3": 3}
+    # wrap 15 -> 0 over many frames: all accepted
+    n0 = gw.counts()["decoded"]["data"]
+    for k in range(40):
+        gw.on_message(b.data(t + 0.04 + 0.01 * k))
+    assert gw.counts()["decoded"]["data"] == n0 + 40
+
+
+def test_frozen_counter_is_a_fault_and_the_board_goes_stale() -> None:
+    gw, sims, t = started()
+    b = sims[3]
+    frozen = b.data(t + 0.01)
+    gw.on_message(frozen)
+    health = []
+    for k in range(1, 10):
+        health += by_key(gw.on_message(msg(frozen.arbitration_id, bytes(frozen.data),
+                                           t + 0.01 + 0.01 * k)), "health")
+    states = [(h["state"], h["reason"]) for h in health]
+    # no valid data for 3 periods: stale; the 5th repeat within 1 s: fault
+    assert states == [("stale", "no_data"), ("fault", "bad_frames:counter")]
+
+
+# --------------------------------------------------------------------------- measurement
+
+
+@pytest.mark.parametrize("d", [5.0, 30.0, 80.0, 120.0, 160.0, 190.0])
+def test_distance_of_a_human_matches_the_curve(d: float) -> None:
+    gw, sims, t = started()
+    p = None
+    for k in range(5):
+        (p,) = by_key(gw.on_message(sims[3].data(t + 0.01 * (k + 1), d, "human", 200.0)),
+                      "proximity")
+    assert p["material"] == "human" and p["material_confirmed"]
+    # quantisation of the capacitance word (0.13 fF) is the only error
+    dd = LAM * units.cap_lsb_ff() / (A_H * math.exp(-d / LAM))
+    assert p["distance_mm"] == pytest.approx(d, abs=max(0.05, 2 * dd))
+    assert p["health"] == "ok"
+
+
+def test_metal_close_up_is_metal_with_the_metal_curve_after_debounce() -> None:
+    gw, sims, t = started()
+    outs = []
+    for k in range(6):
+        (p,) = by_key(gw.on_message(sims[3].data(t + 0.01 * (k + 1), 20.0, "metal", -5000.0)),
+                      "proximity")
+        outs.append(p)
+    mats = [p["material"] for p in outs]
+    assert mats[0] == "human"  # at once, as the safe class
+    assert mats[-1] == "metal"
+    assert mats.index("metal") == GatewayParams().debounce - 1
+    assert outs[-1]["distance_mm"] == pytest.approx(20.0, abs=0.1)
+    # read with the human curve before the verdict: nearer than it is (conservative)
+    assert outs[0]["distance_mm"] < 20.0
+
+
+def test_metal_far_away_reads_as_human_nearer_than_it_is() -> None:
+    gw, sims, t = started()
+    for k in range(6):
+        (p,) = by_key(gw.on_message(sims[3].data(t + 0.01 * (k + 1), 150.0, "metal", 0.0)),
+                      "proximity")
+    assert p["material"] == "human" and not p["material_confirmed"]
+    assert p["distance_mm"] == pytest.approx(150.0 - LAM * math.log(A_M / A_H), abs=0.5)
+
+
+def test_beyond_range_is_no_obstacle() -> None:
+    gw, sims, t = started()
+    (p,) = by_key(gw.on_message(sims[3].data(t + 0.01, 230.0, "human")), "proximity")
+    assert p["distance_mm"] is None and p["material"] == "none"
+    assert p["approach_speed_mm_s"] == 0.0
+
+
+def test_approach_speed_of_an_approaching_hand() -> None:
+    gw, sims, t = started()
+    v = 250.0
+    for k in range(40):
+        tk = t + 0.01 * (k + 1)
+        (p,) = by_key(gw.on_message(sims[3].data(tk, 180.0 - v * 0.01 * k, "human", 200.0)),
+                      "proximity")
+    assert p["approach_speed_mm_s"] == pytest.approx(v, rel=0.05)
+
+
+def test_material_change_does_not_read_as_motion() -> None:
+    gw, sims, t = started()
+    speeds = []
+    for k in range(30):
+        ppm = -5000.0 if k >= 15 else 0.0
+        (p,) = by_key(gw.on_message(sims[3].data(t + 0.01 * (k + 1), 30.0, "metal", ppm)),
+                      "proximity")
+        speeds.append(p["approach_speed_mm_s"])
+    assert p["material"] == "metal"
+    assert max(abs(s) for s in speeds) < 1.0
+
+
+def test_baseline_learned_at_start_and_board_not_ok_before() -> None:
+    gw = Gateway(CFG, t0=T0)
+    b = Board(3)
+    gw.on_message(b.status(T0))
+    learn = GatewayParams().learn_samples
+    outs = []
+    for k in range(learn + 2):
+        outs += gw.on_message(b.data(T0 + 0.01 * (k + 1), cap_ff=BASE_C + 0.1 * (k % 3)))
+    prox = by_key(outs, "proximity")
+    assert all(p["health"] == "unknown" for p in prox[:learn - 1])
+    # before the baseline: the nearest, most careful reading
+    assert prox[0]["distance_mm"] == 0.0 and prox[0]["material"] == "human"
+    assert prox[-1]["health"] == "ok" and prox[-1]["distance_mm"] is None
+    assert gw.calibration(3).cap_baseline_ff == pytest.approx(BASE_C + 0.1, abs=0.2)
+    states = [(h["state"], h["reason"]) for h in by_key(outs, "health")]
+    assert states[-1] == ("ok", "")
+    assert ("unknown", "baseline") in states
+
+
+def test_sensor_error_flag_is_fault_and_cap_error_reads_nearest() -> None:
+    gw, sims, t = started()
+    out = gw.on_message(sims[3].data(t + 0.01, flags=codec.FLAG_BITS["cap_watchdog"]))
+    (h,) = by_key(out, "health")
+    assert (h["state"], h["reason"]) == ("fault", "sensor_error:cap_watchdog")
+    (p,) = by_key(out, "proximity")
+    assert p["health"] == "fault" and p["sensor_flags"] == ["cap_watchdog"]
+    assert p["distance_mm"] == 0.0 and p["material"] == "human"
+    # an inductive error leaves the distance valid, the material the safe default
+    gw, sims, t = started()
+    out = gw.on_message(sims[3].data(t + 0.01, 30.0, "metal", -5000.0,
+                                     flags=codec.FLAG_BITS["ind_watchdog"]))
+    (p,) = by_key(out, "proximity")
+    assert p["material"] == "human" and p["health"] == "fault"
+    assert p["distance_mm"] < 30.0
+
+
+def test_babbling_board_is_rate_limited_and_others_unaffected() -> None:
+    gw, sims, t = started(boards=(3, 4))
+    prox = {3: 0, 4: 0}
+    health3 = []
+    for k in range(1, 201):  # 1 s: board 3 babbles at 2 kHz, board 4 sends at 100 Hz
+        tk = t + 0.0005 * k
+        out = gw.on_message(sims[3].data(tk, 100.0))
+        health3 += by_key(out, "health")
+        prox[3] += len(by_key(out, "proximity"))
+        if k % 20 == 0:
+            out = gw.on_message(sims[4].data(tk, 100.0))
+            prox[4] += len(by_key(out, "proximity"))
+            for h in by_key(out, "health"):
+                assert h["state"] == "ok"
+    assert prox[4] == 10
+    assert gw.counts()["dropped"]["rate"] > 100
+    assert prox[3] < 200 * 0.4
+    assert any(h["reason"] == "babble" for h in health3)
+    assert gw.health_state(4) == "ok"
+
+
+# --------------------------------------------------------------------------- health, poll
+
+
+def test_poll_publishes_changes_at_once_and_everything_at_1hz() -> None:
+    gw, sims, t = started(boards=(3,))
+    out = gw.poll(t + 0.035)
+    (h,) = by_key(out, "health")
+    assert (h["board"], h["state"], h["reason"]) == (3, "stale", "no_data")
+    assert gw.poll(t + 0.04) == []
+    out = gw.poll(T0 + 1.0)
+    hs = by_key(out, "health")
+    assert sorted(h["board"] for h in hs) == sorted(CFG.board_ids)
+    (s,) = by_key(out, "gateway")
+    assert s["frames_total"] == gw.counts()["total"]
+    assert s["kernel_drops"] == 0
+    out = gw.poll(T0 + 1.6)
+    lost = {h["board"]: h for h in by_key(out, "health")}
+    assert lost[3]["state"] == "lost" and lost[3]["reason"] == "no_heartbeat"
+    # boards never heard of are lost too
+    assert all(h["state"] == "lost" for h in lost.values())
+    seqs = [h["seq"] for k, h in gw.poll(T0 + 2.0) if k == topics.health(ROBOT, 3)]
+    assert seqs and seqs[0] > lost[3]["seq"]
+
+
+def test_reboot_is_published_at_once() -> None:
+    gw, sims, t = started()
+    b = sims[3]
+    gw.poll(t + 0.5)  # silent for 0.5 s -> stale
+    b.counter = 0
+    out = gw.on_message(b.status(t + 0.5, "boot"))
+    (h,) = by_key(out, "health")
+    assert (h["state"], h["reason"], h["reboots"]) == ("unknown", "reboot", 1)
+    # counters reset at boot: the first frame with counter 0 is accepted
+    assert by_key(gw.on_message(b.data(t + 0.51)), "proximity")
+    out = gw.on_message(b.status(t + 0.52, "operational"))
+    (h,) = by_key(out, "health")
+    assert h["state"] == "ok"
+
+
+def test_stats_frames_per_second() -> None:
+    gw, sims, t = started(boards=(3, 4))
+    gw.stats(t)
+    for k in range(100):
+        gw.on_message(sims[3].data(t + 0.01 * (k + 1)))
+    s = gw.stats(t + 1.0)
+    assert s["frames_per_s"]["3"] == pytest.approx(100.0)
+    assert s["frames_per_s"]["4"] == 0.0
+
+
+# --------------------------------------------------------------------------- commands
+
+
+def test_command_frame_and_ack_and_rebaseline() -> None:
+    gw, sims, t = started()
+    frame = gw.command(3, "rebaseline", 0, t, request_seq=7)
+    fr = codec.decode(frame.arbitration_id, bytes(frame.data))
+    assert isinstance(fr, codec.CommandFrame)
+    assert (fr.board, fr.command) == (3, "rebaseline")
+    new_c = BASE_C + 40.0
+    new_l = ind_raw_for_ppm(300.0)
+    cap_raw = units.cap_ff_to_raw(new_c)
+    aid, data = codec.encode_ack(3, "rebaseline", "ok", cap_raw, fr.token, new_l)
+    out = gw.on_message(msg(aid, data, t + 0.2))
+    (ack,) = [p for k, p in out if k == topics.key(ROBOT, "gateway", "command_ack", 3)]
+    assert (ack["result"], ack["request_seq"], ack["token"]) == ("ok", 7, fr.token)
+    assert ack["latency_s"] == pytest.approx(0.2)
+    cal = gw.calibration(3)
+    assert cal.cap_baseline_ff == pytest.approx(units.cap_raw_to_ff(cap_raw))
+    assert cal.ind_baseline_raw == new_l
+    # the old baseline plus 40 fF is now nothing
+    (p,) = by_key(gw.on_message(sims[3].data(t + 0.21, cap_ff=new_c)), "proximity")
+    assert p["distance_mm"] is None
+
+
+def test_command_timeout_and_rejections() -> None:
+    gw, sims, t = started()
+    gw.command(3, "set_rate", 50, t)
+    out = gw.poll(t + 1.5)
+    acks = [p for k, p in out if "command_ack" in k]
+    assert [a["result"] for a in acks] == ["timeout"]
+    with pytest.raises(ValueError):
+        gw.command(12, "rebaseline")
+    with pytest.raises(ValueError):
+        gw.command(3, "selfdestruct")
+    frame, out = gw.on_command_request("3", b"not json", t)
+    assert frame is None and out[0][1]["result"] == "rejected"
+    frame, out = gw.on_command_request("3", json.dumps(
+        {"v": 1, "seq": 4, "t_pub": t, "command": "set_mode", "value": True}), t)
+    assert frame is None and out[0][1]["request_seq"] == 4
+    frame, out = gw.on_command_request("x", b"{}", t)
+    assert frame is None and out == []
+    frame, out = gw.on_command_request("3", json.dumps(
+        {"v": 1, "seq": 5, "t_pub": t, "command": "set_rate", "value": 50}), t)
+    assert out == [] and codec.decode(frame.arbitration_id, bytes(frame.data)).value == 50
+    assert gw.stats(t)["commands"]["rejected"] == 3
+
+
+def test_set_rate_in_status_adapts_stale_timeout() -> None:
+    gw, sims, t = started()
+    gw.on_message(sims[3].status(t, rate_hz=20))
+    gw.on_message(sims[3].data(t + 0.01))
+    assert by_key(gw.poll(t + 0.01 + 0.1), "health") == []  # 3 periods at 20 Hz = 0.15 s
+    (h,) = by_key(gw.poll(t + 0.01 + 0.16), "health")
+    assert h["state"] == "stale"
+
+
+# --------------------------------------------------------------------------- JSON
+
+
+@settings(max_examples=200)
+@given(d=st.one_of(st.none(), st.floats(0.0, 200.0)), speed=st.floats(-5000.0, 5000.0),
+       ppm=st.floats(-1e5, 1e5), flags=st.integers(0, codec.FLAGS_MASK),
+       mat=st.sampled_from(["none", "human", "metal"]), conf=st.booleans(),
+       health=st.sampled_from(["ok", "stale", "lost", "fault", "unknown"]),
+       t=st.floats(0.0, 2e9))
+def test_proximity_json_template_parses_to_the_payload(d, speed, ppm, flags, mat, conf,
+                                                       health, t) -> None:
+    gw = Gateway(CFG)
+    p = {"v": 1, "seq": 12, "t_pub": t, "board": 3, "t_rx": t, "counter": 4,
+         "distance_mm": d, "material": mat, "material_confirmed": conf,
+         "approach_speed_mm_s": speed, "cap_ff": 8123.4567, "ind_shift_ppm": ppm,
+         "sensor_flags": codec.flag_names(flags), "health": health}
+    got = json.loads(gw.encode(topics.proximity(ROBOT, 3), p))
+    assert set(got) == set(p)
+    for k, v in p.items():
+        if isinstance(v, float):
+            assert got[k] == pytest.approx(v, abs=1e-6 * max(1.0, abs(v)) + 0.05), k
+        else:
+            assert got[k] == v, k
+
+
+def test_every_payload_the_core_produces_is_valid_json() -> None:
+    gw, sims, t = started(boards=(3, 4))
+    outs = []
+    for k in range(150):
+        outs += gw.on_message(sims[3].data(t + 0.01 * k, 50.0 + k, "metal", -3000.0))
+    outs += gw.poll(t + 3.0)
+    outs += gw.on_command_request("3", b"[]", t)[1]
+    for key, p in outs:
+        raw = gw.encode(key, p)
+        back = topics.loads(raw)
+        assert back["v"] == 1 and back["seq"] == p["seq"]
