@@ -2,8 +2,9 @@
 
 Random ids (proxgate ids, any 11-bit id, 29-bit ids), random DLC and bytes, error frames,
 remote frames, a share of frames with a valid CRC (so that field checks, counters and the
-classifier run too) and bursts of valid frames from one board (babble).  Nothing may raise, and every frame must be counted either as
-decoded (by kind) or as dropped (by reason).
+classifier run too) and bursts of valid frames from one board (babble).  Nothing may
+raise, and every frame must be counted either as decoded (by kind) or as dropped (by
+reason).
 """
 
 from __future__ import annotations
