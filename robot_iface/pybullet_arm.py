@@ -306,10 +306,9 @@ class SimArm:
         pos, rot = self._link_frame(self.link_index[o.target.link])
         return pos + rot @ np.array(o.target.offset)
 
-    def _gap(self, body: int, o: Obstacle) -> float:
-        assert o.target is not None
+    def _gap(self, body: int) -> float:
+        """Distance [m] from an obstacle to the nearest point of the arm (< 0: inside)."""
         pts = pb.getClosestPoints(body, self.robot, distance=10.0,
-                                  linkIndexB=self.link_index[o.target.link],
                                   physicsClientId=self.client)
         return min((p[8] for p in pts), default=float("inf"))
 
@@ -326,10 +325,14 @@ class SimArm:
             else:
                 tr = self._tracks[body]
                 active = tr.phase == "approaching" or (tr.phase == "waiting" and t >= o.start_s)
+                if o.aim and tr.direction is None:
+                    tr.start_aim(self._target_point(o))
                 point = self._target_point(o) if active else tr.pos
-                gap = self._gap(body, o) if active else float("inf")
+                gap = self._gap(body) if active else float("inf")
                 pos = tr.update(t, h, point, gap, body in self._touching)
-                rpy = o.rpy
+                pb.resetBasePositionAndOrientation(body, pos.tolist(), tr.orientation(),
+                                                   physicsClientId=c)
+                continue
             pb.resetBasePositionAndOrientation(body, pos.tolist(), quat_from_rpy(rpy),
                                                physicsClientId=c)
 
@@ -464,12 +467,9 @@ class SimArm:
                 return tr.phase
         return None
 
-    def min_gap(self, name: str, max_distance: float = 1.0) -> float:
+    def min_gap(self, name: str) -> float:
         """Closest distance [m] between obstacle ``name`` and the arm (< 0: penetration)."""
-        body = next(b for b in self.obstacle_ids if self.name_of[b] == name)
-        pts = pb.getClosestPoints(body, self.robot, distance=max_distance,
-                                  physicsClientId=self.client)
-        return min((p[8] for p in pts), default=float("inf"))
+        return self._gap(next(b for b in self.obstacle_ids if self.name_of[b] == name))
 
     def close(self) -> None:
         if self.client >= 0:

@@ -74,6 +74,7 @@ class Obstacle:
     stop_distance_m: float = 0.05
     track: bool = True
     hold_s: float | None = None
+    aim: bool = False  # approach/touch: local +z along the direction of motion
 
 
 @dataclass(frozen=True)
@@ -150,8 +151,9 @@ _COMMON_KEYS = ("name", "material", "shape", "size", "radius", "length", "hand",
 _MOTION_KEYS = {
     "static": (),
     "waypoints": ("waypoints", "loop"),
-    "approach": ("target", "start_s", "speed_m_s", "stop_distance_m", "track", "hold_s"),
-    "touch": ("target", "start_s", "speed_m_s", "track", "hold_s"),
+    "approach": ("target", "start_s", "speed_m_s", "stop_distance_m", "track", "hold_s",
+                 "aim"),
+    "touch": ("target", "start_s", "speed_m_s", "track", "hold_s", "aim"),
 }
 
 
@@ -235,6 +237,10 @@ def _parse_obstacle(c: _Check, key: str, raw: Any) -> Obstacle:
             kw["stop_distance_m"] = c.num(f"{key}.stop_distance_m",
                                           m.get("stop_distance_m", 0.05), 0.0)
         kw["track"] = c.bool_(f"{key}.track", m.get("track", True))
+        kw["aim"] = c.bool_(f"{key}.aim", m.get("aim", False))
+        if kw["aim"] and "rpy" in m:
+            raise c.err(f"{key}.rpy", "no rpy with aim: true (the motion orients it)",
+                        m["rpy"])
         if m.get("hold_s") is not None:
             kw["hold_s"] = c.num(f"{key}.hold_s", m["hold_s"], 0.0)
     return Obstacle(**kw)
@@ -342,6 +348,15 @@ def quat_from_rpy(rpy: Sequence[float]) -> tuple[float, float, float, float]:
             cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
 
 
+def quat_z_along(u: Sequence[float]) -> tuple[float, float, float, float]:
+    """A quaternion (x, y, z, w) turning the local +z axis onto the direction ``u``."""
+    u = np.asarray(u, dtype=float)
+    u = u / np.linalg.norm(u)
+    pitch = math.acos(max(-1.0, min(1.0, float(u[2]))))
+    yaw = math.atan2(float(u[1]), float(u[0])) if math.hypot(u[0], u[1]) > 1e-12 else 0.0
+    return quat_from_rpy((0.0, pitch, yaw))
+
+
 def waypoint_pose(o: Obstacle, t: float) -> tuple[np.ndarray, tuple[float, ...]]:
     """Position and rpy of a ``waypoints`` (or ``static``) obstacle at scenario time ``t``.
 
@@ -371,9 +386,10 @@ class ApproachTrack:
     """The state of an ``approach`` or ``touch`` obstacle (one per obstacle).
 
     Phases: ``waiting`` at ``pos`` until ``start_s``; ``approaching`` the target point at
-    ``speed_m_s`` until its gap to the target link is at most ``stop_distance_m``
-    (``approach``) or it touches the arm (``touch``); ``holding`` for ``hold_s`` (for ever
-    without one); ``retreating`` to ``pos``; ``done``.
+    ``speed_m_s`` until it touches the arm, or (``approach``) its gap to the arm is at most
+    ``stop_distance_m``; ``holding`` for ``hold_s`` (for ever without one); ``retreating``
+    to ``pos``; ``done``.  A person reaching for one link stops at whatever part of the arm
+    comes first.
     """
 
     def __init__(self, o: Obstacle):
@@ -384,10 +400,13 @@ class ApproachTrack:
         self.phase = "waiting"
         self._aim: np.ndarray | None = None
         self._t_reached: float | None = None
+        self.direction: np.ndarray | None = None  # of the last approach step (unit)
 
-    def _move_to(self, goal: np.ndarray, dt: float) -> bool:
+    def _move_to(self, goal: np.ndarray, dt: float, steer: bool = False) -> bool:
         d = goal - self.pos
         n = float(np.linalg.norm(d))
+        if steer and n > 1e-9:
+            self.direction = d / n
         step = self.o.speed_m_s * dt
         if n <= step:
             self.pos = goal.copy()
@@ -398,19 +417,19 @@ class ApproachTrack:
     def update(self, t: float, dt: float, target_point: np.ndarray, gap: float,
                touching: bool) -> np.ndarray:
         """Advance by ``dt`` to time ``t``; ``target_point`` is the world position of the
-        target now, ``gap`` the obstacle's distance to the target link [m], ``touching``
-        whether it is in contact with the arm.  Returns the new position."""
+        target now, ``gap`` the obstacle's distance to the arm [m], ``touching`` whether it
+        is in contact with the arm.  Returns the new position."""
         o = self.o
         if self.phase == "waiting" and t >= o.start_s:
             self.phase = "approaching"
             self._aim = np.asarray(target_point, dtype=float).copy()
         if self.phase == "approaching":
-            reached = touching if o.motion == "touch" else gap <= o.stop_distance_m
+            reached = touching or (o.motion == "approach" and gap <= o.stop_distance_m)
             if not reached:
                 aim = np.asarray(target_point, dtype=float) if o.track else self._aim
                 assert aim is not None
                 # the aim point itself is inside the arm: arriving there means reached
-                reached = self._move_to(aim, dt)
+                reached = self._move_to(aim, dt, steer=True)
             if reached:
                 self.phase = "holding"
                 self._t_reached = t
@@ -421,6 +440,20 @@ class ApproachTrack:
         if self.phase == "retreating" and self._move_to(np.array(o.pos, dtype=float), dt):
             self.phase = "done"
         return self.pos.copy()
+
+    def orientation(self) -> tuple[float, float, float, float]:
+        """Quaternion (x, y, z, w): the fixed ``rpy``, or with ``aim`` +z along the
+        approach (towards the target point from the start before the first step)."""
+        if self.o.aim and self.direction is not None:
+            return quat_z_along(self.direction)
+        return quat_from_rpy(self.o.rpy)
+
+    def start_aim(self, target_point: np.ndarray) -> None:
+        """Point an ``aim`` obstacle at the target before it starts to move."""
+        if self.o.aim and self.direction is None:
+            d = np.asarray(target_point, dtype=float) - self.pos
+            if float(np.linalg.norm(d)) > 1e-9:
+                self.direction = d / np.linalg.norm(d)
 
 
 # ---------------------------------------------------------------------------
