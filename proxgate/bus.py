@@ -143,3 +143,26 @@ def zenoh_config(zc: ZenohConfig, mode: str = "client",
 def open_session(zc: ZenohConfig, mode: str = "client",
                  listen: list[str] | None = None) -> zenoh.Session:
     return zenoh.open(zenoh_config(zc, mode, listen))
+
+
+def open_client_until(zc: ZenohConfig, stop: Any = None, deadline: float | None = None,
+                      attempt_s: float = 1.0) -> zenoh.Session | None:
+    """Open a client session, retrying every ``attempt_s`` while the router is away.
+
+    Unlike ``open_session`` (which blocks until the router answers), this gives up and
+    returns None once ``stop.is_set()`` (a ``StopFlag`` / ``threading.Event``) or the
+    ``time.monotonic()`` ``deadline`` has passed, so SIGTERM works while waiting.
+    """
+    import time
+
+    conf_ms = str(max(100, int(attempt_s * 1000)))
+    while True:
+        conf = zenoh_config(zc, "client")
+        conf.insert_json5("connect/timeout_ms", conf_ms)
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError:
+            pass
+        if (stop is not None and stop.is_set()) or \
+                (deadline is not None and time.monotonic() >= deadline):
+            return None
