@@ -57,7 +57,10 @@ class UrSettings:
     speedj_t: float = 0.04       # s, the t of every speedj
     accel: float = 8.0           # rad/s^2, the a of speedj
     stop_accel: float = 8.0      # rad/s^2, the a of stopj
-    state_timeout_s: float = 0.1  # no valid packet this long: the link is considered lost
+    # no valid packet this long: the link is considered lost.  Not part of the stop path
+    # (a speedj ends on the controller after speedj_t anyway), so long enough not to
+    # reconnect on a scheduling hiccup of a loaded PC.
+    state_timeout_s: float = 0.25
     version: str | None = None   # expected realtime layout, None = take it from the stream
 
 
@@ -302,9 +305,10 @@ def add_ur_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--ur-stop-accel", metavar="RAD_S2", type=float, default=None,
                    help="the deceleration of stopj when commands stop or on shutdown "
                    "(default: controller.max_joint_acceleration_rad_s2)")
-    g.add_argument("--ur-state-timeout", metavar="S", type=float, default=0.1,
+    g.add_argument("--ur-state-timeout", metavar="S", type=float, default=0.25,
                    help="no valid packet for this long: drop the connection and "
-                   "reconnect [0.1]")
+                   "reconnect; the arm does not depend on it to stop (each speedj ends "
+                   "after --speedj-t on the controller) [0.25]")
     g.add_argument("--ur-backoff-max", metavar="S", type=float, default=2.0,
                    help="longest wait between reconnection attempts; the wait starts "
                    "at 0.05 s and doubles [2.0]")
@@ -356,7 +360,7 @@ def settings_from(cfg: Config, args: argparse.Namespace) -> tuple[UrSettings, Li
         speedj_t=speedj_t,
         accel=_arg_num(args, "ur_accel", acc, 0.0, 40.0),
         stop_accel=_arg_num(args, "ur_stop_accel", acc, 0.0, 40.0),
-        state_timeout_s=_arg_num(args, "ur_state_timeout", 0.1, 2 * dt, 10.0),
+        state_timeout_s=_arg_num(args, "ur_state_timeout", 0.25, 2 * dt, 10.0),
         version=None if version == "auto" else version,
     )
     port = getattr(args, "ur_port", None)

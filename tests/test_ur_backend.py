@@ -332,10 +332,11 @@ def test_lockstep_shutdown_sends_stopj_only_when_motion_was_commanded() -> None:
 def test_lockstep_link_expires_without_valid_packets() -> None:
     ls = LockStep()
     ls.tick()
-    assert not ls.core.expired(ls.t + 0.05)
-    assert ls.core.expired(ls.t + 0.11)
+    timeout = ls.core.s.state_timeout_s
+    assert not ls.core.expired(ls.t + timeout - 0.01)
+    assert ls.core.expired(ls.t + timeout + 0.01)
     ls.tick(b"\x00\x00\x03\x2b" * 400)  # garbage with near-miss headers is no packet
-    assert ls.core.expired(ls.t + 0.101)
+    assert ls.core.expired(ls.t + timeout + 0.001)
 
 
 @settings(max_examples=30, deadline=None)
@@ -416,7 +417,7 @@ def test_rtde_core_publishes_only_fresh_finite_samples() -> None:
     assert core.on_sample([0.0, math.nan, 0, 0, 0, 0], q, 1.016, 1.016) == (None, None)
     assert core.on_sample([0.0] * 5, q, 1.016, 1.016) == (None, None)
     assert core.counts["stale_samples"] == 1 and core.counts["malformed_samples"] == 2
-    assert core.expired(1.0 + 0.11)
+    assert core.expired(1.0 + core.s.state_timeout_s + 0.01)
 
 
 def test_rtde_backend_without_the_library_says_how_to_install_it(
