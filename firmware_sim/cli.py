@@ -45,7 +45,8 @@ ground truth: without --timeline, from zenoh {topics.world_truth("<robot>")}
 (boards with no truth yet see nothing). With --timeline FILE (YAML; docs/firmware_sim.md):
   duration_s: 10
   boards:
-    3: [{{t: 0.0, distance_mm: null, material: none}}, {{t: 1.0, distance_mm: 180, material: human}}]
+    3: [{{t: 0.0, distance_mm: null, material: none}},
+        {{t: 1.0, distance_mm: 180, material: human}}]
   faults: [{{board: 5, kind: silent, at_s: 2.0, duration_s: 3.0}}]
 a timeline run opens no zenoh session unless --router is given.
 

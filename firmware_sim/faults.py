@@ -1,14 +1,20 @@
 """Faults a simulated board can be told to show (CLI ``--fault`` and the timeline's list).
 
-| kind | what the board does while it is active |
-|---|---|
-| ``silent`` | sends nothing at all (transceiver off); its firmware keeps running, so counters jump when it comes back |
-| ``freeze-counter`` | data frames keep the alive counter of the moment the fault began (CRC valid) |
-| ``bad-crc`` | data frames carry a wrong CRC byte |
-| ``bad-dlc`` | data frames are sent 7 bytes long |
-| ``babble`` | besides its normal frames, re-sends its latest data frame at ``BABBLE_HZ`` (a stuck transmit loop: same bytes, same counter) |
-| ``sensor-error`` | raises a sensor error flag (default ``cap_watchdog``) in every data frame; heartbeat state ``fault`` |
-| ``reboot`` | at ``at_s``: silent for ``REBOOT_SILENT_S``, then boots (heartbeat ``boot``, counters, mode, rate and error count reset), then ``operational``; ``duration_s`` is ignored |
+While active:
+
+- ``silent``: sends nothing at all (transceiver off); the firmware keeps running, so its
+  counters have moved on when it comes back.
+- ``freeze-counter``: data frames keep the alive counter of the moment the fault began
+  (CRC valid).
+- ``bad-crc``: data frames carry a wrong CRC byte.
+- ``bad-dlc``: data frames are sent 7 bytes long.
+- ``babble``: besides its normal frames, re-sends its latest data frame at ``BABBLE_HZ``
+  (a stuck transmit loop: same bytes, same counter).
+- ``sensor-error``: raises a sensor error flag (default ``cap_watchdog``) in every data
+  frame; heartbeat state ``fault``.
+- ``reboot``: at ``at_s``, silent for ``REBOOT_SILENT_S``, then boots (heartbeat
+  ``boot``; counters, mode, rate and error count reset), then ``operational``;
+  ``duration_s`` is ignored.
 """
 
 from __future__ import annotations

@@ -136,15 +136,19 @@ class SensorModel:
         l_uh = self.ind_uh(distance_mm, material, temperature_c) * (
             1.0 + self.p.ind_noise_ppm * 1e-6 * self._n())
         flags = 0
-        cd = int(self._k_cap / math.sqrt(self._c_tank_ff + c) * self._data_per_hz)
-        if cd > units.DATA_MAX or cd <= 0:
-            cd = units.DATA_MAX if cd > 0 else 0
+        c_tot = self._c_tank_ff + c
+        cd = int(self._k_cap / math.sqrt(c_tot) * self._data_per_hz) if c_tot > 0 else 0
+        if cd > units.DATA_MAX:
+            cd = units.DATA_MAX
             flags |= codec.FLAG_BITS["cap_amplitude"]
-        ld = int(self._k_ind / math.sqrt(l_uh) * self._data_per_hz)
+        elif cd < units.DATA_MIN:  # the tank no longer oscillates
+            cd = 0
+            flags |= codec.FLAG_BITS["cap_watchdog"]
+        ld = int(self._k_ind / math.sqrt(l_uh) * self._data_per_hz) if l_uh > 0 else 0
         if ld > units.DATA_MAX:
             ld = units.DATA_MAX
             flags |= codec.FLAG_BITS["ind_over_range"]
-        elif ld <= 0:
+        elif ld < units.DATA_MIN:
             ld = 0
             flags |= codec.FLAG_BITS["ind_under_range"]
         return cd >> units.CAP_SHIFT, ld >> units.IND_SHIFT, flags

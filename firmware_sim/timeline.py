@@ -115,14 +115,14 @@ def _num(file: str, key: str, v: Any, lo: float | None = None) -> float:
 def _mapping(file: str, key: str, v: Any, allowed: set[str], required: set[str] = frozenset()
              ) -> dict:
     if not isinstance(v, dict):
-        raise ConfigError(file, key, "a mapping", v)
+        raise ConfigError(file, key or "(file)", "a mapping", v)
     for k in v:
         if k not in allowed:
-            raise ConfigError(file, f"{key}.{k}", f"one of the keys {sorted(allowed)}",
-                              "unknown key")
+            raise ConfigError(file, f"{key}.{k}" if key else str(k),
+                              f"one of the keys {sorted(allowed)}", "unknown key")
     for k in required:
         if k not in v:
-            raise ConfigError(file, f"{key}.{k}", "a value (required)", None)
+            raise ConfigError(file, f"{key}.{k}" if key else k, "a value (required)", None)
     return v
 
 
@@ -139,7 +139,7 @@ def _board_id(file: str, key: str, k: Any) -> int:
 def parse_timeline(data: Any, file: str = "<timeline>",
                    board_ids: tuple[int, ...] | None = None) -> Timeline:
     """Validate a timeline; every error names the file and the key (``ConfigError``)."""
-    top = _mapping(file, "(top)", data if data is not None else {},
+    top = _mapping(file, "", data if data is not None else {},
                    {"duration_s", "boards", "faults", "temperature"})
     tl = Timeline(path=file)
     if "duration_s" in top and top["duration_s"] is not None:

@@ -22,6 +22,8 @@ F_REF_HZ = 40e6
 DATA_BITS = 28
 DATA_FULL = 1 << DATA_BITS
 DATA_MAX = (1 << 26) - 1  # f < f_ref/4
+F_SENSOR_MIN_HZ = 10e3  # below this the converters see no oscillation (watchdog)
+DATA_MIN = int(F_SENSOR_MIN_HZ * DATA_FULL / F_REF_HZ)
 
 # capacitive front end
 CAP_L_H = 18e-6  # tank inductor
