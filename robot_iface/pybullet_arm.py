@@ -57,11 +57,16 @@ def ur10_urdf_path() -> Path:
     return p
 
 
-def resolved_urdf_text(urdf: Path) -> str:
+def resolved_urdf_text(urdf: Path, visuals: bool = True) -> str:
     """The URDF with ``package://`` mesh paths made absolute (pybullet cannot resolve
-    ROS package paths).  example-robot-data's packages live under ``<prefix>/share``."""
+    ROS package paths).  example-robot-data's packages live under ``<prefix>/share``.
+
+    Without ``visuals`` the ``<visual>`` elements are left out: their COLLADA meshes take
+    about 2 s to load and only a GUI shows them."""
     share = urdf.parents[4]  # .../share/example-robot-data/robots/ur_description/urdf
     text = urdf.read_text()
+    if not visuals:
+        text = re.sub(r"<visual>.*?</visual>", "", text, flags=re.S)
     out = text.replace("package://", f"{share}/")
     for fn in re.findall(r'<mesh\s+filename="([^"]+)"', out):
         if not Path(fn).is_file():
@@ -114,7 +119,7 @@ class SimArm:
             pb.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, numSubSteps=0,
                                          deterministicOverlappingPairs=1, physicsClientId=c)
             pb.setGravity(0, 0, GRAVITY, physicsClientId=c)
-            self._load_robot()
+            self._load_robot(visuals=gui)
             self._place_sensors(cfg)
             self._make_obstacles(scenario)
         except Exception:
@@ -131,12 +136,12 @@ class SimArm:
 
     # -- construction ------------------------------------------------------------------
 
-    def _load_robot(self) -> None:
+    def _load_robot(self, visuals: bool) -> None:
         c = self.client
         urdf = ur10_urdf_path()
         with tempfile.TemporaryDirectory(prefix="proxgate-urdf-") as d:
             tmp = Path(d) / urdf.name
-            tmp.write_text(resolved_urdf_text(urdf))
+            tmp.write_text(resolved_urdf_text(urdf, visuals))
             self.robot = pb.loadURDF(str(tmp), useFixedBase=True,
                                      flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
         self.link_index: dict[str, int] = {}

@@ -1,0 +1,297 @@
+"""The pybullet UR10: model, velocity control, effort limits, timing, determinism,
+sensing truth, contacts."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from proxgate import config
+from proxgate.config import ConfigError
+from robot_iface.pybullet_arm import SimArm, resolved_urdf_text, ur10_urdf_path
+from robot_iface.world import parse_scenario, quat_z_along
+
+CFG = config.load()
+Q0 = np.array(CFG.trajectory.waypoints[0])
+SWEEP_Q = np.array([0.9, -1.6, 1.9, -1.871, -1.571, 0.0])
+
+
+def scenario(*obstacles: dict, name: str = "test"):
+    return parse_scenario({"name": name, "obstacles": list(obstacles)}, f"<{name}>")
+
+
+def urdf_limits() -> dict[str, tuple[float, float]]:
+    root = ET.parse(ur10_urdf_path()).getroot()
+    out = {}
+    for j in root.iter("joint"):
+        if j.get("type") == "revolute":
+            lim = j.find("limit")
+            out[j.get("name")] = (float(lim.get("velocity")), float(lim.get("effort")))
+    return out
+
+
+@pytest.fixture
+def arm():
+    a = SimArm(CFG)
+    yield a
+    a.close()
+
+
+def test_meshes_are_resolved_to_files_and_limits_come_from_the_urdf(arm):
+    text = resolved_urdf_text(ur10_urdf_path())
+    assert "package://" not in text
+    meshes = [m.get("filename") for m in ET.fromstring(text).iter("mesh")]
+    assert len(meshes) == 14 and all(m.startswith("/") for m in meshes)
+    lim = urdf_limits()
+    assert arm.joint_names == list(lim)
+    assert np.allclose(arm.qd_max, [lim[n][0] for n in arm.joint_names])
+    assert np.allclose(arm.effort_max, [lim[n][1] for n in arm.joint_names])
+    # collision shapes came from the meshes: the forearm is about 0.57 m long
+    lo, hi = pb.getAABB(arm.robot, arm.link_index["forearm_link"], physicsClientId=arm.client)
+    assert 0.55 < max(np.subtract(hi, lo)) < 0.8
+
+
+def test_one_tick_is_eight_physics_steps_of_one_millisecond(arm):
+    assert arm.substeps == 8 and arm.dt == pytest.approx(0.008)
+    params = pb.getPhysicsEngineParameters(physicsClientId=arm.client)
+    assert params["fixedTimeStep"] == pytest.approx(0.001)
+    qd = np.array([0.5, 0, 0, 0, 0, 0])
+    arm.apply_velocity(qd)
+    arm.step_tick()  # let the motor reach the speed
+    q1 = arm.joint_positions()
+    for _ in range(10):
+        arm.step_tick()
+    assert arm.physics_steps == 88 and arm.ticks == 11
+    assert arm.time == pytest.approx(11 * 0.008)
+    # the pan joint moved 10 ticks x 8 ms at 0.5 rad/s, not 10 x 1/240 s
+    assert arm.joint_positions()[0] - q1[0] == pytest.approx(0.5 * 0.08, rel=1e-3)
+
+
+def test_physics_rate_must_be_a_multiple_of_the_control_rate():
+    cfg = config.load(overrides={"robot_iface": {"physics_hz": 1100}})
+    with pytest.raises(ConfigError, match="robot_iface.physics_hz"):
+        SimArm(cfg)
+
+
+def test_velocity_tracking(arm):
+    arm.reset(SWEEP_Q)
+    qd = np.array([0.4, -0.3, 0.5, 0.8, -1.0, 1.5])
+    arm.apply_velocity(qd)
+    for _ in range(3):
+        arm.step_tick()
+    q_a = arm.joint_positions()
+    for _ in range(25):
+        arm.step_tick()
+        assert np.allclose(arm.joint_velocities(), qd, atol=2e-3)
+    assert np.allclose(arm.joint_positions() - q_a, qd * 25 * arm.dt, atol=2e-3)
+    js = arm.joint_state(1.5)
+    assert js["source"] == "pybullet" and js["t_meas"] == 1.5 and js["t_pub"] == 1.5
+    assert np.allclose(js["q"], arm.joint_positions()) and len(js["qd"]) == 6
+
+
+def test_zero_command_holds_the_arm_against_gravity(arm):
+    arm.reset(SWEEP_Q)
+    for _ in range(125):
+        arm.step_tick()
+    assert np.max(np.abs(arm.joint_positions() - SWEEP_Q)) < 1e-3
+    tau = arm.joint_torques()
+    assert abs(tau[1]) > 10.0  # the shoulder really carries the arm
+
+
+def test_commands_are_clipped_to_the_joint_limits_and_bad_ones_raise(arm):
+    arm.apply_velocity([10.0, 0, 0, 0, 0, -10.0])
+    for _ in range(5):
+        arm.step_tick()
+    assert np.allclose(arm.joint_velocities()[[0, 5]], [2.16, -3.2], atol=1e-2)
+    for bad in ([0.0] * 5, [float("nan")] + [0.0] * 5, [float("inf")] * 6):
+        with pytest.raises(ValueError):
+            arm.apply_velocity(bad)
+
+
+def test_motor_torque_never_exceeds_the_urdf_effort_and_saturates_when_blocked():
+    # a static metal block just ahead of the forearm when the shoulder pans positive
+    sc = scenario({"name": "block", "material": "metal", "shape": "box",
+                   "size": [0.3, 0.1, 0.3], "pos": [0.15, 0.26, 0.70]})
+    with SimArm(CFG, sc) as arm:
+        assert arm.min_gap("block") > 0.0
+        arm.apply_velocity([1.0, 0, 0, 0, 0, 0])
+        peak = np.zeros(6)
+        for _ in range(60):
+            arm.step_tick()
+            tau = np.abs(arm.joint_torques())
+            assert np.all(tau <= arm.effort_max * (1 + 1e-6))
+            peak = np.maximum(peak, tau)
+        assert peak[0] == pytest.approx(arm.effort_max[0], rel=1e-6)
+        assert abs(arm.joint_velocities()[0]) < 0.05  # held by the block, not through it
+
+
+def test_contacts_are_recorded_with_force_link_obstacle_and_material():
+    sc = scenario({"name": "block", "material": "metal", "shape": "box",
+                   "size": [0.3, 0.1, 0.3], "pos": [0.15, 0.26, 0.70]})
+    with SimArm(CFG, sc) as arm:
+        arm.apply_velocity([0.5, 0, 0, 0, 0, 0])
+        seen = []
+        for _ in range(40):
+            arm.step_tick()
+            seen.extend(arm.contacts())
+        assert seen, "the arm never touched the block"
+        c = max(seen, key=lambda c: c.normal_force_n)
+        assert c.normal_force_n > 10.0
+        assert c.obstacle == "block" and c.material == "metal"
+        assert c.link in arm.link_index
+        assert len(arm.contact_log) >= len({id(x) for x in seen}) > 0
+        p = arm.contacts_payload(3.0)
+        assert p["v"] == 1 and p["t_pub"] == 3.0 and p["contacts"]
+        assert set(p["contacts"][0]) == {"link", "obstacle", "material", "normal_force_n",
+                                         "position", "normal"}
+        # the contact point lies on the block's face
+        pos = np.array(p["contacts"][0]["position"])
+        assert 0.2 <= pos[1] <= 0.32
+
+
+def test_no_obstacle_no_contact_and_the_arm_never_sees_itself(arm):
+    for q in (Q0, SWEEP_Q, [0.3, -1.2, 2.4, -2.7, -1.571, 0.5], [0, -2.2, 2.6, -1.0, 1.571, 0]):
+        arm.reset(q)
+        arm.step_tick()
+        assert arm.contacts() == []
+        assert all(d is None and m == "none" for d, m in arm.sense())
+
+
+def _facing_plate(arm: SimArm, board_index: int, distance: float, material: str,
+                  thickness: float = 0.01) -> dict:
+    pos, nrm = arm.sensor_poses()
+    centre = pos[board_index] + nrm[board_index] * (distance + thickness / 2)
+    q = quat_z_along(nrm[board_index])
+    rpy = pb.getEulerFromQuaternion(q)
+    return {"name": "plate", "material": material, "shape": "box",
+            "size": [0.12, 0.12, thickness], "pos": centre.tolist(), "rpy": list(rpy)}
+
+
+@pytest.mark.parametrize("board_index", range(len(CFG.boards)))
+def test_plate_at_a_known_distance_is_reported_there_with_its_material(board_index):
+    with SimArm(CFG, q0=SWEEP_Q) as probe:
+        near = _facing_plate(probe, board_index, 0.085, "metal")
+    with SimArm(CFG, scenario(near), q0=SWEEP_Q) as arm:
+        d, mat = arm.sense()[board_index]
+        assert mat == "metal"
+        assert d == pytest.approx(0.085, abs=0.003)
+        truth = arm.truth(7.0)
+        bid = str(CFG.boards[board_index].id)
+        assert truth["sensors"][bid]["material"] == "metal"
+        assert truth["sensors"][bid]["distance_mm"] == pytest.approx(85.0, abs=3.0)
+
+
+@pytest.mark.parametrize("distance, material", [(0.03, "human"), (0.15, "plastic"),
+                                                (0.195, "metal")])
+def test_distances_and_materials_up_to_the_range(distance, material):
+    bi = 5  # forearm_py
+    with SimArm(CFG, q0=SWEEP_Q) as probe:
+        plate = _facing_plate(probe, bi, distance, material)
+    with SimArm(CFG, scenario(plate), q0=SWEEP_Q) as arm:
+        d, mat = arm.sense()[bi]
+        assert mat == material and d == pytest.approx(distance, abs=0.003)
+
+
+def test_nothing_is_reported_beyond_200_mm():
+    bi = 5
+    with SimArm(CFG, q0=SWEEP_Q) as probe:
+        plate = _facing_plate(probe, bi, 0.21, "metal")
+        plate["size"] = [0.6, 0.6, 0.01]  # wide: every ray of the cone would cross it
+    with SimArm(CFG, scenario(plate), q0=SWEEP_Q) as arm:
+        assert arm.sense()[bi] == (None, "none")
+        t = arm.truth(0.0)
+        assert t["sensors"][str(CFG.boards[bi].id)] == {"distance_mm": None, "material": "none"}
+        assert set(t) == {"v", "seq", "t_pub", "sensors"}
+        assert set(t["sensors"]) == {str(b.id) for b in CFG.boards}
+
+
+def test_a_nearer_object_wins_and_its_material_is_reported():
+    bi = 5
+    with SimArm(CFG, q0=SWEEP_Q) as probe:
+        far = _facing_plate(probe, bi, 0.15, "metal")
+        near = _facing_plate(probe, bi, 0.06, "human")
+        near["name"], near["size"] = "hand", [0.03, 0.03, 0.01]
+    with SimArm(CFG, scenario(far, near), q0=SWEEP_Q) as arm:
+        d, mat = arm.sense()[bi]
+        assert mat == "human" and d == pytest.approx(0.06, abs=0.003)
+
+
+def test_sensor_points_and_tcp_agree_with_the_controller_kinematics():
+    from controller.kinematics import Kinematics
+
+    kin = Kinematics(CFG)
+    rng = np.random.default_rng(7)
+    with SimArm(CFG) as arm:
+        for _ in range(10):
+            q = rng.uniform(-np.pi, np.pi, 6)
+            arm.reset(q)
+            kin.update(q)
+            pos, nrm = arm.sensor_poses()
+            assert np.max(np.linalg.norm(pos - kin.sensor_positions(), axis=1)) < 1e-3
+            assert np.max(np.linalg.norm(nrm - kin.sensor_normals(), axis=1)) < 1e-6
+            assert np.linalg.norm(arm.tcp_position() - kin.tcp_position()) < 1e-3
+
+
+def test_tcp_speed_is_the_jacobian_speed():
+    from controller.kinematics import Kinematics
+
+    kin = Kinematics(CFG)
+    with SimArm(CFG, q0=SWEEP_Q) as arm:
+        qd = np.array([0.3, 0.2, -0.4, 0.1, 0.2, 0.0])
+        arm.apply_velocity(qd)
+        for _ in range(5):
+            arm.step_tick()
+        kin.update(arm.joint_positions())
+        v = kin.tcp_jacobian() @ arm.joint_velocities()
+        assert np.allclose(arm.tcp_velocity(), v, atol=1e-4)
+        assert arm.tcp_speed() == pytest.approx(float(np.linalg.norm(v)), abs=1e-4)
+
+
+def _run(arm: SimArm, k0: int, ticks: int) -> list:
+    out = []
+    for k in range(k0, k0 + ticks):
+        arm.apply_velocity([0.5, 0.2 * np.sin(0.05 * k), -0.2 * np.sin(0.03 * k), 0.5, 0.0, 1.0])
+        arm.step_tick()
+        out.append((arm.joint_positions().tolist(), arm.joint_velocities().tolist(),
+                    [(c.link, c.obstacle, c.normal_force_n) for c in arm.contacts()],
+                    arm.sense()))
+    return out
+
+
+def test_two_runs_with_the_same_inputs_give_identical_states():
+    obstacles = (
+        {"name": "block", "material": "metal", "shape": "box", "size": [0.3, 0.1, 0.3],
+         "pos": [0.15, 0.26, 0.70]},
+        {"name": "hand", "material": "human", "shape": "human_arm", "motion": "touch",
+         "pos": [0.6, -0.3, 0.6], "aim": True, "target": {"link": "wrist_3_link"},
+         "speed_m_s": 0.8, "hold_s": 0.2},
+    )
+    a = SimArm(CFG, scenario(*obstacles))
+    b = SimArm(CFG, scenario(*obstacles))
+    try:
+        # interleaved in one process: the two physics clients must not interfere
+        ra, rb = [], []
+        for i in range(6):
+            ra += _run(a, 20 * i, 20)
+            rb += _run(b, 20 * i, 20)
+        assert ra == rb
+        assert any(r[2] for r in ra), "the run should include contacts"
+        a.reset(Q0)
+        again = []
+        for i in range(6):
+            again += _run(a, 20 * i, 20)
+        assert again == rb  # reset gives the same run again
+    finally:
+        a.close()
+        b.close()
+
+
+def test_unknown_board_link_or_tcp_frame_is_a_config_error():
+    with pytest.raises(ConfigError, match=r"boards\[0\]\.link"):
+        SimArm(config.loads(
+            "boards: [{id: 1, link: elbow, position: [0, 0, 0], normal: [1, 0, 0]}]"))
+    with pytest.raises(ConfigError, match="controller.tcp_frame"):
+        SimArm(config.load(overrides={"controller": {"tcp_frame": "flange"}}))
