@@ -16,7 +16,9 @@ so the same shift reads as a *nearer* object).
 
 The baseline comes from the config when it is non-zero, else it is learned as the median
 of the first samples after start-up, and it is replaced when the board acknowledges a
-re-baseline command.  Until it exists no distance can be computed.
+re-baseline command.  Until it exists no distance can be computed.  While nothing is in
+range it follows slow drift (temperature: ~1.6 fF and ~25 ppm per degC) with a long time
+constant (``track``); while an object is seen it is frozen.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ _log = math.log
 DEFAULT_NOISE_FF = 1.5
 #: Samples whose median becomes the learned baseline at start-up.
 DEFAULT_LEARN_SAMPLES = 16
+#: Time constant (s) of the baseline tracking while nothing is near; 0 disables it.
+DEFAULT_TRACK_TAU_S = 30.0
 #: The curve used when the inductive channel cannot tell the material.
 DEFAULT_MATERIAL = "human"
 
@@ -52,7 +56,8 @@ def distance_mm(shift_ff: float, amplitude_ff: float, decay_mm: float, max_range
         return None
     d = decay_mm * math.log(amplitude_ff / shift_ff)
     if d > max_range_mm:
-        return None
+        # exactly at max range the round trip exp/log may land a few ulp beyond it
+        return max_range_mm if d - max_range_mm <= 1e-9 * max_range_mm else None
     return d if d > 0.0 else 0.0
 
 
@@ -61,12 +66,13 @@ class BoardCalibration:
 
     __slots__ = ("cap_baseline_ff", "ind_baseline_raw", "amplitude_ff", "decay_mm",
                  "max_range_mm", "noise_ff", "threshold_ff", "exit_threshold_ff",
-                 "learn_samples", "_cap_samples", "_ind_samples", "_cfg_cap", "_cfg_ind")
+                 "learn_samples", "_cap_samples", "_ind_samples", "_cfg_cap", "_cfg_ind",
+                 "track_tau_s", "_t_track", "_ind_track")
 
     def __init__(self, cal: Calibration, max_range_mm: float,
                  noise_ff: float = DEFAULT_NOISE_FF,
                  learn_samples: int = DEFAULT_LEARN_SAMPLES,
-                 exit_ratio: float = 0.8):
+                 exit_ratio: float = 0.8, track_tau_s: float = DEFAULT_TRACK_TAU_S):
         if learn_samples < 1:
             raise ValueError("learn_samples must be >= 1")
         if not 0.0 < exit_ratio <= 1.0:
@@ -94,6 +100,9 @@ class BoardCalibration:
         self.ind_baseline_raw: float | None = self._cfg_ind
         self._cap_samples: list[float] = []
         self._ind_samples: list[float] = []
+        self.track_tau_s = float(track_tau_s)
+        self._t_track: float | None = None
+        self._ind_track = self.ind_baseline_raw
 
     @property
     def ready(self) -> bool:
@@ -112,7 +121,7 @@ class BoardCalibration:
         if self.ind_baseline_raw is None and ind_raw > 0:
             self._ind_samples.append(float(ind_raw))
             if len(self._ind_samples) >= self.learn_samples:
-                self.ind_baseline_raw = float(median(self._ind_samples))
+                self.ind_baseline_raw = self._ind_track = float(median(self._ind_samples))
                 self._ind_samples = []
                 done = True
         return done and self.ready
@@ -123,15 +132,46 @@ class BoardCalibration:
             self.cap_baseline_ff = float(cap_ff)
             self._cap_samples = []
         if ind_raw is not None and math.isfinite(ind_raw) and ind_raw > 0:
-            self.ind_baseline_raw = float(ind_raw)
+            self.ind_baseline_raw = self._ind_track = float(ind_raw)
             self._ind_samples = []
+        self._t_track = None
 
     def relearn(self) -> None:
         """Forget the learned baselines (back to the config's, else learn again)."""
         self.cap_baseline_ff = self._cfg_cap
-        self.ind_baseline_raw = self._cfg_ind
+        self.ind_baseline_raw = self._ind_track = self._cfg_ind
         self._cap_samples = []
         self._ind_samples = []
+        self._t_track = None
+
+    def track(self, t: float, cap_ff: float, ind_raw: int) -> bool:
+        """Follow slow drift with a sample taken while nothing is in range.
+
+        First-order filter with time constant ``track_tau_s`` on the receive times; a gap
+        longer than 0.1 s (an object was seen, frames were lost) restarts the clock.  The
+        inductive baseline moves in steps of one raw count so that the caller's per-word
+        cache stays valid between steps; returns True when it stepped.
+        """
+        t0 = self._t_track
+        self._t_track = t
+        if t0 is None or self.track_tau_s <= 0.0 or self.cap_baseline_ff is None:
+            return False
+        dt = t - t0
+        if not 0.0 < dt <= 0.1:
+            return False
+        a = dt / self.track_tau_s
+        self.cap_baseline_ff += a * (cap_ff - self.cap_baseline_ff)
+        ib = self.ind_baseline_raw
+        if ind_raw > 0 and ib is not None and self._ind_track is not None:
+            self._ind_track += a * (ind_raw - self._ind_track)
+            if abs(self._ind_track - ib) >= 1.0:
+                self.ind_baseline_raw = float(round(self._ind_track))
+                return True
+        return False
+
+    def track_pause(self) -> None:
+        """An object is seen: the next ``track`` sample restarts the clock."""
+        self._t_track = None
 
     def amplitude(self, material: str) -> float:
         return self.amplitude_ff.get(material, self.amplitude_ff[DEFAULT_MATERIAL])

@@ -15,11 +15,14 @@ from __future__ import annotations
 NONE, HUMAN, METAL = "none", "human", "metal"
 MATERIALS = (NONE, HUMAN, METAL)
 
-#: Default thresholds on the inductance shift (ppm of the baseline inductance).
-METAL_ENTER_PPM = -1500.0
-METAL_EXIT_PPM = -1000.0
-HUMAN_ENTER_PPM = 150.0
-HUMAN_EXIT_PPM = 80.0
+#: Default thresholds on the inductance shift (ppm of the baseline inductance), for the
+#: board's front end (docs/gateway.md): noise ~1 ppm RMS, temperature ~25 ppm/degC, metal
+#: -25 % at contact decaying over ~8 mm (seen to ~55 mm at -200 ppm), a human +500 ppm at
+#: contact decaying like the capacitance (confirmed to ~125 mm at +30 ppm).
+METAL_ENTER_PPM = -200.0
+METAL_EXIT_PPM = -120.0
+HUMAN_ENTER_PPM = 30.0
+HUMAN_EXIT_PPM = 15.0
 DEBOUNCE = 3
 
 
@@ -79,11 +82,14 @@ class MaterialClassifier:
             if cand == self._cand:
                 self._count += 1
             else:
-                self._cand = cand
                 self._count = 1
             if self._count >= self.debounce:
                 self.material = cur = cand
                 self._count = 0
+            elif cur == NONE:
+                # an object appeared: it is there at once, as the safe class, while the
+                # metal verdict is being confirmed
+                self.material = cur = HUMAN
         self._cand = cand
         if cur == METAL:
             self.confirmed = True

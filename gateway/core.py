@@ -21,7 +21,12 @@ from typing import Any
 import can
 
 from gateway import health as hm
-from gateway.calibration import DEFAULT_LEARN_SAMPLES, DEFAULT_NOISE_FF, BoardCalibration
+from gateway.calibration import (
+    DEFAULT_LEARN_SAMPLES,
+    DEFAULT_NOISE_FF,
+    DEFAULT_TRACK_TAU_S,
+    BoardCalibration,
+)
 from gateway.classifier import (
     DEBOUNCE,
     HUMAN,
@@ -55,6 +60,7 @@ class GatewayParams:
     noise_ff: float = DEFAULT_NOISE_FF
     learn_samples: int = DEFAULT_LEARN_SAMPLES
     presence_exit_ratio: float = 0.8
+    baseline_track_tau_s: float = DEFAULT_TRACK_TAU_S
     metal_enter_ppm: float = METAL_ENTER_PPM
     metal_exit_ppm: float = METAL_EXIT_PPM
     human_enter_ppm: float = HUMAN_ENTER_PPM
@@ -91,7 +97,8 @@ class _Board:
         self.k_ack = topics.key(robot, "gateway", "command_ack", bid)
         self.cal = BoardCalibration(cfg.board(bid).calibration, s.max_range_mm,
                                     noise_ff=p.noise_ff, learn_samples=p.learn_samples,
-                                    exit_ratio=p.presence_exit_ratio)
+                                    exit_ratio=p.presence_exit_ratio,
+                                    track_tau_s=p.baseline_track_tau_s)
         self.clf = MaterialClassifier(p.metal_enter_ppm, p.metal_exit_ppm, p.human_enter_ppm,
                                       p.human_exit_ppm, p.debounce)
         self.speed = ApproachSpeed(p.speed_alpha, max_gap_s=p.speed_max_gap_s,
@@ -349,6 +356,16 @@ class Gateway:
 
     def _on_data(self, bd: _Board, cap_raw: int, ind_raw: int, flags: int, cnt: int,
                  t_rx: float, t: float) -> Output:
+        # alive counter first: a repeated frame (frozen counter, a babbling transmit loop
+        # re-sending its last frame) is dropped without using the board's rate budget
+        last = bd.last_counter
+        if last is not None:
+            delta = (cnt - last) & 15
+            if delta == 0:
+                return self._drop("counter", codec.DATA_BASE + bd.id, t_rx, t)
+            if delta != 1:
+                bd.gaps += delta - 1
+        bd.last_counter = cnt
         # babble guard: token bucket on the receive stamps
         tt = bd.tok_t
         if tt is None:
@@ -360,14 +377,6 @@ class Gateway:
         if bd.tokens < 1.0:
             return self._drop("rate", codec.DATA_BASE + bd.id, t_rx, t)
         bd.tokens -= 1.0
-        last = bd.last_counter
-        if last is not None:
-            delta = (cnt - last) & 15
-            if delta == 0:
-                return self._drop("counter", codec.DATA_BASE + bd.id, t_rx, t)
-            if delta != 1:
-                bd.gaps += delta - 1
-        bd.last_counter = cnt
         self.decoded["data"] += 1
         bd.frames += 1
         if flags or not cap_raw or not ind_raw or bd.learning:
@@ -379,7 +388,7 @@ class Gateway:
         ppm = bd.ind_cache.get(ind_raw)
         if ppm is None:
             ppm = bd.ind_ppm(ind_raw)
-        return self._measure(bd, cnt, cap_ff, ppm, _NO_FLAGS, None, t_rx, t)
+        return self._measure(bd, cnt, cap_ff, ind_raw, ppm, _NO_FLAGS, None, t_rx, t)
 
     def _on_data_checked(self, bd: _Board, cap_raw: int, ind_raw: int, flags: int, cnt: int,
                          t_rx: float, t: float) -> Output:
@@ -400,7 +409,8 @@ class Gateway:
             bd.baselines_changed()
         ppm = bd.ind_ppm(ind_raw) if ind_ok and bd.ind_base is not None else 0.0
         if cap_ok and cal.cap_baseline_ff is not None:
-            return self._measure(bd, cnt, cap_ff, ppm, flag_names, errs, t_rx, t)
+            return self._measure(bd, cnt, cap_ff, ind_raw if ind_ok else 0, ppm, flag_names,
+                                 errs, t_rx, t)
         # cannot measure (no baseline yet, capacitive word invalid): the nearest, most
         # careful reading, with a health state that is not ok
         bd.speed.reset()
@@ -408,7 +418,7 @@ class Gateway:
         return self._publish(bd, cnt, cap_ff, ppm, 0.0, HUMAN, False, 0.0, flag_names, errs,
                              t_rx, t)
 
-    def _measure(self, bd: _Board, cnt: int, cap_ff: float, ppm: float,
+    def _measure(self, bd: _Board, cnt: int, cap_ff: float, ind_raw: int, ppm: float,
                  flag_names: list[str], errs: list[str] | None, t_rx: float,
                  t: float) -> Output:
         cal = bd.cal
@@ -419,7 +429,10 @@ class Gateway:
         mat = clf.update(present, ppm)
         if mat == NONE:
             dist = None
+            if errs is None and cal.track(t_rx, cap_ff, ind_raw):
+                bd.baselines_changed()
         else:
+            cal.track_pause()
             dist = cal.distance(shift, mat)
             if prev != mat and prev != NONE:
                 # a new curve moves the distance scale: not a motion of the object

@@ -131,3 +131,30 @@ def test_bad_parameters_rejected() -> None:
         BoardCalibration(CAL, 200.0, learn_samples=0)
     with pytest.raises(ValueError):
         BoardCalibration(CAL, 200.0, exit_ratio=1.5)
+
+
+def test_tracking_follows_slow_drift_and_freezes_when_paused() -> None:
+    bc = BoardCalibration(CAL, 200.0, track_tau_s=10.0)
+    t = 0.0
+    drift_ff_s = 0.05  # ~0.03 fF/s is a board warming up (1.6 fF/degC)
+    for k in range(6000):  # 60 s at 100 Hz
+        t = k * 0.01
+        bc.track(t, 8000.0 + drift_ff_s * t, 1_900_000 + int(0.5 * t))
+    # a first-order tracker lags a ramp by rate * tau
+    assert bc.cap_baseline_ff == pytest.approx(8000.0 + drift_ff_s * (t - 10.0), abs=0.1)
+    assert bc.ind_baseline_raw == pytest.approx(1_900_000 + 0.5 * (t - 10.0), abs=1.5)
+    frozen = bc.cap_baseline_ff
+    bc.track_pause()
+    bc.track(t + 5.0, 9000.0, 1)  # after a pause: restarts the clock, moves nothing
+    assert bc.cap_baseline_ff == frozen
+
+
+def test_tracking_ignores_gaps_and_can_be_disabled() -> None:
+    bc = BoardCalibration(CAL, 200.0, track_tau_s=10.0)
+    bc.track(0.0, 8000.0, 1_900_000)
+    bc.track(1.0, 9000.0, 1_900_000)  # a 1 s gap: not a drift sample
+    assert bc.cap_baseline_ff == 8000.0
+    off = BoardCalibration(CAL, 200.0, track_tau_s=0.0)
+    for k in range(100):
+        off.track(k * 0.01, 8100.0, 1_900_000)
+    assert off.cap_baseline_ff == 8000.0

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from gateway.classifier import HUMAN, METAL, NONE, MaterialClassifier
+from protocol import units
 
 ENTER, EXIT = -1500.0, -1000.0
 
@@ -59,6 +62,21 @@ def test_leaving_needs_debounce_but_metal_to_human_is_immediate() -> None:
     feed(c, [(True, -2000.0)] * 4)
     assert c.material == METAL
     assert feed(c, [(False, 0.0), (False, 0.0), (False, 0.0)]) == [METAL, METAL, NONE]
+
+
+def test_default_thresholds_fit_the_sensor_physics() -> None:
+    # the firmware model's inductive response (firmware_sim.sensor_model): metal is seen
+    # well before contact, a human never reads as metal, and temperature drift of a few
+    # degrees (25 ppm/degC) never makes metal of a human
+    from firmware_sim import sensor_model as sm
+
+    c = MaterialClassifier()
+    metal_ppm_at_40 = -sm.IND_METAL_K * 1e6 * math.exp(-40.0 / sm.IND_METAL_DECAY_MM)
+    assert metal_ppm_at_40 < c.metal_enter
+    human_at_0 = sm.IND_HUMAN_STRAY_PF / (units.IND_TANK_F * 1e12) * 1e6
+    assert human_at_0 > c.human_enter and human_at_0 - 5 * 25.0 > c.metal_enter
+    assert -5 * sm.IND_TEMPCO_PPM_PER_C > c.metal_enter
+    assert 10 * units.IND_NOISE_PPM < c.human_enter
 
 
 def test_reset() -> None:

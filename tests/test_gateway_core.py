@@ -81,7 +81,7 @@ def started(boards: tuple[int, ...] = (3,), learn: bool = True) -> tuple[Gateway
 # --------------------------------------------------------------------------- decoding
 
 
-@settings(max_examples=300)
+@settings(max_examples=300, deadline=None)
 @given(board=st.integers(0, 16), raw=st.binary(min_size=0, max_size=9),
        fix_crc=st.booleans(), mode=st.integers(0, 3))
 def test_fast_path_agrees_with_codec_decode(board: int, raw: bytes, fix_crc: bool,
@@ -106,7 +106,7 @@ def test_fast_path_agrees_with_codec_decode(board: int, raw: bytes, fix_crc: boo
         assert fast is None
 
 
-@settings(max_examples=200)
+@settings(max_examples=200, deadline=None)
 @given(cap=st.integers(1, codec.CAP_RAW_MAX), ind=st.integers(1, codec.IND_RAW_MAX),
        flags=st.integers(0, codec.FLAGS_MASK), counter=st.integers(0, 15))
 def test_core_reports_the_decoded_fields(cap: int, ind: int, flags: int, counter: int) -> None:
@@ -419,7 +419,7 @@ def test_set_rate_in_status_adapts_stale_timeout() -> None:
 # --------------------------------------------------------------------------- JSON
 
 
-@settings(max_examples=200)
+@settings(max_examples=200, deadline=None)
 @given(d=st.one_of(st.none(), st.floats(0.0, 200.0)), speed=st.floats(-5000.0, 5000.0),
        ppm=st.floats(-1e5, 1e5), flags=st.integers(0, codec.FLAGS_MASK),
        mat=st.sampled_from(["none", "human", "metal"]), conf=st.booleans(),
@@ -452,3 +452,27 @@ def test_every_payload_the_core_produces_is_valid_json() -> None:
         raw = gw.encode(key, p)
         back = topics.loads(raw)
         assert back["v"] == 1 and back["seq"] == p["seq"]
+
+
+def test_warm_up_drift_is_tracked_so_nothing_stays_nothing() -> None:
+    # a board warming up: +1.6 fF and +25 ppm per degC; 5 degC over 100 s would read as a
+    # human at ~170 mm without tracking
+    gw, sims, t = started()
+    b = sims[3]
+    for k in range(10_000):
+        tk = t + 0.01 * (k + 1)
+        warm = 5.0 * k / 10_000
+        (p,) = by_key(gw.on_message(b.data(tk, cap_ff=BASE_C + 1.6 * warm,
+                                           ind_ppm=25.0 * warm)), "proximity")
+        assert p["distance_mm"] is None, (k, p)
+    # and an object after the drift is measured against the drifted baseline
+    for _ in range(5):
+        tk += 0.01
+        (p,) = by_key(gw.on_message(b.data(tk, cap_ff=BASE_C + 8.0 + A_H * math.exp(
+            -100.0 / LAM), ind_ppm=125.0 + 200.0)), "proximity")
+    # a first-order tracker lags a ramp by rate * tau
+    lag = 1.6 * 5.0 / 100.0 * GatewayParams().baseline_track_tau_s
+    expected = LAM * math.log(A_H / (A_H * math.exp(-100.0 / LAM) + lag))
+    assert p["distance_mm"] == pytest.approx(expected, abs=0.5)
+    assert expected < 100.0  # the lag reads nearer, the safe side
+    assert p["material"] == "human" and p["material_confirmed"]

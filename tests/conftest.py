@@ -1,0 +1,286 @@
+"""Shared fixtures for proxgate's process-level tests (reusable by every component).
+
+- ``free_port()``: a free TCP port on 127.0.0.1 (never 7447).
+- ``procs`` / ``module_procs``: a :class:`ProcessManager` that starts subprocesses with
+  their output captured to files, always kills what it started (SIGTERM, then SIGKILL of
+  the whole process group) and prints the captured logs when a test failed.
+- ``zenoh_router`` (module scope): ``proxgate router`` listening on a free port; its
+  ``endpoint`` goes to ``--router`` of the processes under test.
+- ``zenoh_session`` (module scope): a client session of the test itself on that router.
+- :class:`Collector`: records every sample on a key expression (parsed JSON, receive time).
+
+Sessions are opened only in this process, never before a fork that does not exec
+(NOTES.md section 9); subprocesses are started with ``subprocess`` (fork + exec).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+IN_VM = os.environ.get("PROXGATE_IN_VM") == "1"
+#: How much slower than the host the tests may run (the vcan VM: ~17x for Python).
+SLOWDOWN = 17.0 if IN_VM else 1.0
+
+
+def free_port() -> int:
+    """A TCP port that was free on 127.0.0.1 a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    if port == 7447:  # the robot's default router port: never in tests
+        return free_port()
+    return port
+
+
+def wait_port(port: int, timeout: float) -> None:
+    """Wait until something accepts TCP connections on 127.0.0.1:port."""
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            if time.monotonic() > end:
+                raise TimeoutError(
+                    f"nothing listens on 127.0.0.1:{port} after {timeout} s") from None
+            time.sleep(0.05)
+
+
+def proxgate_argv(*args: str) -> list[str]:
+    """Command line of ``proxgate ARGS`` with this interpreter (venv or VM alike)."""
+    return [sys.executable, "-m", "proxgate.cli", *args]
+
+
+class Proc:
+    """One subprocess started by a :class:`ProcessManager`."""
+
+    def __init__(self, name: str, argv: list[str], log_path: Path, popen: subprocess.Popen):
+        self.name = name
+        self.argv = argv
+        self.log_path = log_path
+        self.popen = popen
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def log(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def wait_for(self, pattern: str, timeout: float) -> re.Match[str]:
+        """Wait until the process' output matches ``pattern`` (regex); fail if it exits."""
+        rx = re.compile(pattern)
+        end = time.monotonic() + timeout
+        while True:
+            m = rx.search(self.log())
+            if m:
+                return m
+            if not self.alive():
+                raise AssertionError(f"{self.name} exited with {self.popen.returncode} "
+                                     f"before printing {pattern!r}:\n{self.log()[-4000:]}")
+            if time.monotonic() > end:
+                raise AssertionError(f"{self.name} did not print {pattern!r} within "
+                                     f"{timeout} s:\n{self.log()[-4000:]}")
+            time.sleep(0.05)
+
+    def wait(self, timeout: float) -> int:
+        """Wait for the process to exit by itself; its exit code."""
+        return self.popen.wait(timeout=timeout)
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            self.popen.send_signal(sig)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGTERM, wait up to ``timeout``, then SIGKILL the process group; exit code."""
+        if self.alive():
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                return self.popen.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                pass
+        return self.kill()
+
+    def kill(self) -> int:
+        if self.popen.poll() is None:
+            try:
+                os.killpg(self.popen.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                self.popen.kill()
+        return self.popen.wait(timeout=30)
+
+
+class ProcessManager:
+    """Starts subprocesses and guarantees they are gone when the fixture ends."""
+
+    def __init__(self, log_dir: Path):
+        self.log_dir = log_dir
+        self.procs: list[Proc] = []
+
+    def start(self, name: str, argv: list[str], env: dict[str, str] | None = None,
+              cwd: Path | str | None = None) -> Proc:
+        safe = re.sub(r"[^A-Za-z0-9_.-]", "_", name)
+        log_path = self.log_dir / f"{len(self.procs):02d}-{safe}.log"
+        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        with open(log_path, "wb") as log:
+            popen = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=full_env,
+                                     cwd=str(cwd or REPO), start_new_session=True)
+        p = Proc(name, argv, log_path, popen)
+        self.procs.append(p)
+        return p
+
+    def stop_all(self, timeout: float = 10.0) -> None:
+        # the newest first: clients before the router they talk to
+        for p in reversed(self.procs):
+            try:
+                p.stop(timeout)
+            except Exception as e:  # noqa: BLE001 - keep killing the others
+                print(f"could not stop {p.name}: {e}", file=sys.stderr)
+
+    def dump_logs(self, tail: int = 6000, file: Any = None) -> None:
+        out = file or sys.stderr
+        for p in self.procs:
+            rc = p.popen.poll()
+            print(f"\n----- {p.name} (pid {p.pid}, exit {rc}) {' '.join(p.argv)}\n"
+                  f"{p.log()[-tail:]}", file=out)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Iterator[None]:
+    outcome = yield
+    rep = outcome.get_result()
+    if rep.failed:
+        item.session.__dict__.setdefault("_proxgate_failed", set()).add(item.nodeid)
+        setattr(item, f"rep_{rep.when}", rep)
+
+
+def _failed_in(request: pytest.FixtureRequest, prefix: str) -> bool:
+    return any(n.startswith(prefix) for n in request.session.__dict__.get("_proxgate_failed",
+                                                                          ()))
+
+
+@pytest.fixture
+def procs(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[ProcessManager]:
+    """Subprocesses of one test; their logs are printed if the test failed."""
+    pm = ProcessManager(tmp_path)
+    try:
+        yield pm
+    finally:
+        pm.stop_all()
+        if _failed_in(request, request.node.nodeid):
+            pm.dump_logs()
+
+
+@pytest.fixture(scope="module")
+def module_procs(request: pytest.FixtureRequest,
+                 tmp_path_factory: pytest.TempPathFactory) -> Iterator[ProcessManager]:
+    """Subprocesses shared by a module's tests; logs printed if any of them failed."""
+    pm = ProcessManager(tmp_path_factory.mktemp("procs"))
+    try:
+        yield pm
+    finally:
+        pm.stop_all()
+        if _failed_in(request, request.node.nodeid):
+            pm.dump_logs()
+
+
+class Router:
+    def __init__(self, proc: Proc, port: int):
+        self.proc = proc
+        self.port = port
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+
+
+@pytest.fixture(scope="module")
+def zenoh_router(module_procs: ProcessManager) -> Router:
+    """``proxgate router`` on a free port of 127.0.0.1, for one test module."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    proc = module_procs.start("router", proxgate_argv("router", "--router", ep, "--listen",
+                                                      ep))
+    proc.wait_for(r"listening on", timeout=30 * SLOWDOWN)
+    wait_port(port, timeout=10 * SLOWDOWN)
+    return Router(proc, port)
+
+
+@pytest.fixture(scope="module")
+def zenoh_session(zenoh_router: Router) -> Iterator[Any]:
+    """A client session of the test process on ``zenoh_router``."""
+    from proxgate import bus
+    from proxgate.config import ZenohConfig
+
+    s = bus.open_session(ZenohConfig(router=zenoh_router.endpoint))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+class Collector:
+    """Every sample on ``keyexpr``: ``(t_recv, key, payload)`` with the JSON parsed.
+
+    The zenoh callback only appends (it runs on zenoh's thread); read with ``items()``.
+    Payloads that are not JSON are kept as ``{"_raw": bytes}``.
+    """
+
+    def __init__(self, session: Any, keyexpr: str):
+        self.keyexpr = keyexpr
+        self._lock = threading.Lock()
+        self._items: list[tuple[float, str, dict[str, Any]]] = []
+        self._sub = session.declare_subscriber(keyexpr, self._on)
+
+    def _on(self, sample: Any) -> None:
+        t = time.time()
+        raw = sample.payload.to_bytes()
+        try:
+            p = json.loads(raw)
+        except ValueError:
+            p = {"_raw": raw}
+        with self._lock:
+            self._items.append((t, str(sample.key_expr), p))
+
+    def items(self, key_prefix: str = "") -> list[tuple[float, str, dict[str, Any]]]:
+        with self._lock:
+            return [it for it in self._items if it[1].startswith(key_prefix)]
+
+    def payloads(self, key_prefix: str = "") -> list[dict[str, Any]]:
+        return [p for _, _, p in self.items(key_prefix)]
+
+    def wait_for(self, pred: Any, timeout: float, what: str = "a sample") -> dict[str, Any]:
+        """The first payload (in arrival order) for which ``pred(key, payload)`` holds."""
+        end = time.monotonic() + timeout
+        seen = 0
+        while True:
+            items = self.items()
+            for _, k, p in items[seen:]:
+                if pred(k, p):
+                    return p
+            seen = len(items)
+            if time.monotonic() > end:
+                raise AssertionError(f"no {what} on {self.keyexpr} within {timeout} s "
+                                     f"({seen} samples seen)")
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self._sub.undeclare()
