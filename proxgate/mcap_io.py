@@ -95,6 +95,9 @@ TOPIC_SCHEMAS: dict[str, dict[str, Any]] = {
     }, ["board", "state"]),
     "gateway/stats": _envelope("proxgate gateway statistics"),
     "gateway/command": _envelope("proxgate request for a board command frame"),
+    "gateway/command_ack": _envelope("proxgate board's answer to a command", {
+        "board": _INT, "command": _STR, "result": _STR,
+    }, ["board", "command", "result"]),
     "state/joints": _envelope("proxgate measured joint state", {
         "t_meas": _NUM, "q": _vec(6), "qd": _vec(6), "source": _STR,
     }, ["t_meas", "q", "qd"]),
@@ -150,8 +153,8 @@ def topic_kind(key: str) -> str | None:
     rest = parts[2:]
     if rest[0] in ("proximity", "health"):
         return rest[0]
-    if rest[:2] == ["gateway", "command"]:
-        return "gateway/command"
+    if rest[:2] in (["gateway", "command"], ["gateway", "command_ack"]):
+        return "/".join(rest[:2])
     return "/".join(rest)
 
 
