@@ -141,7 +141,7 @@ class JointTrajectory:
         dpts = np.diff(pts, axis=0) / ds                  # (n, P, 3)
         slope = np.linalg.norm(dpts[:, 0, :], axis=1)     # |dx_tcp/ds| per interval
         adq = np.abs(dq)
-        moving = adq > 0
+        moving = adq > 1e-12
         sd_joint = float(np.min(JOINT_SPEED_FRACTION * self.qd_max[moving] / adq[moving]))
         sdd_joint = float(np.min(JOINT_ACCEL_FRACTION * self.qdd_max[moving] / adq[moving]))
         smax = float(np.max(slope))

@@ -1,0 +1,178 @@
+"""Fuzzy damping (Fig. 8) against scikit-fuzzy, hand-computed cases and properties."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import skfuzzy as fuzz
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controller import fuzzy as F
+
+# --- scikit-fuzzy reference -------------------------------------------------------
+# skfuzzy's ControlSystem needs networkx, which this venv lacks; its functional API is
+# the same Mamdani machinery (trapmf / interp_membership / fmin / fmax / defuzz), used
+# the way its documented "tipping problem" example does.  Fine universes so that the
+# reference itself is accurate to ~1e-4.
+
+U_D = np.linspace(*F.DISTANCE_MM, 401)
+U_R = np.linspace(*F.ROBOT_SPEED_M_S, 241)
+U_O = np.linspace(*F.OBSTACLE_SPEED_MM_S, 401)
+U_A = np.linspace(*F.ALPHA, 2001)
+_C = F.output_centers()
+_H = _C[1] - _C[0]
+MF_D = {k: fuzz.trapmf(U_D, list(v)) for k, v in F.DISTANCE_TERMS.items()}
+MF_R = {k: fuzz.trapmf(U_R, list(v)) for k, v in F.ROBOT_SPEED_TERMS.items()}
+MF_O = {k: fuzz.trapmf(U_O, list(v)) for k, v in F.OBSTACLE_SPEED_TERMS.items()}
+MF_A = {k: fuzz.trimf(U_A, [c - _H, c, c + _H]) for k, c in zip(F.OUTPUT_TERMS, _C,
+                                                                strict=True)}
+
+
+def skfuzzy_ratio(d: float, r: float, o: float) -> float:
+    d = min(max(d, U_D[0]), U_D[-1])
+    r = min(max(r, U_R[0]), U_R[-1])
+    o = min(max(o, U_O[0]), U_O[-1])
+    agg = np.zeros_like(U_A)
+    for dn, rn, on, out in F.rules():
+        s = min(fuzz.interp_membership(U_D, MF_D[dn], d),
+                fuzz.interp_membership(U_R, MF_R[rn], r),
+                fuzz.interp_membership(U_O, MF_O[on], o))
+        agg = np.fmax(agg, np.fmin(s, MF_A[out]))
+    return float(fuzz.defuzz(U_A, agg, "centroid"))
+
+
+GRID_D = [0.0, 20.0, 40.0, 55.0, 70.0, 80.0, 95.0, 110.0, 130.0, 150.0, 175.0, 200.0]
+GRID_R = [0.0, 0.15, 0.25, 0.3, 0.4, 0.5, 0.8, 1.2]
+GRID_O = [-500.0, -150.0, -100.0, -40.0, 0.0, 30.0, 75.0, 100.0, 250.0, 500.0]
+
+
+@pytest.fixture(scope="module")
+def fz() -> F.FuzzyDamping:
+    return F.FuzzyDamping()
+
+
+@pytest.fixture(scope="module")
+def reference_grid() -> tuple[np.ndarray, np.ndarray]:
+    pts = np.array(list(itertools.product(GRID_D, GRID_R, GRID_O)))
+    ref = np.array([skfuzzy_ratio(*p) for p in pts])
+    return pts, ref
+
+
+def test_matches_skfuzzy_on_a_grid(fz: F.FuzzyDamping, reference_grid) -> None:
+    pts, ref = reference_grid
+    ours = np.array([fz.ratio(*p) for p in pts])
+    err = np.abs(ours - ref)
+    assert err.max() <= 0.01, pts[int(np.argmax(err))]
+    # and the grid really exercises the output range, not one corner of it
+    assert ref.min() < 1.2 and ref.max() > 2.8
+
+
+def test_batch_matches_scalar_and_skfuzzy(fz: F.FuzzyDamping, reference_grid) -> None:
+    pts, ref = reference_grid
+    batch = fz.ratios(pts[:, 0], pts[:, 1], pts[:, 2])
+    assert np.abs(batch - ref).max() <= 0.01
+    assert np.allclose(batch, [fz.ratio(*p) for p in pts], atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(0, 200), st.floats(0, 1.2), st.floats(-500, 500))
+def test_matches_skfuzzy_anywhere(d: float, r: float, o: float) -> None:
+    assert abs(F.FuzzyDamping().ratio(d, r, o) - skfuzzy_ratio(d, r, o)) <= 0.01
+
+
+# --- hand-computed cases ----------------------------------------------------------
+
+def test_single_rule_corners(fz: F.FuzzyDamping) -> None:
+    # very close, dangerous, approaching: only "very low" fires, fully.  Its triangle
+    # peaks at the universe's lower end, so the shape is a right triangle on
+    # [1.0, 1.25] with centroid 1.0 + 0.25 / 3.
+    assert fz.ratio(0.0, 1.0, 300.0) == pytest.approx(1.0 + 0.25 / 3, abs=1e-4)
+    # normal, safe, receding: "very high" alone: 3.0 - 0.25 / 3
+    assert fz.ratio(200.0, 0.0, -300.0) == pytest.approx(3.0 - 0.25 / 3, abs=1e-4)
+    # close, safe, still: "mid", a whole symmetric triangle around 2.0 (Table I's alpha)
+    assert fz.ratio(100.0, 0.1, 0.0) == pytest.approx(2.0, abs=1e-9)
+
+
+def test_two_rules_half_each(fz: F.FuzzyDamping) -> None:
+    # obstacle speed 50 mm/s is half "still", half "approaching": rules (close, safe,
+    # still) -> mid and (close, safe, approaching) -> mid-minus, both at 0.5.  The
+    # aggregate is symmetric about the midpoint of their peaks, 1.875.
+    assert fz.ratio(100.0, 0.0, 50.0) == pytest.approx(1.875, abs=1e-9)
+
+
+def test_activations_by_hand(fz: F.FuzzyDamping) -> None:
+    # d = 60: very close 0.5, close 0.5; r = 0.375: safe 0.5, dangerous 0.5;
+    # o = -50: receding 0.5, still 0.5.  Every rule over these fires at 0.5.
+    act = fz.activations(60.0, 0.375, -50.0)
+    fired = {F.OUTPUT_TERMS.index(out) for dn, rn, on, out in F.rules()
+             if dn in ("very_close", "close") and rn in ("safe", "dangerous")
+             and on in ("receding", "still")}
+    for c in range(9):
+        assert act[c] == pytest.approx(0.5 if c in fired else 0.0)
+
+
+# --- structure and properties ------------------------------------------------------
+
+def test_rule_base_is_the_complete_18_rule_table() -> None:
+    rs = F.rules()
+    assert len(rs) == 18
+    assert len({r[:3] for r in rs}) == 18          # every combination exactly once
+    assert {r[3] for r in rs} == set(F.OUTPUT_TERMS)  # all 9 categories used
+    lookup = {r[:3]: F.OUTPUT_TERMS.index(r[3]) for r in rs}
+    assert lookup[("very_close", "dangerous", "approaching")] == 0
+    assert lookup[("normal", "safe", "receding")] == 8
+
+
+def test_each_input_partitions_unity() -> None:
+    for terms, lo, hi in ((F.DISTANCE_TERMS, *F.DISTANCE_MM),
+                          (F.ROBOT_SPEED_TERMS, *F.ROBOT_SPEED_M_S),
+                          (F.OBSTACLE_SPEED_TERMS, *F.OBSTACLE_SPEED_MM_S)):
+        x = np.linspace(lo, hi, 997)
+        total = sum(F.trapezoid(x, t) for t in terms.values())
+        assert np.allclose(total, 1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-1e3, 1e3), st.floats(-5, 5), st.floats(-5e3, 5e3))
+def test_output_always_in_range(d: float, r: float, o: float) -> None:
+    a = F.FuzzyDamping().ratio(d, r, o)
+    assert F.ALPHA[0] <= a <= F.ALPHA[1]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(0, 200), st.floats(0, 200), st.floats(0, 1.2), st.floats(-500, 500))
+def test_closer_obstacle_never_raises_damping(d1: float, d2: float, r: float,
+                                              o: float) -> None:
+    fz = F.FuzzyDamping()
+    lo, hi = sorted((d1, d2))
+    assert fz.ratio(lo, r, o) <= fz.ratio(hi, r, o) + 1e-9
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(0, 200), st.floats(0, 1.2), st.floats(-500, 500), st.floats(-500, 500))
+def test_faster_approach_never_raises_damping(d: float, r: float, o1: float,
+                                              o2: float) -> None:
+    fz = F.FuzzyDamping()
+    lo, hi = sorted((o1, o2))
+    assert fz.ratio(d, r, hi) <= fz.ratio(d, r, lo) + 1e-9
+
+
+def test_inputs_outside_the_universe_are_clipped(fz: F.FuzzyDamping) -> None:
+    assert fz.ratio(1e6, -3.0, -1e6) == fz.ratio(200.0, 0.0, -500.0)
+    assert fz.ratio(-5.0, 9.0, 1e6) == fz.ratio(0.0, 1.2, 500.0)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_input_is_an_error(fz: F.FuzzyDamping, bad: float) -> None:
+    for args in ((bad, 0.1, 0.0), (50.0, bad, 0.0), (50.0, 0.1, bad)):
+        with pytest.raises(ValueError):
+            fz.ratio(*args)
+
+
+def test_grid_size_validated() -> None:
+    with pytest.raises(ValueError):
+        F.FuzzyDamping(grid_points=2)
