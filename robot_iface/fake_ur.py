@@ -404,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m robot_iface.fake_ur",
         description="A packet-level fake UR controller: streams realtime-interface packets "
         "and integrates received speedj/stopj lines into its joint state. For demos and "
-        "tests of `proxgate robot --backend ur-cb2`; never exposed beyond loopback.")
+        "tests of `proxgate robot --backend ur-cb2`. Binds 127.0.0.1 unless told otherwise; it has "
+        "no authentication and is no robot.")
     p.add_argument("--version", default="1.8",
                    choices=sorted({*ur_rt.LAYOUTS, *ur_rt.VERSION_ALIASES}),
                    help="controller software version whose packet layout to stream "
@@ -415,7 +416,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=125.0,
                    help="packet rate in Hz: 125 (CB2/CB3) or 500 (e-Series) [125]")
     p.add_argument("--q0", type=_q0, default=DEFAULT_Q0, metavar="Q1,...,Q6",
-                   help="initial joint positions in rad [%(default)s]")
+                   help="initial joint positions in rad "
+                   f"[{','.join(f'{x:g}' for x in DEFAULT_Q0)}]")
     args = p.parse_args(argv)
     if not 1.0 <= args.rate <= 1000.0:
         p.error(f"--rate: expected a rate in [1, 1000] Hz, got {args.rate}")
