@@ -1,9 +1,9 @@
 """``proxgate controller``: the controller process (the thin shell around ControllerCore).
 
-zenoh callbacks (background threads) only parse, stamp and store: the latest joint state,
-the latest proximity message per board, and every health message in order (they are rare
-and a short-lived ``lost`` must not be overwritten before the loop sees it); malformed
-payloads are queued as (key, reason) for ``core.count_malformed``.  The loop runs on
+zenoh callbacks (background threads) only parse, stamp and queue; every tick the loop
+hands the core everything that arrived, in arrival order (the latest value wins; a
+short-lived ``lost`` or a malformed message is never overwritten unseen); malformed
+payloads go to ``core.count_malformed``.  The loop runs on
 absolute ``time.monotonic`` deadlines (no drift; missed ticks are skipped, not caught up),
 hands the inputs to the core, steps it with the wall-clock time, and publishes the
 command and the status.  SIGTERM, SIGINT or ``--duration``: the core stops the arm under
@@ -30,8 +30,8 @@ from proxgate.config import ALGORITHMS, Config
 STOP_TIMEOUT_S = 2.0
 # Ticks in the rolling window of the jitter and compute-time percentiles.
 TIMING_WINDOW = 1024
-# At most this many malformed events are kept between two ticks (the rest only counted).
-MAX_MALFORMED_QUEUE = 10_000
+# At most this many messages wait for the next tick (normally ~15); beyond: counted, dropped.
+MAX_QUEUE = 10_000
 
 
 def _positive_float(s: str) -> float:
@@ -85,54 +85,44 @@ class Inbox:
     """Hand-over from the zenoh callback threads to the control loop (lock-protected).
 
     ``put`` runs in a callback: parse (JSON and envelope only; the core checks the
-    fields), stamp, store; nothing that blocks.  Keys are kept relative to
-    ``proxgate/<robot>/`` (``proximity/3``), as the core counts them.
+    fields), stamp, append; nothing that blocks.  Every message is kept, in arrival
+    order, until the next tick: the core then takes them all (the latest wins, and a
+    malformed one is counted even if a good one followed within the same tick).  Keys
+    are kept relative to ``proxgate/<robot>/`` (``proximity/3``), as the core counts them.
     """
 
     def __init__(self, robot: str) -> None:
         self._lock = threading.Lock()
         self._prefix = topics.key(robot, "")
-        self._joint: tuple[float, dict] | None = None
-        self._prox: dict[str, tuple[float, dict]] = {}
-        self._health: list[tuple[str, float, dict]] = []
-        self._malformed: list[tuple[str, str]] = []
-        self.malformed_dropped = 0  # malformed events beyond MAX_MALFORMED_QUEUE
+        self._items: list[tuple[str, str, float, dict | None, str]] = []
+        self.overflow = 0  # messages dropped because MAX_QUEUE were already waiting
         self.received = 0
 
     def put(self, key: str, raw: bytes, t_rx: float) -> None:
         rel = key[len(self._prefix):] if key.startswith(self._prefix) else key
         kind, _, board = rel.partition("/")
+        msg: dict | None = None
+        reason = ""
         try:
             msg = topics.loads(raw)
             if kind in ("proximity", "health") and (
                     not board.isdigit() or msg.get("board") != int(board)):
                 raise topics.PayloadError(f"board {msg.get('board')!r} does not match the key")
         except topics.PayloadError as e:
-            with self._lock:
-                if len(self._malformed) < MAX_MALFORMED_QUEUE:
-                    self._malformed.append((rel, str(e)))
-                else:
-                    self.malformed_dropped += 1
-            return
+            msg, reason = None, str(e)
         with self._lock:
             self.received += 1
-            if kind == "proximity":
-                self._prox[rel] = (t_rx, msg)
-            elif kind == "health":
-                self._health.append((rel, t_rx, msg))
-            elif rel == "state/joints":
-                self._joint = (t_rx, msg)
+            if len(self._items) < MAX_QUEUE:
+                self._items.append((kind, rel, t_rx, msg, reason))
+            else:
+                self.overflow += 1
 
-    def take(self) -> tuple[tuple[float, dict] | None, list[tuple[str, float, dict]],
-                            list[tuple[str, float, dict]], list[tuple[str, str]]]:
-        """Everything new since the last call: joint state, proximity, health, malformed."""
+    def take(self) -> list[tuple[str, str, float, dict | None, str]]:
+        """Everything since the last call, in arrival order: (kind, key, t_rx, msg or None
+        if malformed, reason)."""
         with self._lock:
-            joint, self._joint = self._joint, None
-            prox = [(k, t, m) for k, (t, m) in self._prox.items()]
-            self._prox = {}
-            health, self._health = self._health, []
-            bad, self._malformed = self._malformed, []
-        return joint, prox, health, bad
+            items, self._items = self._items, []
+        return items
 
 
 class LoopTiming:
@@ -180,25 +170,20 @@ class LoopTiming:
         }
 
 
-def _feed(core: Any, inbox: Inbox, joint_key: str, dropped_seen: list[int]) -> None:
-    """Hand everything that arrived to the core; a message the core rejects is counted."""
-    joint, prox, health, bad = inbox.take()
-    for key, reason in bad:
-        core.count_malformed(key, reason)
-    extra = inbox.malformed_dropped - dropped_seen[0]
+def _feed(core: Any, inbox: Inbox, overflow_seen: list[int]) -> None:
+    """Hand everything that arrived to the core, in order; malformed ones are counted."""
+    handlers = {"proximity": core.on_proximity, "health": core.on_health,
+                "state": core.on_joint_state}
+    for kind, key, t_rx, msg, reason in inbox.take():
+        if msg is None:
+            core.count_malformed(key, reason)
+        elif kind in handlers:
+            _deliver(core, handlers[kind], key, msg, t_rx)
+    extra = inbox.overflow - overflow_seen[0]
     if extra > 0:
-        dropped_seen[0] += extra
+        overflow_seen[0] += extra
         for _ in range(extra):
-            core.count_malformed("(overflow)", "malformed message queue full")
-    # In arrival order: a proximity message's own health field must not overwrite a
-    # later health message (or the reverse).
-    events = [(t_rx, 0, key, msg) for key, t_rx, msg in health]
-    events += [(t_rx, 1, key, msg) for key, t_rx, msg in prox]
-    events.sort(key=lambda e: e[0])
-    for t_rx, kind, key, msg in events:
-        _deliver(core, core.on_proximity if kind else core.on_health, key, msg, t_rx)
-    if joint is not None:
-        _deliver(core, core.on_joint_state, joint_key, joint[1], joint[0])
+            core.count_malformed("(overflow)", "controller input queue full: message dropped")
 
 
 def _deliver(core: Any, handler: Any, key: str, msg: dict, t_rx: float) -> None:
@@ -240,7 +225,6 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
     robot = cfg.robot
     period = 1.0 / cfg.controller.rate_hz
     inbox = Inbox(robot)
-    joint_key = "state/joints"
     algorithm = cfg.controller.algorithm
 
     def on_sample(sample: zenoh.Sample) -> None:  # zenoh thread: parse, stamp, store only
@@ -266,7 +250,8 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
         gc.freeze()  # start-up objects out of the collector's way: shorter GC pauses
         sdnotify.ready(f"{cfg.controller.algorithm} at {cfg.controller.rate_hz:g} Hz")
 
-        dropped_seen = [0]
+        overflow_seen = [0]
+        qp = getattr(core, "qp", None)
         cmd: dict | None = None
         t_start = time.monotonic()
         t_wd = t_start
@@ -286,9 +271,13 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
                     deadline += skip * period
                 jitter = now - deadline
 
-                _feed(core, inbox, joint_key, dropped_seen)
+                _feed(core, inbox, overflow_seen)
                 cmd, status = core.step(time.time())
                 status["loop"] = timing.status()
+                if qp is not None:  # eq. 14-19 solves that failed (each a controlled stop)
+                    status.setdefault("qp_solves", qp.solves)
+                    status.setdefault("qp_failures", qp.failures)
+                    status.setdefault("qp_failures_by_status", dict(qp.failures_by_status))
                 pub_cmd.put(topics.dumps(cmd))
                 pub_status.put(topics.dumps(status))
                 timing.record(jitter, time.monotonic() - now)

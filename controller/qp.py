@@ -193,18 +193,32 @@ def joint_limit_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
     a dt below the last, so it can be followed).  Eq. 15 alone lets a joint reach its
     limit at full speed.  Always lb <= 0 <= ub, so qd = 0 satisfies them.
     """
-    q = np.asarray(q, dtype=float)
-    qd_max = np.abs(np.asarray(qd_max, dtype=float))
-    lb = np.where(q <= q_lower, 0.0, -qd_max)
-    ub = np.where(q >= q_upper, 0.0, qd_max)
-    if a_max is not None:
-        a = np.asarray(a_max, dtype=float)
-        half = 0.5 * a * dt
-        up = np.maximum(q_upper - q, 0.0)
-        down = np.maximum(q - q_lower, 0.0)
-        ub = np.minimum(ub, np.maximum(np.sqrt(2.0 * a * up) - half, 0.0))
-        lb = np.maximum(lb, np.minimum(half - np.sqrt(2.0 * a * down), 0.0))
-    return lb, ub
+    # Six joints: plain floats beat a dozen numpy calls on 6-vectors (called every tick).
+    ql = np.asarray(q, dtype=float).tolist()
+    lo_l = np.asarray(q_lower, dtype=float).tolist()
+    hi_l = np.asarray(q_upper, dtype=float).tolist()
+    vm = np.asarray(qd_max, dtype=float).tolist()
+    n = len(ql)
+    if a_max is None:
+        al = None
+    elif isinstance(a_max, (int, float)):
+        al = [float(a_max)] * n
+    else:
+        al = np.asarray(a_max, dtype=float).reshape(-1).tolist()
+        al = al * n if len(al) == 1 else al
+    lb = [0.0] * n
+    ub = [0.0] * n
+    for j in range(n):
+        qj, lo, hi, v = ql[j], lo_l[j], hi_l[j], abs(vm[j])
+        lbj = 0.0 if qj <= lo else -v
+        ubj = 0.0 if qj >= hi else v
+        if al is not None:
+            a = al[j]
+            half = 0.5 * a * dt
+            ubj = min(ubj, max(math.sqrt(2.0 * a * max(hi - qj, 0.0)) - half, 0.0))
+            lbj = max(lbj, min(half - math.sqrt(2.0 * a * max(qj - lo, 0.0)), 0.0))
+        lb[j], ub[j] = lbj, ubj
+    return np.array(lb), np.array(ub)
 
 
 # ---------------------------------------------------------------------------
@@ -359,20 +373,24 @@ def obstacle_rows_batch(N: np.ndarray, Js: np.ndarray, d_mm: np.ndarray,
     """
     N = np.asarray(N, dtype=float)
     Js = np.asarray(Js, dtype=float)
-    d = np.asarray(d_mm, dtype=float)
-    metal = np.asarray(metal, dtype=bool)
     G = np.einsum("ki,kij->kj", N, Js)
-    ds = np.where(metal, lim.metal_stop_mm, lim.human_stop_mm)
-    v_a = lim.approach_max_m_s * (d - ds) / (lim.influence_mm - ds)
-    v_a = np.clip(v_a, -lim.retreat_max_m_s, lim.approach_max_m_s)
-    v = Js @ np.asarray(qd_now, dtype=float)                      # (k, 3) point velocities
-    speed = np.sqrt(np.einsum("ki,ki->k", v, v))
-    shrink = np.where(speed > lim.sphere_speed_threshold_m_s,
-                      np.maximum(0.0, 1.0 - lim.max_acceleration_m_s2 * dt
-                                 / np.maximum(speed, 1e-12)), 0.0)
-    nr = shrink * np.einsum("ki,ki->k", N, v)                     # n . r_v
-    x_a = np.where(nr <= 0.0, v_a, np.maximum(v_a - nr, 0.0))    # relative_allowed_speed
-    return G, x_a + nr
+    v = Js @ np.asarray(qd_now, dtype=float)                     # (k, 3) point velocities
+    nv = np.einsum("ki,ki->k", N, v).tolist()
+    v2 = np.einsum("ki,ki->k", v, v).tolist()
+    dl = np.asarray(d_mm, dtype=float).tolist()
+    ml = np.asarray(metal, dtype=bool).tolist()
+    # the same laws as the scalar functions above, on floats (11 sensors, every tick)
+    vmax, vret, infl = lim.approach_max_m_s, lim.retreat_max_m_s, lim.influence_mm
+    thr, dv = lim.sphere_speed_threshold_m_s, lim.max_acceleration_m_s2 * dt
+    h = []
+    for i in range(len(dl)):
+        ds = lim.metal_stop_mm if ml[i] else lim.human_stop_mm
+        v_a = min(max(vmax * (dl[i] - ds) / (infl - ds), -vret), vmax)   # obstacle_speed_limit
+        speed = math.sqrt(v2[i])
+        nr = max(0.0, 1.0 - dv / speed) * nv[i] if speed > thr else 0.0  # n . sphere_center
+        x_a = v_a if nr <= 0.0 else max(v_a - nr, 0.0)                   # relative_allowed_speed
+        h.append(x_a + nr)
+    return G, np.array(h)
 
 
 # ---------------------------------------------------------------------------
@@ -385,16 +403,22 @@ def acceleration_limit(qd_prev: np.ndarray, qd: np.ndarray, a_max_joint: np.ndar
 
     The direction of the change is kept; the result lies on the segment from qd_prev to qd.
     """
-    qd_prev = np.asarray(qd_prev, dtype=float)
-    dq = np.asarray(qd, dtype=float) - qd_prev
-    step = np.broadcast_to(np.abs(np.asarray(a_max_joint, dtype=float)) * dt, dq.shape)
+    pl = np.asarray(qd_prev, dtype=float).tolist()
+    wl = np.asarray(qd, dtype=float).tolist()
+    if isinstance(a_max_joint, (int, float)):
+        al = [float(a_max_joint)] * len(pl)
+    else:
+        al = np.asarray(a_max_joint, dtype=float).reshape(-1).tolist()
+        al = al * len(pl) if len(al) == 1 else al
     s = 1.0
-    for d, lim in zip(np.abs(dq).tolist(), step.tolist(), strict=True):
+    for pj, wj, aj in zip(pl, wl, al, strict=True):
+        d = abs(wj - pj)
+        lim = abs(aj) * dt
         if d > lim:
             s = min(s, lim / d)
     if s >= 1.0:
-        return np.array(qd, dtype=float)
-    return qd_prev + s * dq
+        return np.array(wl)
+    return np.array([pj + s * (wj - pj) for pj, wj in zip(pl, wl, strict=True)])
 
 
 def controlled_stop(qd_prev: np.ndarray, a_max_joint: np.ndarray | float,
