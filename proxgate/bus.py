@@ -20,6 +20,7 @@ from proxgate.config import ConfigError, ZenohConfig
 # One zenoh identity per process (systemd unit), over the config's zenoh.auth.
 ENV_USER = "PROXGATE_ZENOH_USER"
 ENV_PASSWORD_FILE = "PROXGATE_ZENOH_PASSWORD_FILE"
+ENV_DICTIONARY_FILE = "PROXGATE_ZENOH_DICTIONARY_FILE"  # the router's, e.g. a systemd credential
 
 
 def _tls(zc: ZenohConfig) -> dict[str, Any]:
@@ -50,7 +51,8 @@ def auth_settings(zc: ZenohConfig, mode: str = "client",
     """The ``transport/auth/usrpwd`` object of this process (empty: no authentication).
 
     ``PROXGATE_ZENOH_USER`` / ``PROXGATE_ZENOH_PASSWORD_FILE`` override ``zenoh.auth.user``
-    and ``.password_file``; the router also gets ``dictionary_file`` (who may connect).
+    and ``.password_file``; the router also gets ``dictionary_file`` (who may connect),
+    overridden by ``PROXGATE_ZENOH_DICTIONARY_FILE``.
     """
     env = os.environ if environ is None else environ
     a = zc.auth
@@ -65,11 +67,14 @@ def auth_settings(zc: ZenohConfig, mode: str = "client",
         key = ENV_PASSWORD_FILE if env.get(ENV_PASSWORD_FILE) else "zenoh.auth.password_file"
         out["user"] = user
         out["password"] = _read_secret(pw_file, key)
-    if mode == "router" and a.dictionary_file:
-        if not Path(a.dictionary_file).is_file():
-            raise ConfigError(a.dictionary_file, "zenoh.auth.dictionary_file",
-                              "a readable file of user:password lines", "no such file")
-        out["dictionary_file"] = str(Path(a.dictionary_file).resolve())
+    dictionary = env.get(ENV_DICTIONARY_FILE) or a.dictionary_file
+    if mode == "router" and dictionary:
+        key = ENV_DICTIONARY_FILE if env.get(ENV_DICTIONARY_FILE) else \
+            "zenoh.auth.dictionary_file"
+        if not Path(dictionary).is_file():
+            raise ConfigError(dictionary, key, "a readable file of user:password lines",
+                              "no such file")
+        out["dictionary_file"] = str(Path(dictionary).resolve())
     return out
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 import yaml
 import zenoh
+from conftest import SLOWDOWN, free_port
 
 from proxgate import bus, topics
 from proxgate.config import DEFAULT_CONFIG, REPO_ROOT, AuthConfig, ConfigError, ZenohConfig
@@ -28,13 +29,7 @@ USERS = ("gateway", "controller", "robot", "monitor", "record", "calibrate", "in
 CMD = topics.joint_velocity_cmd(ROBOT)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_port(port: int, proc: subprocess.Popen, timeout: float = 15.0) -> None:
+def wait_port(port: int, proc: subprocess.Popen, timeout: float = 15.0 * SLOWDOWN) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -261,6 +256,10 @@ def test_auth_settings_from_config_and_environment(tmp_path):
     assert str(empty) in str(e.value)
     with pytest.raises(ConfigError):  # a user without a password is refused, not ignored
         bus.auth_settings(ZenohConfig(), environ={bus.ENV_USER: "x"})
+    users = tmp_path / "users.txt"
+    users.write_text("a:b\n")
+    got = bus.auth_settings(zc, mode="router", environ={bus.ENV_DICTIONARY_FILE: str(users)})
+    assert got["dictionary_file"] == str(users.resolve())  # a systemd credential, say
 
 
 def test_config_auth_section_is_validated(tmp_path):

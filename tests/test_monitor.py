@@ -14,6 +14,7 @@ import time
 
 import pytest
 import zenoh
+from conftest import SLOWDOWN, free_port
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rich.console import Console
@@ -245,19 +246,13 @@ def test_property_never_crashes_and_every_sample_is_accounted_for(samples):
 # one real run
 
 
-def free_port() -> int:
-    with socket.socket() as sk:
-        sk.bind(("127.0.0.1", 0))
-        return sk.getsockname()[1]
-
-
 @pytest.fixture
 def router():
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     proc = subprocess.Popen([sys.executable, "-m", "proxgate.cli", "router", "--router", ep],
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120  # the VM runs Python ~17x slower
+    deadline = time.monotonic() + 15 * SLOWDOWN
     while True:
         with socket.socket() as sk:
             if sk.connect_ex(("127.0.0.1", port)) == 0:

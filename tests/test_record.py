@@ -23,6 +23,7 @@ from pathlib import Path
 import can
 import pytest
 import zenoh
+from conftest import SLOWDOWN, free_port
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -32,12 +33,6 @@ from proxgate.config import ZenohConfig, load
 
 ROBOT = "ur10"
 T0 = 1_800_000_000_000_000_000  # ns
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def check_schema(schema: dict, value) -> None:
@@ -315,7 +310,7 @@ def router(tmp_path):
     ep = f"tcp/127.0.0.1:{port}"
     proc = subprocess.Popen([sys.executable, "-m", "proxgate.cli", "router", "--router", ep],
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 15
+    deadline = time.monotonic() + 15 * SLOWDOWN
     while True:
         with socket.socket() as s:
             if s.connect_ex(("127.0.0.1", port)) == 0:
@@ -483,7 +478,7 @@ def test_record_socketcan_vcan0(router, tmp_path):
     sender = can.Bus(interface="socketcan", channel="vcan0")
     try:
         with bus.open_session(ZenohConfig(router=router)) as s:
-            wait_alive(s, "record", timeout=120)
+            wait_alive(s, "record", timeout=20 * SLOWDOWN)
         t0 = time.time()
         sent = [frame(i, 0.0) for i in range(100)]
         for f in sent:

@@ -1,0 +1,229 @@
+"""The robot PC's systemd units, as `scripts/install-robot-pc` installs them.
+
+The installer runs into a temporary prefix (its paths rewritten into the units), then:
+`systemd-analyze verify` on the installed units and drop-ins (no error, no warning); the
+start order router -> gateway -> controller -> robot; Type=notify with a watchdog, a
+restart policy, the config under /etc/proxgate, distinct journald identifiers; the
+target grouping them; the ACL and real-time drop-ins; dry-run and re-install behaviour.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from proxgate import bus, cli, config
+
+REPO = Path(__file__).resolve().parent.parent
+INSTALL = REPO / "scripts" / "install-robot-pc"
+ORDER = ("router", "gateway", "controller", "robot")
+SERVICES = tuple(f"proxgate-{n}.service" for n in ORDER)
+TARGET = "proxgate.target"
+SYSTEMD_ANALYZE = shutil.which("systemd-analyze") or "/usr/bin/systemd-analyze"
+
+
+def install(prefix: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(INSTALL), "--prefix", str(prefix), "--venv-from", sys.prefix,
+                           *extra], capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    prefix = tmp_path_factory.mktemp("robot-pc")
+    r = install(prefix, "--with-acl", "--realtime")
+    assert r.returncode == 0, r.stderr
+    return prefix
+
+
+def unitdir(root: Path) -> Path:
+    return root / "etc" / "systemd" / "system"
+
+
+def parse(path: Path) -> dict[str, dict[str, list[str]]]:
+    """A unit with its drop-ins (``<unit>.d/*.conf`` in name order), systemd's way: keys
+    may repeat (list settings accumulate), an empty assignment resets the list."""
+    files = [path, *sorted((path.parent / f"{path.name}.d").glob("*.conf"))]
+    out: dict[str, dict[str, list[str]]] = {}
+    for f in files:
+        section = None
+        for raw in f.read_text().splitlines():
+            line = raw.strip()
+            if not line or line.startswith(("#", ";")):
+                continue
+            if line.startswith("[") and line.endswith("]"):
+                section = out.setdefault(line[1:-1], {})
+                continue
+            assert section is not None, f"{f}: {raw!r} outside a section"
+            k, sep, v = line.partition("=")
+            assert sep, f"{f}: not a key=value line: {raw!r}"
+            k, v = k.strip(), v.strip()
+            if v == "":
+                section[k] = []
+            else:
+                section.setdefault(k, []).append(v)
+    return out
+
+
+def words(unit: dict, section: str, key: str) -> list[str]:
+    return [w for v in unit.get(section, {}).get(key, []) for w in v.split()]
+
+
+def seconds(span: str) -> float:
+    """A systemd time span: ``5``, ``5s``, ``500ms``, ``1min 30s``."""
+    units = {"us": 1e-6, "ms": 1e-3, "s": 1.0, "sec": 1.0, "m": 60.0, "min": 60.0,
+             "h": 3600.0, "": 1.0}
+    total = 0.0
+    for num, unit in re.findall(r"([\d.]+)\s*([a-z]*)", span):
+        total += float(num) * units[unit]
+    return total
+
+
+def test_every_unit_is_shipped():
+    shipped = {p.name for p in (REPO / "deploy" / "systemd").iterdir()}
+    assert set(SERVICES) | {TARGET} <= shipped, sorted(shipped)
+
+
+def test_systemd_analyze_verify_is_clean(root):
+    paths = [str(unitdir(root) / n) for n in (TARGET, *SERVICES)]
+    r = subprocess.run([SYSTEMD_ANALYZE, "verify", "--man=no", *paths],
+                       capture_output=True, text=True, timeout=120)
+    ours = [line for line in (r.stdout + r.stderr).splitlines()
+            if "proxgate" in line or str(root) in line]
+    assert r.returncode == 0 and not ours, r.stdout + r.stderr
+
+
+def test_start_order_is_router_gateway_controller_robot(root):
+    units = {n: parse(unitdir(root) / f"proxgate-{n}.service") for n in ORDER}
+
+    def after(name: str, seen: frozenset[str] = frozenset()) -> set[str]:
+        direct = {w for w in words(units[name], "Unit", "After")
+                  if w.startswith("proxgate-")}
+        out = set(direct)
+        for d in direct:
+            n = d.removeprefix("proxgate-").removesuffix(".service")
+            if n in units and n not in seen:
+                out |= after(n, seen | {name})
+        return out
+
+    for earlier, later in zip(ORDER, ORDER[1:], strict=False):
+        assert f"proxgate-{earlier}.service" in after(later), \
+            f"{later} does not start after {earlier}"
+        assert f"proxgate-{later}.service" not in after(earlier), "ordering cycle"
+
+
+@pytest.mark.parametrize("name", ORDER)
+def test_service_is_notify_watchdog_restart_and_configured_under_etc(root, name):
+    u = parse(unitdir(root) / f"proxgate-{name}.service")
+    svc = u["Service"]
+    assert svc.get("Type") == ["notify"]
+    assert seconds(svc["WatchdogSec"][-1]) > 0
+    assert svc["Restart"][-1] in ("on-failure", "always", "on-abnormal", "on-watchdog")
+    exe, *args = svc["ExecStart"][-1].lstrip("-@:+!").split()
+    assert exe == str(root / "opt" / "proxgate" / "venv" / "bin" / "proxgate")
+    assert os.access(exe, os.X_OK)
+    assert args[0] == name
+    if not any(c in a for a in args for c in "%$"):  # the subcommand accepts its options
+        cli.build_parser(name).parse_args(args)
+    cfg_path = args[args.index("--config") + 1]
+    assert cfg_path.startswith(str(root / "etc" / "proxgate")) and Path(cfg_path).is_file()
+    config.load(cfg_path)  # the config the unit names is valid
+    assert TARGET in words(u, "Unit", "PartOf") + words(u, "Unit", "BindsTo"), \
+        "stopping proxgate.target must stop it"
+    assert TARGET in words(u, "Install", "WantedBy") + words(u, "Install", "RequiredBy")
+
+
+def test_journald_identifiers_are_distinct(root):
+    ids = []
+    for n in ORDER:
+        u = parse(unitdir(root) / f"proxgate-{n}.service")
+        ids.append((u["Service"].get("SyslogIdentifier") or [f"(default: {n}?)"])[-1])
+    # all four run the same `proxgate` executable: without this journald names them alike
+    assert len(set(ids)) == 4 and all("proxgate" in i for i in ids), ids
+
+
+def test_target_groups_the_four_services(root):
+    t = parse(unitdir(root) / TARGET)
+    assert set(SERVICES) <= set(words(t, "Unit", "Wants") + words(t, "Unit", "Requires"))
+    assert "multi-user.target" in words(t, "Install", "WantedBy")
+
+
+def test_acl_dropins_give_each_unit_its_own_identity(root):
+    etc = root / "etc" / "proxgate"
+    users = dict(line.split(":", 1) for line in
+                 (etc / "zenoh" / "users.txt").read_text().splitlines())
+    assert set(users) == {"gateway", "controller", "robot", "monitor", "record", "calibrate"}
+    for user, pw in users.items():
+        assert (etc / "zenoh" / f"{user}.password").read_text().strip() == pw and len(pw) >= 24
+        assert (etc / "zenoh" / f"{user}.password").stat().st_mode & 0o077 == 0
+    assert len(set(users.values())) == len(users)
+    for n in ("gateway", "controller", "robot"):
+        svc = parse(unitdir(root) / f"proxgate-{n}.service")["Service"]
+        env = dict(e.split("=", 1) for v in svc["Environment"] for e in v.split())
+        assert env[bus.ENV_USER] == n
+        cred, src = svc["LoadCredential"][-1].split(":", 1)
+        assert src == str(etc / "zenoh" / f"{n}.password")
+        assert env[bus.ENV_PASSWORD_FILE] == f"/run/credentials/proxgate-{n}.service/{cred}"
+    router = parse(unitdir(root) / "proxgate-router.service")["Service"]
+    env = dict(e.split("=", 1) for v in router["Environment"] for e in v.split())
+    cred, src = router["LoadCredential"][-1].split(":", 1)
+    assert src == str(etc / "zenoh" / "users.txt")
+    assert env[bus.ENV_DICTIONARY_FILE] == f"/run/credentials/proxgate-router.service/{cred}"
+    # the installed config names the installed ACL; the router's zenoh config builds with
+    # the dictionary handed over as systemd would
+    cfg = config.load(etc / "proxgate.yaml")
+    assert cfg.zenoh.access_control == str(etc / "zenoh-acl.json5")
+    os.environ[bus.ENV_DICTIONARY_FILE] = str(etc / "zenoh" / "users.txt")
+    try:
+        zc = bus.zenoh_config(cfg.zenoh, mode="router")
+    finally:
+        del os.environ[bus.ENV_DICTIONARY_FILE]
+    assert '"dictionary_file"' in zc.get_json("transport/auth/usrpwd")
+    assert '"default_permission":"deny"' in zc.get_json("access_control")
+
+
+def test_realtime_dropins(root):
+    prio = {}
+    for n in ("robot", "gateway", "controller"):
+        svc = parse(unitdir(root) / f"proxgate-{n}.service")["Service"]
+        assert svc["CPUSchedulingPolicy"][-1] == "fifo"
+        prio[n] = int(svc["CPUSchedulingPriority"][-1])
+        assert int(svc["LimitRTPRIO"][-1]) >= prio[n]
+        assert svc["LimitMEMLOCK"][-1] == "infinity"
+    assert prio["robot"] > prio["gateway"] > prio["controller"] > 0
+    assert "CPUSchedulingPolicy" not in parse(unitdir(root) / "proxgate-router.service").get(
+        "Service", {})
+
+
+def test_dry_run_changes_nothing(tmp_path):
+    prefix = tmp_path / "never"
+    r = install(prefix, "--dry-run", "--with-acl", "--realtime")
+    assert r.returncode == 0, r.stderr
+    assert not prefix.exists()
+    for step in ("ln -sfn", "proxgate.yaml", "proxgate.target", "zenoh-acl.json5",
+                 "60-realtime.conf", "50-zenoh-identity.conf", "users.txt"):
+        assert step in r.stderr, step
+    r = subprocess.run([str(INSTALL), "--dry-run", "--prefix", str(prefix)],
+                       capture_output=True, text=True, timeout=60)
+    assert "python3 -m venv" in r.stderr and "--require-hashes" in r.stderr
+
+
+def test_reinstall_keeps_the_config_and_the_passwords(tmp_path):
+    prefix = tmp_path / "pc"
+    assert install(prefix, "--with-acl").returncode == 0
+    etc = prefix / "etc" / "proxgate"
+    conf = etc / "proxgate.yaml"
+    edited = conf.read_text().replace("channel: vcan0", "channel: can0")
+    conf.write_text(edited)
+    pw = (etc / "zenoh" / "robot.password").read_text()
+    r = install(prefix, "--with-acl")
+    assert r.returncode == 0, r.stderr
+    assert conf.read_text() == edited and (etc / "proxgate.yaml.dist").is_file()
+    assert "kept the existing" in r.stderr
+    assert (etc / "zenoh" / "robot.password").read_text() == pw
+    assert install(prefix, "--bogus").returncode == 2
