@@ -44,7 +44,9 @@ from proxgate import topics
 from proxgate.config import ALGORITHMS, Config
 
 HEALTH_STATES = ("ok", "stale", "lost", "fault", "unknown")
-BAD_HEALTH = ("lost", "fault")
+# Health states that stop the arm; "stale" is the gateway's own verdict that frames stopped
+# (its threshold may be tighter than ours: the earlier one wins).
+BAD_HEALTH = ("lost", "fault", "stale")
 
 # Task weights of eq. 14's stacked rows (w_k) and the gain that closes each task's
 # position loop (commanded point velocity = reference velocity + admittance velocity +
@@ -135,7 +137,9 @@ class ControllerCore:
         self._t_prox = np.full(n, -np.inf)       # min(arrival, t_rx) of the latest frame
         self._t_rx_last = np.full(n, -np.inf)
         self._health = ["unknown"] * n
-        self._t_health = np.full(n, -np.inf)
+        self._bad_health = np.zeros(n, dtype=bool)
+        self._bad = np.ones(n, dtype=bool)       # last check: board not fresh
+        self._prox_age = np.full(n, np.inf)
         self.malformed: dict[str, int] = {}
         self.last_malformed: str = ""
         self.dropped: dict[str, int] = {}
@@ -211,7 +215,6 @@ class ControllerCore:
 
     def on_proximity(self, msg: dict[str, Any], t: float) -> None:
         """A ``proximity/<board>`` payload received at time ``t``."""
-        key = self._board_key("proximity", msg)
         try:
             if not isinstance(msg, dict) or msg.get("v") != topics.SCHEMA_VERSION:
                 raise topics.PayloadError("not a version 1 payload")
@@ -228,10 +231,10 @@ class ControllerCore:
             if health not in HEALTH_STATES:
                 raise topics.PayloadError(f"health: unknown {health!r}")
         except topics.PayloadError as e:
-            self.count_malformed(key, str(e))
+            self.count_malformed(self._board_key("proximity", msg), str(e))
             return
         if t_rx < self._t_rx_last[i]:
-            self._drop(key)
+            self._drop(f"proximity/{self.board_ids[i]}")
             return
         self._t_rx_last[i] = t_rx
         none = d is None or mat == "none"
@@ -242,11 +245,10 @@ class ControllerCore:
         # arrival here: a backlog of old frames never looks fresh.
         self._t_prox[i] = min(float(t), t_rx)
         self._health[i] = health
-        self._t_health[i] = float(t)
+        self._bad_health[i] = health in BAD_HEALTH
 
     def on_health(self, msg: dict[str, Any], t: float) -> None:
         """A ``health/<board>`` payload received at time ``t``."""
-        key = self._board_key("health", msg)
         try:
             if not isinstance(msg, dict) or msg.get("v") != topics.SCHEMA_VERSION:
                 raise topics.PayloadError("not a version 1 payload")
@@ -255,29 +257,35 @@ class ControllerCore:
             if state not in HEALTH_STATES:
                 raise topics.PayloadError(f"state: unknown {state!r}")
         except topics.PayloadError as e:
-            self.count_malformed(key, str(e))
+            self.count_malformed(self._board_key("health", msg), str(e))
             return
         self._health[i] = state
-        self._t_health[i] = float(t)
+        self._bad_health[i] = state in BAD_HEALTH
 
     # -- fail-safe -----------------------------------------------------------------
 
     def input_problems(self, t: float) -> list[str]:
         """Why the inputs do not allow motion at ``t`` (empty: all fresh)."""
-        probs = []
         tol = 1e-9
+        age = np.subtract(t, self._t_prox, out=self._prox_age)
+        bad = np.greater(age, self.prox_max_age + tol, out=self._bad)
+        bad |= self._bad_health
+        js_ok = self._t_js is not None and t - self._t_js <= self.js_max_age + tol
+        if js_ok and not bad.any():
+            return []
+        probs = []
         if self._t_js is None:
             probs.append("no joint state")
-        elif t - self._t_js > self.js_max_age + tol:
+        elif not js_ok:
             probs.append(f"joint state stale ({t - self._t_js:.3f} s)")
-        for bid, i in self._row.items():
-            h = self._health[i]
+        for i in np.flatnonzero(bad).tolist():
+            bid, h = self.board_ids[i], self._health[i]
             if h in BAD_HEALTH:
                 probs.append(f"board {bid} {h}")
-            elif not math.isfinite(self._t_prox[i]):
+            elif not math.isfinite(age[i]):
                 probs.append(f"board {bid} no proximity")
-            elif t - self._t_prox[i] > self.prox_max_age + tol:
-                probs.append(f"board {bid} proximity stale ({t - self._t_prox[i]:.3f} s)")
+            else:
+                probs.append(f"board {bid} proximity stale ({age[i]:.3f} s)")
         return probs
 
     # -- trajectory ----------------------------------------------------------------
@@ -511,10 +519,7 @@ class ControllerCore:
         else:
             nearest_mm = nearest_board = nearest_app = None
             nearest_mat = "none"
-        ages = [t - tp for tp in self._t_prox]
-        bad = [bid for bid, i in self._row.items()
-               if self._health[i] in BAD_HEALTH or not math.isfinite(ages[i])
-               or ages[i] > self.prox_max_age + 1e-9]
+        oldest = float(self._prox_age.max())
         msg: dict[str, Any] = {
             "v": topics.SCHEMA_VERSION, "seq": self._seq_status, "t_pub": t,
             "mode": self.mode, "reason": self.reason, "algorithm": self.algorithm,
@@ -530,8 +535,8 @@ class ControllerCore:
             "nearest_board": nearest_board, "nearest_approach_mm_s": nearest_app,
             "qd_cmd": [float(v) for v in self.qd_cmd],
             "joint_state_age_s": None if self._t_js is None else t - self._t_js,
-            "proximity_age_s": max(ages) if all(map(math.isfinite, ages)) else None,
-            "boards_bad": bad,
+            "proximity_age_s": oldest if math.isfinite(oldest) else None,
+            "boards_bad": [self.board_ids[i] for i in np.flatnonzero(self._bad).tolist()],
             "malformed": dict(self.malformed), "dropped": dict(self.dropped),
             "passivity_violations": self.passivity_violations,
         }
