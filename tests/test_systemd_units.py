@@ -213,17 +213,29 @@ def test_dry_run_changes_nothing(tmp_path):
     assert "python3 -m venv" in r.stderr and "--require-hashes" in r.stderr
 
 
-def test_reinstall_keeps_the_config_and_the_passwords(tmp_path):
+def test_reinstall_keeps_config_and_passwords_and_follows_the_flags(tmp_path):
     prefix = tmp_path / "pc"
-    assert install(prefix, "--with-acl").returncode == 0
+    assert install(prefix, "--with-acl", "--realtime").returncode == 0
     etc = prefix / "etc" / "proxgate"
+    units = unitdir(prefix)
     conf = etc / "proxgate.yaml"
     edited = conf.read_text().replace("channel: vcan0", "channel: can0")
     conf.write_text(edited)
     pw = (etc / "zenoh" / "robot.password").read_text()
-    r = install(prefix, "--with-acl")
+    r = install(prefix, "--with-acl")  # no --realtime this time
     assert r.returncode == 0, r.stderr
     assert conf.read_text() == edited and (etc / "proxgate.yaml.dist").is_file()
     assert "kept the existing" in r.stderr
     assert (etc / "zenoh" / "robot.password").read_text() == pw
+    assert not list(units.glob("*.d/60-realtime.conf"))
+    # without --with-acl no unit keeps an identity (the router has no dictionary either),
+    # and the installer warns that the kept config still names the ACL
+    r = install(prefix)
+    assert r.returncode == 0, r.stderr
+    assert "WARNING" in r.stderr and "--with-acl" in r.stderr
+    for n in ORDER:
+        svc = parse(units / f"proxgate-{n}.service")["Service"]
+        unset = words({"S": svc}, "S", "UnsetEnvironment")
+        assert {bus.ENV_USER, bus.ENV_PASSWORD_FILE, bus.ENV_DICTIONARY_FILE} <= set(unset)
+        assert "LoadCredential" not in svc
     assert install(prefix, "--bogus").returncode == 2
