@@ -76,8 +76,27 @@ def _overrides(args: argparse.Namespace) -> dict:
     return over
 
 
+def _import_pybullet_quietly() -> None:
+    """pybullet's C module prints its build time on stdout at import: keep stdout for
+    the results (``--json`` prints one JSON object)."""
+    if "pybullet" in sys.modules:
+        return
+    import os
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            import pybullet  # noqa: F401
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def run_one(args: argparse.Namespace, scenario_ref: str, algorithm: str | None,
             speed: float | None, plot_dir: str | None = None) -> RunResult:
+    _import_pybullet_quietly()
     from proxgate.sim.lockstep import run_lockstep
     from robot_iface.world import load_scenario, scenario_config
 

@@ -24,7 +24,7 @@ import can
 import numpy as np
 
 from controller.core import ControllerCore
-from firmware_sim.board import Board
+from firmware_sim.board import Firmware
 from gateway.core import Gateway
 from proxgate import topics
 from proxgate.config import Config
@@ -51,7 +51,7 @@ class LockstepStack:
         self.algorithm = algorithm or cfg.controller.algorithm
         self.seed = seed
         self.arm = SimArm(cfg, scenario, gui=gui)
-        self.boards = [Board(b, cfg.sensors, seed=seed * 1000 + b.id) for b in cfg.boards]
+        self.firmware = Firmware(cfg, seed=seed)
         self.gateway = Gateway(cfg)
         self.controller = ControllerCore(cfg, algorithm=self.algorithm)
         self.guard = CommandGuard.from_config(cfg, qd_max=self.arm.qd_max)
@@ -71,10 +71,9 @@ class LockstepStack:
 
     def _set_truth(self, truth: dict[str, Any]) -> None:
         self.last_truth = truth
-        sensors = truth["sensors"]
-        for b in self.boards:
-            s = sensors.get(str(b.board_id)) or {}
-            b.set_truth(s.get("distance_mm"), s.get("material") or "none")
+        self.firmware.set_truth({
+            int(bid): (s.get("distance_mm"), s.get("material") or "none")
+            for bid, s in truth["sensors"].items()})
 
     def _deliver(self, outputs: list[tuple[str, dict[str, Any]]], t: float) -> None:
         for key, payload in outputs:
@@ -90,8 +89,8 @@ class LockstepStack:
         """Run the boards and the gateway over (t0, t0 + dt] at 1 ms resolution."""
         for i in range(1, self.fw_steps + 1):
             ts = round(t0 + i * FIRMWARE_DT, 9)
-            for b in self.boards:
-                for msg in b.step(ts):
+            if ts >= self.firmware.next_wake:
+                for msg in self.firmware.step(ts):
                     msg.timestamp = ts
                     self.delivered["frames"] += 1
                     self._deliver(self.gateway.on_message(msg, ts), ts)
