@@ -65,7 +65,8 @@ REST_POSITION_M = 1e-4
 REST_SPEED_M_S = 1e-3
 # Fraction of the TCP acceleration limit (Table I) the reference trajectory may use.
 REF_TCP_ACCEL_FRACTION = 0.5
-_VLIM_NAMES = [f"vlim:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
+_VLIM_TCP = [f"vlim_tcp:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
+_VLIM_POINT = [f"vlim_point:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
 # Status fields that only a running tick computes (null while stopped).
 _NO_RUN_STATUS: dict[str, Any] = {"tcp_error_m": None, "admittance_offset_m": None,
                                   "tcp_force_n": None, "sensor_force_n": {},
@@ -119,7 +120,7 @@ class ControllerCore:
                                       self.alpha0)
         self.fuzzy = FuzzyDamping() if self.use_fuzzy else None
         self.limits = qpmod.SafetyLimits.from_config(c)
-        self.qp = (qpmod.SafetyQP(6, max_rows=n + qpmod.CARTESIAN_ROWS, mu=c.mu)
+        self.qp = (qpmod.SafetyQP(6, max_rows=n + 2 * qpmod.CARTESIAN_ROWS, mu=c.mu)
                    if self.use_qp else None)
         self.mu = c.mu
         self.q_lower = np.asarray(self.kin.q_lower, float)
@@ -326,8 +327,8 @@ class ControllerCore:
         self.tick += 1
         self._status_extra = dict(_NO_RUN_STATUS)
         probs = self.input_problems(t)
-        qp_info: dict[str, Any] = {"qp_status": "idle", "qp_ok": True, "qp_iterations": 0,
-                                   "qp_active": []}
+        qp_info: dict[str, Any] = {"qp_status": "idle", "qp_ok": True, "qp_relaxed": False,
+                                   "qp_iterations": 0, "qp_active": []}
         if probs:
             if not self._halted:
                 self.vac.reset()
@@ -422,13 +423,23 @@ class ControllerCore:
         if self.qp is None:
             qd = qpmod.damped_least_squares(Jst, x, w, self.mu)
             qd = np.clip(qpmod.scale_into_bounds(qd, -self.qd_max, self.qd_max), lb, ub)
-            info = {"qp_status": "dls", "qp_ok": True, "qp_iterations": 0, "qp_active": []}
+            info = {"qp_status": "dls", "qp_ok": True, "qp_relaxed": False,
+                    "qp_iterations": 0, "qp_active": []}
             v_allowed = None
         else:
-            G, h, names, v_allowed = self._constraints(seen, N, Js, J_tcp, dist, mat, i_min,
-                                                      d_min, dt)
+            G, h, names, v_allowed, n_obs = self._constraints(seen, N, Js, J_tcp, dist, mat,
+                                                             i_min, d_min, dt)
             res = self.qp.solve(Jst, x, w, lb, ub, G, h)
-            info = {"qp_status": res.status, "qp_ok": res.ok,
+            relaxed = False
+            if not res.ok and res.status == "primal_infeasible" and n_obs:
+                # Eq. 19 below the stop distance demands a retreat that the speed limits
+                # (eqs. 15-17) may not allow.  Relaxed to "no approach" (h >= 0), qd = 0
+                # is feasible, and the admittance still pushes the point away.
+                h = h.copy()
+                np.maximum(h[:n_obs], 0.0, out=h[:n_obs])
+                res = self.qp.solve(Jst, x, w, lb, ub, G, h)
+                relaxed = True
+            info = {"qp_status": res.status, "qp_ok": res.ok, "qp_relaxed": relaxed,
                     "qp_iterations": res.iterations,
                     "qp_active": [names[i] for i in res.active]
                     + [f"joint:{j}" for j in res.active_bounds]}
@@ -461,8 +472,11 @@ class ControllerCore:
     def _constraints(self, seen: np.ndarray, N: np.ndarray, Js: np.ndarray,
                      J_tcp: np.ndarray, dist: np.ndarray, mat: np.ndarray, i_min: int,
                      d_min: float, dt: float
-                     ) -> tuple[np.ndarray, np.ndarray, list[str], float | None]:
-        """G qd <= h: eq. 19 per sensor seeing an obstacle, eqs. 16-17 with +vlim."""
+                     ) -> tuple[np.ndarray, np.ndarray, list[str], float | None, int]:
+        """G qd <= h: eq. 19 per sensor seeing an obstacle (first), eqs. 16-17 with +vlim.
+
+        Returns G, h, the rows' names, the eq. 17 speed in force and the eq. 19 row count.
+        """
         Gs, hs, names = [], [], []
         idx = np.flatnonzero(seen)
         if idx.size:
@@ -477,14 +491,17 @@ class ControllerCore:
             v = qpmod.cartesian_speed_limit(1000.0 * d_min, MATERIAL_NAMES[int(mat[i_min])],
                                             self.limits)
             if math.isfinite(v):
+                # Eq. 16 on the TCP (the paper's J) and on the sensor point nearest to the
+                # obstacle: the part of the arm next to the person moves slowly too.
                 v_allowed = v
-                G, h = qpmod.cartesian_velocity_rows(J_tcp, v)
-                Gs.append(G)
-                hs.append(h)
-                names += _VLIM_NAMES
+                for Jp, label in ((J_tcp, _VLIM_TCP), (Js[i_min], _VLIM_POINT)):
+                    G, h = qpmod.cartesian_velocity_rows(Jp, v)
+                    Gs.append(G)
+                    hs.append(h)
+                    names += label
         if not Gs:
-            return np.zeros((0, 6)), np.zeros(0), names, v_allowed
-        return np.vstack(Gs), np.concatenate(hs), names, v_allowed
+            return np.zeros((0, 6)), np.zeros(0), names, v_allowed, 0
+        return np.vstack(Gs), np.concatenate(hs), names, v_allowed, int(idx.size)
 
     # -- payloads ------------------------------------------------------------------
 

@@ -441,11 +441,35 @@ def test_vlim_is_slower_near_a_human_than_near_metal(cfg: config.Config) -> None
         # after braking (within the acceleration limit), the TCP obeys eq. 16
         settled = int(0.3 / lp.dt)
         for vi, lim in zip(v[settled:], limits[settled:], strict=False):
-            assert vi <= lim + 1e-6
+            assert vi <= lim * 1.001        # finite differences on a curved path
         speeds[mat] = float(v[settled:].max())
         lp.check_limits()
-    assert speeds["human"] <= 0.15 + 1e-6
+    assert speeds["human"] <= 0.15 * 1.001
     assert speeds["metal"] > 0.25
+
+
+@pytest.mark.parametrize("board", [5, 11])
+def test_backs_off_slowly_from_a_touching_human(cfg_hold: config.Config, board: int) -> None:
+    # 10 mm: eq. 19 demands a retreat eq. 16's human speed floor cannot give (the QP is
+    # infeasible as posed); the core relaxes eq. 19 to "no approach" instead of stopping
+    # against the person, and the admittance pushes the point away within the limit.
+    lp = Loop(cfg_hold, "vac+qp+fuzzy+vlim")
+    lp.run(0.1)
+    lp.put_obstacle(board, 0.01, "human")
+    tcp = []
+    for _ in range(int(1.5 / lp.dt)):
+        lp.world.update(lp.q)
+        tcp.append(lp.world.tcp_position())
+        lp.tick()
+    run = lp.statuses[int(0.1 / lp.dt):]
+    assert all(c["mode"] == "run" for c in lp.cmds)
+    assert all(s["qp_ok"] for s in run)
+    assert lp.measure()[board][0] > 60.0
+    v = np.linalg.norm(np.diff(np.array(tcp), axis=0), axis=1) / lp.dt
+    lim = [s["v_allowed_m_s"] for s in lp.statuses[-len(tcp):]]
+    # (finite differences of the TCP path: its curvature within a tick, < 0.5 %)
+    assert all(vi <= li * 1.005 for vi, li in zip(v, lim, strict=False) if li is not None)
+    lp.check_limits()
 
 
 # --- properties over random inputs ------------------------------------------------
