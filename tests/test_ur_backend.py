@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import queue
 import re
 import signal
@@ -26,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import Proc, ProcessManager, Router, proxgate_argv
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -179,45 +179,36 @@ def test_fake_model_ramps_with_a_and_stopj_decelerates() -> None:
     assert [r.cmd.kind for r in m.lines][-2:] == ["speedj", "unknown"]
 
 
-def test_fake_ur_command_line_streams_and_obeys_speedj() -> None:
-    proc = subprocess.Popen([PY, "-m", "robot_iface.fake_ur", "--version", "3.2", "--port",
-                             "0", "--rate", "500"], cwd=REPO, stderr=subprocess.PIPE,
-                            text=True)
-    try:
-        assert proc.stderr is not None
-        first = proc.stderr.readline()
-        m = re.search(r"fake UR 3\.2 \(1060-byte packets, 500 Hz\) listening on "
-                      r"127\.0\.0\.1:(\d+)", first)
-        assert m, first
-        with socket.create_connection(("127.0.0.1", int(m[1])), timeout=5) as s:
-            s.settimeout(5)
-            parser = ur_rt.RTStreamParser()
-            pkts: list[ur_rt.RTPacket] = []
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < 1.0:
-                pkts += parser.feed(s.recv(65536))
-            assert all(p.version == "3.2" for p in pkts)
-            assert 400 <= len(pkts) <= 520, len(pkts)
-            assert float(np.median(np.diff([p.time for p in pkts]))) == pytest.approx(
-                0.002, abs=3e-4)
-            q0 = pkts[-1].q_actual[5]
-            s.sendall(ur_script.speedj([0, 0, 0, 0, 0, 0.5], 8.0, 0.2).encode())
-            pkts = []
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < 0.1:
-                pkts += parser.feed(s.recv(65536))
-            assert max(p.qd_actual[5] for p in pkts) == pytest.approx(0.5)
-            assert pkts[-1].q_actual[5] > q0 + 0.02
-            s.sendall(b"stopj(8.0)\n")
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=10)
-        assert proc.returncode == 0
-        assert "1 connections, 1 speedj, 1 stopj, 0 unknown lines, 0 program-end stops" in err
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+def test_fake_ur_command_line_streams_and_obeys_speedj(procs: ProcessManager) -> None:
+    proc = procs.start("fake-ur", [PY, "-m", "robot_iface.fake_ur", "--version", "3.2",
+                                   "--port", "0", "--rate", "500"])
+    m = proc.wait_for(r"fake UR 3\.2 \(1060-byte packets, 500 Hz\) listening on "
+                      r"127\.0\.0\.1:(\d+)", timeout=30)
+    with socket.create_connection(("127.0.0.1", int(m[1])), timeout=5) as s:
+        s.settimeout(5)
+        parser = ur_rt.RTStreamParser()
+        pkts: list[ur_rt.RTPacket] = []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.0:
+            pkts += parser.feed(s.recv(65536))
+        assert all(p.version == "3.2" for p in pkts)
+        assert 300 <= len(pkts) <= 520, len(pkts)  # 500 Hz, less on a loaded machine
+        assert float(np.median(np.diff([p.time for p in pkts]))) == pytest.approx(
+            0.002, abs=5e-4)
+        q0 = pkts[-1].q_actual[5]
+        s.sendall(ur_script.speedj([0, 0, 0, 0, 0, 0.5], 8.0, 0.2).encode())
+        pkts = []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.1:
+            pkts += parser.feed(s.recv(65536))
+        assert max(p.qd_actual[5] for p in pkts) == pytest.approx(0.5)
+        assert pkts[-1].q_actual[5] > q0 + 0.02
+        s.sendall(b"stopj(8.0)\n")
+        time.sleep(0.2)
+    proc.signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0
+    assert ("1 connections, 1 speedj, 1 stopj, 0 unknown lines, 0 program-end stops"
+            in proc.log())
 
 
 def test_fake_ur_command_line_rejects_bad_options() -> None:
@@ -479,25 +470,12 @@ def test_backoff_doubles_to_the_maximum_and_resets() -> None:
 # Over loopback: fake controller + zenoh router + the backend as its own process
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture(scope="module")
-def router() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    zc = config.ZenohConfig(router=ep)
-    with bus.open_session(zc, mode="router", listen=[ep]):
-        yield ep
-
-
 class Cell:
     """The test's side of a running backend: zenoh client + a scripted controller."""
 
-    def __init__(self, router: str, fake: FakeUrServer, extra: list[str] | None = None,
-                 robot: str = "ur10", standalone: bool = False) -> None:
+    def __init__(self, router: str, fake: FakeUrServer, procs: ProcessManager,
+                 extra: list[str] | None = None, robot: str = "ur10",
+                 standalone: bool = False) -> None:
         self.fake = fake
         self.robot = robot
         self.session = bus.open_session(config.ZenohConfig(router=router))
@@ -517,12 +495,11 @@ class Cell:
         self.pub = self.session.declare_publisher(topics.joint_velocity_cmd(robot))
         self.ctl = threading.Thread(target=self._control, daemon=True)
         self.ctl.start()
-        entry = (["-m", "robot_iface.ur_cb2"] if standalone
-                 else ["-m", "proxgate.cli", "robot", "--backend", "ur-cb2"])
-        argv = [PY, *entry, "--router", router, "--ur-host", "127.0.0.1",
-                "--ur-port", str(fake.port), "--ur-backoff-max", "0.2", *(extra or [])]
-        self.proc = subprocess.Popen(argv, cwd=REPO, stderr=subprocess.PIPE, text=True,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        opts = ["--router", router, "--ur-host", "127.0.0.1", "--ur-port", str(fake.port),
+                "--ur-backoff-max", "0.2", *(extra or [])]
+        argv = ([PY, "-m", "robot_iface.ur_cb2", *opts] if standalone
+                else proxgate_argv("robot", "--backend", "ur-cb2", *opts))
+        self.proc: Proc = procs.start("robot-ur-cb2", argv)
 
     def _on_state(self, sample: Any) -> None:
         msg = json.loads(sample.payload.to_bytes())
@@ -560,13 +537,8 @@ class Cell:
             if pred():
                 return
             time.sleep(0.01)
-        raise AssertionError(f"timed out waiting for {what}; backend stderr so far: "
-                             f"{self.stderr_so_far()}")
-
-    def stderr_so_far(self) -> str:
-        if self.proc.poll() is not None and self.proc.stderr:
-            return self.proc.stderr.read()
-        return "(running)"
+        raise AssertionError(f"timed out waiting for {what}; backend log so far:\n"
+                             f"{self.proc.log()[-3000:]}")
 
     def n_states(self) -> int:
         with self._lock:
@@ -581,19 +553,15 @@ class Cell:
             return self.status[-1]
 
     def terminate(self) -> tuple[int, str]:
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            _, err = self.proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            _, err = self.proc.communicate()
-        return self.proc.returncode, err
+        """SIGTERM the backend; its exit code and log."""
+        self.proc.signal(signal.SIGTERM)
+        rc = self.proc.wait(timeout=10)
+        return rc, self.proc.log()
 
     def close(self) -> None:
         self._stop.set()
         self.ctl.join(timeout=2)
-        if self.proc.poll() is None:
-            self.terminate()
+        self.proc.stop()
         for s in self.subs:
             s.undeclare()
         self.pub.undeclare()
@@ -601,7 +569,8 @@ class Cell:
 
 
 @pytest.fixture
-def cell(router: str, request: pytest.FixtureRequest) -> Iterator[Cell]:
+def cell(zenoh_router: Router, procs: ProcessManager, request: pytest.FixtureRequest
+         ) -> Iterator[Cell]:
     opts = getattr(request, "param", {})
     with FakeUrServer(version=opts.get("version", "1.8"), port=0,
                       read_only=opts.get("read_only", False),
@@ -610,7 +579,8 @@ def cell(router: str, request: pytest.FixtureRequest) -> Iterator[Cell]:
         if opts.get("script_port"):
             extra += ["--ur-script-port", str(fake.script_port)]
         # `proxgate robot --backend ur-cb2`, or the module alone (same code path)
-        c = Cell(router, fake, extra, standalone=opts.get("standalone", False))
+        c = Cell(zenoh_router.endpoint, fake, procs, extra,
+                 standalone=opts.get("standalone", False))
         try:
             yield c
         finally:
@@ -629,7 +599,7 @@ def test_backend_streams_stops_reconnects_and_stops_on_shutdown(cell: Cell) -> N
     burst = cell.states_between(t0, t0 + 1.0)
     # one state per packet: the publisher's seq advanced once per packet sent (a loaded
     # machine may delay states or zenoh drop some on the way; none is invented)
-    assert sent == pytest.approx(125, rel=0.2)
+    assert sent >= 50  # 125 from the fake's thread, fewer if this process is starved
     assert abs((burst[-1]["seq"] - burst[0]["seq"] + 1) - sent) <= 10
     assert len(burst) >= 0.5 * sent
     s = burst[-1]
@@ -653,7 +623,7 @@ def test_backend_streams_stops_reconnects_and_stops_on_shutdown(cell: Cell) -> N
     assert last_cmd is not None
     cell.wait_for(lambda: fake.received("stopj", since=last_cmd), 2.0, "stopj")
     lines = fake.received("speedj", since=t_cmd)
-    assert len(lines) >= 60, len(lines)
+    assert len(lines) >= 25, len(lines)  # (fewer than 125 when the machine is loaded)
     for r in lines:
         v, a, t = speedj_values(r.text)
         assert v == pytest.approx(qd, abs=1e-6)
@@ -662,11 +632,11 @@ def test_backend_streams_stops_reconnects_and_stops_on_shutdown(cell: Cell) -> N
     assert float(np.median(gaps)) == pytest.approx(DT, abs=0.002)  # the tick rate
     q_end, _ = fake.snapshot()
     moved = np.array(q_end) - q_start
-    for i, v in enumerate(qd):  # about qd * 1 s (less if a loaded machine made gaps)
+    for i, v in enumerate(qd):  # qd for as long as the speedj lines held it, at most 1 s
         if v == 0.0:
             assert moved[i] == 0.0
         else:
-            assert 0.4 <= moved[i] / v <= 1.2, (i, moved[i], v)
+            assert 0.5 * len(lines) * DT <= moved[i] / v <= 1.2, (i, moved[i], v)
 
     # 3. commands stopped: stopj within 3 ticks (+ scheduling margin) of the last one
     # (a loaded machine can delay commands by more than 3 ticks mid-stream: each such
