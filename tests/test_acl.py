@@ -278,3 +278,122 @@ def test_config_auth_section_is_validated(tmp_path):
         config.loads(yaml.safe_dump(typo))
     assert "zenoh.auth.usr" in str(e.value)
     assert Path(ACL).is_file()
+
+
+# ---------------------------------------------------------------------------
+# multi-host: mutual TLS, the certificate's common name as part of the identity
+
+
+def openssl(*args: str) -> None:
+    subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)
+
+
+def make_cert(d: Path, name: str, cn: str, ca: str = "ca", san: str | None = None) -> None:
+    """An EC P-256 key and a certificate for ``cn`` signed by the CA ``ca``."""
+    openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+            "-keyout", str(d / f"{name}.key"), "-out", str(d / f"{name}.csr"),
+            "-subj", f"/CN={cn}")
+    ext = d / f"{name}.ext"
+    ext.write_text(f"subjectAltName={san or 'DNS:' + cn}\n"
+                   "extendedKeyUsage=serverAuth,clientAuth\n")
+    openssl("x509", "-req", "-in", str(d / f"{name}.csr"), "-CA", str(d / f"{ca}.pem"),
+            "-CAkey", str(d / f"{ca}.key"), "-CAcreateserial", "-days", "2",
+            "-out", str(d / f"{name}.pem"), "-extfile", str(ext))
+
+
+def make_ca(d: Path, name: str) -> None:
+    openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+            "-keyout", str(d / f"{name}.key"), "-out", str(d / f"{name}.pem"), "-days", "2",
+            "-subj", f"/CN={name}")
+
+
+@pytest.fixture(scope="module")
+def tls_cell(tmp_path_factory):
+    """A router with loopback tcp for the robot PC's daemons and a mutual-TLS endpoint for
+    remote hosts; the remote monitor must show both its password and its certificate."""
+    d = tmp_path_factory.mktemp("tls")
+    make_ca(d, "ca")
+    make_ca(d, "other-ca")
+    make_cert(d, "router", "robot-pc", san="IP:127.0.0.1,DNS:localhost")
+    make_cert(d, "monitor", "monitor.cell.example")
+    make_cert(d, "stranger", "stranger.cell.example")
+    make_cert(d, "forged", "monitor.cell.example", ca="other-ca")
+    pw = {"controller": "pw-c", "remote-monitor": "pw-m"}
+    (d / "users.txt").write_text("".join(f"{u}:{p}\n" for u, p in pw.items()))
+    for u, p in pw.items():
+        (d / f"{u}.password").write_text(p)
+    acl = json.loads(zenoh.Config.from_json5(
+        "{access_control: " + ACL.read_text() + "}").get_json("access_control"))
+    # the remote monitor: user `remote-monitor` AND a certificate for monitor.cell.example
+    acl["subjects"].append({"id": "monitor-remote", "usernames": ["remote-monitor"],
+                            "cert_common_names": ["monitor.cell.example"]})
+    for pol in acl["policies"]:
+        if pol["id"] in ("everyone-reads", "monitor"):
+            pol["subjects"].append("monitor-remote")
+    (d / "acl.json5").write_text(json.dumps(acl))
+    local, remote = free_port(), free_port()
+    conf = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    conf["zenoh"].update(
+        router=f"tcp/127.0.0.1:{local}", listen=[f"tls/127.0.0.1:{remote}"],
+        access_control=str(d / "acl.json5"), auth={"dictionary_file": str(d / "users.txt")},
+        tls={"root_ca_certificate": str(d / "ca.pem"),
+             "listen_certificate": str(d / "router.pem"),
+             "listen_private_key": str(d / "router.key"), "enable_mtls": True})
+    (d / "router.yaml").write_text(yaml.safe_dump(conf))
+    proc = subprocess.Popen([sys.executable, "-m", "proxgate.cli", "router", "--config",
+                             str(d / "router.yaml")], stderr=subprocess.PIPE, text=True)
+    try:
+        wait_port(local, proc)
+        wait_port(remote, proc)
+        yield d, f"tcp/127.0.0.1:{local}", f"tls/127.0.0.1:{remote}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def remote_session(d: Path, ep: str, cert: str | None, user: str | None = "remote-monitor"
+                   ) -> zenoh.Session:
+    from proxgate.config import TlsConfig
+
+    tls = TlsConfig(root_ca_certificate=str(d / "ca.pem"))
+    if cert:
+        tls = TlsConfig(root_ca_certificate=str(d / "ca.pem"),
+                        connect_certificate=str(d / f"{cert}.pem"),
+                        connect_private_key=str(d / f"{cert}.key"), enable_mtls=True)
+    auth = AuthConfig(user=user, password_file=str(d / f"{user}.password")) if user \
+        else AuthConfig()
+    conf = bus.zenoh_config(ZenohConfig(router=ep, tls=tls, auth=auth))
+    conf.insert_json5("connect/timeout_ms", "3000")
+    conf.insert_json5("connect/exit_on_failure", "true")
+    return zenoh.open(conf)
+
+
+def test_mutual_tls_remote_monitor_needs_its_certificate(tls_cell):
+    d, local, remote = tls_cell
+    controller = session(local, {"controller": d / "controller.password"}, "controller")
+    monitor = remote_session(d, remote, "monitor")
+    stranger = remote_session(d, remote, "stranger")  # right CA and password, wrong name
+    inboxes = {"monitor": Inbox(), "stranger": Inbox()}
+    subs = [monitor.declare_subscriber(CMD, inboxes["monitor"]),
+            stranger.declare_subscriber(CMD, inboxes["stranger"])]
+    try:
+        assert list(monitor.info.routers_zid()) and list(stranger.info.routers_zid())
+        time.sleep(0.3)
+        last = cmd("controller")
+        controller.put(CMD, last)
+        assert inboxes["monitor"].wait_for(last), "the remote monitor got nothing over mTLS"
+        time.sleep(0.3)
+        assert inboxes["stranger"].payloads() == []
+    finally:
+        for s in subs:
+            s.undeclare()
+        for s in (controller, monitor, stranger):
+            s.close()
+    # no client certificate, or one from another CA: the TLS handshake fails
+    for cert in (None, "forged"):
+        with pytest.raises(zenoh.ZError):
+            remote_session(d, remote, cert).close()
