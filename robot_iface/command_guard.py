@@ -12,14 +12,17 @@ Checks, each counted under its reason in ``stats["rejected"]``:
 - ``shape``: ``qd`` is not a list of 6 numbers;
 - ``non_finite``: a NaN or infinite value in ``qd``;
 - ``mode``: ``mode`` is not ``run``, ``stopping`` or ``stopped``;
+- ``over_limit``: a joint speed above ``reject_ratio`` times its limit (a broken sender);
 - ``out_of_order``: ``seq`` not greater than the last accepted one (a repeat or a late
   message).  Once the watchdog has fired, a lower ``seq`` with a newer ``t_state`` than the
   last command in force is taken as a restarted controller (counted in ``seq_resets``);
+- ``future``: ``t_state`` later than ``t`` plus one tick: not a state this robot published;
 - ``stale``: ``t_state`` (the ``t_meas`` of the joint state the command was computed from,
   on this robot's clock) older than ``max_state_age_s``: the command answers an old arm
-  state, so following it would be motion on old data;
-- ``future``: ``t_state`` later than ``t`` plus one tick: not a state this robot published;
-- ``over_limit``: a joint speed above ``reject_ratio`` times its limit (a broken sender).
+  state, so following it would be motion on old data.
+
+The checks run in this order (what the message is, then whether it is current); a
+message failing several is counted once, under the first.
 
 A command with a joint above its limit but within ``reject_ratio`` is scaled down as a
 whole so that every joint is within its limit (the direction of motion is kept; counted
@@ -45,8 +48,8 @@ from proxgate import topics
 # UR10 joint speed limits [rad/s] (example-robot-data ur10_robot.urdf, UR10 data sheet).
 UR10_QD_MAX = (2.16, 2.16, 3.15, 3.2, 3.2, 3.2)
 MODES = ("run", "stopping", "stopped")
-REJECT_REASONS = ("malformed", "version", "shape", "non_finite", "mode", "out_of_order",
-                  "stale", "future", "over_limit")
+REJECT_REASONS = ("malformed", "version", "shape", "non_finite", "mode", "over_limit",
+                  "out_of_order", "future", "stale")
 # Watchdog states reported in robot/status.
 WAITING, ACTIVE, DECELERATING, STOPPED = "waiting", "active", "decelerating", "stopped"
 
@@ -147,6 +150,9 @@ class CommandGuard:
         mode = payload.get("mode")
         if mode not in MODES:
             return self._reject("mode")
+        ratio = float(np.max(np.abs(qd) / self.qd_max))
+        if ratio > self.reject_ratio:
+            return self._reject("over_limit")
         reset = False
         if self._last_seq is not None and seq <= self._last_seq:
             # A restarted controller (seq from 0 again) is taken only once the watchdog
@@ -159,9 +165,6 @@ class CommandGuard:
             return self._reject("future")
         if t - t_state > self.max_state_age_s:
             return self._reject("stale")
-        ratio = float(np.max(np.abs(qd) / self.qd_max))
-        if ratio > self.reject_ratio:
-            return self._reject("over_limit")
         if ratio > 1.0:
             qd = qd / ratio
             self._clamped += 1
