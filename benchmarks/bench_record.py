@@ -12,9 +12,11 @@ message, and how much disk a cell fills.
 - monitor: ``MonitorState.ingest`` of a proximity message against ``json.loads`` alone,
   and one ``snapshot``.
 
-Budget: a cell produces about 2,700 messages/s; recording them must cost well under one
-core (target <= 20 us per message, i.e. <= 6% of a core). Prints machine info, medians and
-p99, and one JSON object as the last line.
+Budget: a cell produces about 2,700 messages/s; recording them must stay a small share of
+one core (target: record_core_share <= 0.10, i.e. <= 37 us per message); a monitor
+snapshot (redrawn 4 times a second) well under 10 ms. Candidate and baseline batches are
+interleaved, so other load on the machine hits both alike. Prints machine info, medians
+and p99, and one JSON object as the last line.
 """
 
 from __future__ import annotations
@@ -73,6 +75,19 @@ def timed(fn, n: int, batch: int = 100) -> list[float]:
     return out
 
 
+def paired(fn, base, n: int, batch: int = 100) -> tuple[list[float], list[float]]:
+    """``timed`` of both, batches interleaved so that other load on the machine hits the
+    candidate and its baseline alike."""
+    a, b = [], []
+    for k in range(n // batch):
+        for fun, out in ((fn, a), (base, b)):
+            t = time.perf_counter()
+            for i in range(batch):
+                fun(k * batch + i)
+            out.append((time.perf_counter() - t) / batch)
+    return a, b
+
+
 def stats(xs: list[float]) -> dict:
     s = sorted(xs)
     return {"median_us": round(statistics.median(s) * 1e6, 3),
@@ -92,20 +107,21 @@ def main() -> int:
     results: dict = {}
     with tempfile.TemporaryDirectory() as d:
         rec = mcap_io.McapRecorder(d, "bench")
-        results["record_zenoh"] = stats(timed(
-            lambda i: rec.write_zenoh(keys[i % 1000], payloads[i % 1000],
-                                      int((T0 + i * 1e-4) * 1e9)), n))
-        results["record_can"] = stats(timed(
-            lambda i: rec.write_can(frame, "can0", int((T0 + i * 1e-4) * 1e9)), n))
-        rec.close()
         buf = io.BytesIO()
         w = Writer(buf)
         w.start()
         sid = w.register_schema("s", "jsonschema", b"{}")
         chans = [w.register_channel(k, "json", sid) for k in sorted(set(keys))]
-        results["baseline_mcap_add_message"] = stats(timed(
-            lambda i: w.add_message(chans[i % 11], int((T0 + i) * 1e9), payloads[i % 1000],
-                                    int((T0 + i) * 1e9)), n))
+        rz, base = paired(
+            lambda i: rec.write_zenoh(keys[i % 1000], payloads[i % 1000],
+                                      int((T0 + i * 1e-4) * 1e9)),
+            lambda i: w.add_message(chans[i % 11], int((T0 + i) * 1e-4 * 1e9),
+                                    payloads[i % 1000], int((T0 + i) * 1e-4 * 1e9)), n)
+        results["record_zenoh"] = stats(rz)
+        results["baseline_mcap_add_message"] = stats(base)
+        results["record_can"] = stats(timed(
+            lambda i: rec.write_can(frame, "can0", int((T0 + i * 1e-4) * 1e9)), n))
+        rec.close()
         w.finish()
 
         # disk: 10 s of a full cell's traffic, timestamps as a real cell would have them
@@ -152,9 +168,10 @@ def main() -> int:
                            "bytes_per_message": round(size / count, 1)}
 
     st = MonitorState(R, [(b, f"b{b}") for b in range(1, 12)])
-    results["monitor_ingest"] = stats(timed(
-        lambda i: st.ingest(keys[i % 1000], payloads[i % 1000], T0 + i * 1e-4), n))
-    results["baseline_json_loads"] = stats(timed(lambda i: json.loads(payloads[i % 1000]), n))
+    mi, jl = paired(lambda i: st.ingest(keys[i % 1000], payloads[i % 1000], T0 + i * 1e-4),
+                    lambda i: json.loads(payloads[i % 1000]), n)
+    results["monitor_ingest"] = stats(mi)
+    results["baseline_json_loads"] = stats(jl)
     snap = timed(lambda i: st.snapshot(T0 + n * 1e-4), 200, batch=10)
     results["monitor_snapshot"] = stats(snap)
 

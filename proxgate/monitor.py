@@ -13,6 +13,7 @@ messages are counted (per topic), never trusted.  The shell subscribes at the ro
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import math
 import queue
@@ -100,8 +101,10 @@ class _Stream:
     def rate(self, t: float, window: float) -> float:
         """Messages per second over the last ``window`` seconds (or since the first one,
         for a stream younger than that)."""
-        n = sum(1 for a in self.arrivals if t - window < a <= t)
-        if self.t_first is None or n == 0:
+        # arrivals are in receive order, i.e. sorted
+        n = bisect.bisect_right(self.arrivals, t) - bisect.bisect_right(self.arrivals,
+                                                                         t - window)
+        if self.t_first is None or n <= 0:
             return 0.0
         span = min(window, t - self.t_first)
         return n / span if span > 0 else 0.0
