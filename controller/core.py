@@ -10,10 +10,11 @@ the same core runs in the real-time process (controller/cli.py) and in lock-step
 simulation.  docs/controller.md, "Core step and fail-safe", describes the design.
 
 Fail-safe: joint state older than ``controller.joint_state_max_age_ticks`` ticks, any
-board lost or in fault, or any board's proximity older than ``sensors.stale_periods``
-sensor periods -> a controlled stop (deceleration within the joint acceleration limit,
-mode ``stopping`` then ``stopped``); it stays stopped until every input is fresh again,
-and then re-plans the reference from the arm's pose.  Malformed messages are counted per
+board whose health is not ``ok`` (lost, fault, stale, unknown), or any board's proximity
+older than ``sensors.stale_periods`` sensor periods -> a controlled stop (deceleration
+within the joint acceleration limit, mode ``stopping`` then ``stopped``); it stays
+stopped until every input is fresh again, and then re-plans the reference from the arm's
+pose.  Malformed messages are counted per
 key and dropped.
 """
 
@@ -44,9 +45,10 @@ from proxgate import topics
 from proxgate.config import ALGORITHMS, Config
 
 HEALTH_STATES = ("ok", "stale", "lost", "fault", "unknown")
-# Health states that stop the arm; "stale" is the gateway's own verdict that frames stopped
-# (its threshold may be tighter than ours: the earlier one wins).
-BAD_HEALTH = ("lost", "fault", "stale")
+# Only a board the gateway calls "ok" may let the arm move: "lost", "fault", "stale" (the
+# gateway's own verdict that frames stopped; its threshold may be tighter than ours) and
+# "unknown" (not yet checked: at start-up its readings are not calibrated) all stop it.
+GOOD_HEALTH = "ok"
 
 # Task weights of eq. 14's stacked rows (w_k) and the gain that closes each task's
 # position loop (commanded point velocity = reference velocity + admittance velocity +
@@ -138,7 +140,7 @@ class ControllerCore:
         self._t_prox = np.full(n, -np.inf)       # min(arrival, t_rx) of the latest frame
         self._t_rx_last = np.full(n, -np.inf)
         self._health = ["unknown"] * n
-        self._bad_health = np.zeros(n, dtype=bool)
+        self._bad_health = np.ones(n, dtype=bool)
         self._bad = np.ones(n, dtype=bool)       # last check: board not fresh
         self._prox_age = np.full(n, np.inf)
         self.malformed: dict[str, int] = {}
@@ -246,7 +248,7 @@ class ControllerCore:
         # arrival here: a backlog of old frames never looks fresh.
         self._t_prox[i] = min(float(t), t_rx)
         self._health[i] = health
-        self._bad_health[i] = health in BAD_HEALTH
+        self._bad_health[i] = health != GOOD_HEALTH
 
     def on_health(self, msg: dict[str, Any], t: float) -> None:
         """A ``health/<board>`` payload received at time ``t``."""
@@ -261,7 +263,7 @@ class ControllerCore:
             self.count_malformed(self._board_key("health", msg), str(e))
             return
         self._health[i] = state
-        self._bad_health[i] = state in BAD_HEALTH
+        self._bad_health[i] = state != GOOD_HEALTH
 
     # -- fail-safe -----------------------------------------------------------------
 
@@ -281,10 +283,10 @@ class ControllerCore:
             probs.append(f"joint state stale ({t - self._t_js:.3f} s)")
         for i in np.flatnonzero(bad).tolist():
             bid, h = self.board_ids[i], self._health[i]
-            if h in BAD_HEALTH:
-                probs.append(f"board {bid} {h}")
-            elif not math.isfinite(age[i]):
+            if not math.isfinite(age[i]):
                 probs.append(f"board {bid} no proximity")
+            elif h != GOOD_HEALTH:
+                probs.append(f"board {bid} {h}")
             else:
                 probs.append(f"board {bid} proximity stale ({age[i]:.3f} s)")
         return probs

@@ -220,7 +220,7 @@ def test_joint_state_age_limit_is_exactly_two_ticks(cfg: config.Config) -> None:
     assert lp.core.step(t0 + two + 1e-4)[0]["mode"] != "run"
 
 
-@pytest.mark.parametrize("state", ["lost", "fault", "stale"])
+@pytest.mark.parametrize("state", ["lost", "fault", "stale", "unknown"])
 def test_lost_or_faulty_board_stops_until_it_is_back(cfg: config.Config, state: str) -> None:
     lp = Loop(cfg)
     _moving(lp)
