@@ -404,7 +404,13 @@ def render_snapshot(snap: dict[str, Any]) -> Any:
             pt.add_row(name, "[green]alive[/]")
         else:
             pt.add_row(name, "[bold red]GONE[/]")
-    parts: list[Any] = [head, bt, ct, rt, pt]
+    g = snap["gateway"]
+    if g["seen"]:
+        gline = (f"gateway: {_f(g['frames_total'], '{}')} frames, kernel drops "
+                 f"{_f(g['kernel_drops'], '{}')}, stats age {_age(g)}")
+    else:
+        gline = "gateway: [dim]no stats[/]"
+    parts: list[Any] = [head, Text.from_markup(gline), bt, ct, rt, pt]
     m = snap["malformed"]
     if m["total"]:
         last = m["last"] or {}

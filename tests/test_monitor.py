@@ -121,7 +121,12 @@ def test_controller_command_and_robot_sections():
         s.ingest(topics.joint_velocity_cmd(R), cmd(t), t)
         s.ingest(topics.joint_state(R), joints(t), t)
     s.ingest(topics.robot_status(R), robot_status(5.05), 5.05)
+    s.ingest(topics.gateway_stats(R), topics.dumps({"v": 1, "seq": 0, "t_pub": 5.0,
+                                                     "frames_total": 12345,
+                                                     "kernel_drops": 7}), 5.0)
     snap = s.snapshot(5.1)
+    assert snap["gateway"]["frames_total"] == 12345 and not snap["gateway"]["stale"]
+    assert "12345 frames, kernel drops 7" in text(s, 5.1)
     c = snap["controller"]
     assert (c["mode"], c["algorithm"], c["tank_energy_j"], c["stiffness_n_m"],
             c["damping_ns_m"], c["qp_status"]) == ("run", "vac+qp+fuzzy+vlim", 1.25, 1000.0,

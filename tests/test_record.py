@@ -499,3 +499,51 @@ def test_record_socketcan_vcan0(router, tmp_path):
     # kernel receive timestamps on the epoch, in order
     assert all(t0 - 1 <= b.timestamp <= time.time() for b in back)
     assert [b.timestamp for b in back] == sorted(b.timestamp for b in back)
+
+
+def test_the_real_stacks_payloads_match_the_recorded_schemas_and_the_monitor():
+    """Every payload the real cores publish (gateway, controller, robot, in the lock-step
+    simulation) validates against its recorded JSON schema and is accepted by the
+    monitor, which sees all eleven boards, the controller and the arm."""
+    from proxgate.monitor import MonitorState
+    from proxgate.sim.lockstep import LockstepStack
+    from robot_iface.world import load_scenario, scenario_config
+
+    scenario = load_scenario("static-metal")
+    cfg = scenario_config(scenario)
+    tapped: list[tuple[str, bytes, float]] = []
+
+    class Tap(LockstepStack):
+        def _deliver(self, outputs, t):
+            for key, payload in outputs:
+                tapped.append((key, self.gateway.encode(key, payload), t))
+            super()._deliver(outputs, t)
+
+    stack = Tap(cfg, scenario)
+    try:
+        for _ in range(int(1.0 * cfg.controller.rate_hz)):
+            stack.step()
+            t = stack.t
+            tapped.append((topics.joint_state(cfg.robot),
+                           topics.dumps(stack.arm.joint_state(t)), t))
+            tapped.append((topics.joint_velocity_cmd(cfg.robot),
+                           topics.dumps(stack.last_cmd), t))
+            tapped.append((topics.controller_status(cfg.robot),
+                           topics.dumps(stack.last_status), t))
+            tapped.append((topics.world_truth(cfg.robot), topics.dumps(stack.last_truth), t))
+    finally:
+        stack.close()
+    kinds = {mcap_io.topic_kind(k) for k, _, _ in tapped}
+    assert {"proximity", "health", "state/joints", "cmd/joint_velocity",
+            "controller/status", "world/truth"} <= kinds
+    mon = MonitorState.from_config(cfg)
+    for key, raw, t in tapped:
+        _, schema = mcap_io.schema_for_key(key)
+        check_schema(schema, json.loads(raw))
+        assert mon.ingest(key, raw, t), (key, mon.last_malformed)
+    snap = mon.snapshot(tapped[-1][2])
+    assert snap["malformed"]["total"] == 0
+    assert all(b["seen"] for b in snap["boards"].values()) and len(snap["boards"]) == 11
+    assert snap["controller"]["mode"] in ("run", "stopping", "stopped")
+    assert snap["controller"]["tank_energy_j"] is not None
+    assert len(snap["robot"]["qd"]) == 6 and not snap["robot"]["stale"]
