@@ -1,7 +1,8 @@
 """``proxgate record``: CAN frames and every proxgate zenoh topic into MCAP files.
 
 Subscribes to ``proxgate/<robot>/**`` at the robot's router (and to the liveliness tokens
-``proxgate/<robot>/alive/*``), optionally reads a CAN bus with python-can (``--can``), and
+``proxgate/<robot>/alive/*``), optionally reads a CAN bus (``--can``: python-can, or for
+socketcan the gateway's tuned raw socket that also counts kernel drops), and
 writes everything through ``proxgate.mcap_io.McapRecorder`` (file layout there), rotating
 by size or time.  zenoh callbacks and the CAN reader only enqueue; the main thread writes.
 SIGTERM / SIGINT (or ``--duration``) end the recording cleanly: the queue is drained and
@@ -140,17 +141,17 @@ class _ZenohSide:
             self.session = None
 
 
-def _can_reader(bus_: Any, inbox: _Inbox, stop: threading.Event, errors: list[str]) -> None:
+def _can_reader(io: Any, inbox: _Inbox, stop: threading.Event, errors: list[str]) -> None:
     import can
 
     while not stop.is_set():
         try:
-            msg = bus_.recv(timeout=0.2)
+            frames = io.recv(0.2)
         except (can.CanError, OSError) as e:
             errors.append(str(e))
             return
-        if msg is not None:
-            t = time.time_ns()
+        t = time.time_ns()
+        for msg in frames:
             # interfaces that stamp frames on the epoch (socketcan, virtual) keep their
             # stamp as log time; others (device-relative clocks) get the receive time
             inbox.put((CAN, msg, int(msg.timestamp * 1e9) if msg.timestamp > 1e9 else t))
@@ -192,8 +193,12 @@ def record(cfg: Config, args: argparse.Namespace, stop: StopFlag | threading.Eve
     if args.can:
         import can
 
+        from gateway.canio import open_can
+
         try:
-            can_bus = can.Bus(interface=cfg.can.interface, channel=cfg.can.channel)
+            # socketcan: a raw socket with a large receive buffer and the kernel's drop
+            # count (the default buffer drops bursts silently); other interfaces: python-can
+            can_bus = open_can(cfg.can, ids=())
         except (can.CanError, OSError, ValueError, ImportError) as e:
             print(f"proxgate record: cannot open CAN {args.can}: {e}", file=sys.stderr)
             return 1
@@ -240,14 +245,19 @@ def record(cfg: Config, args: argparse.Namespace, stop: StopFlag | threading.Eve
         if can_thread and can_thread.is_alive():
             can_thread.join(2.0)
         if can_bus is not None:
-            can_bus.shutdown()
+            can_bus.close()
         _drain(inbox, rec, bus_name, max_items=None, timeout=0.0)
         files = rec.close()
     total = sum(rec.counts.values())
+    notes = []
+    if inbox.dropped:
+        notes.append(f"{inbox.dropped} dropped (queue full)")
+    if rec.raw_payloads:
+        notes.append(f"{rec.raw_payloads} non-JSON payloads kept raw")
+    if can_bus is not None and can_bus.kernel_drops:
+        notes.append(f"{can_bus.kernel_drops} CAN frames dropped by the kernel")
     print(f"proxgate record: {total} messages in {len(files)} file(s)"
-          f"{f', {inbox.dropped} dropped (queue full)' if inbox.dropped else ''}"
-          f"{f', {rec.raw_payloads} non-JSON payloads kept raw' if rec.raw_payloads else ''}",
-          file=sys.stderr)
+          + "".join(f", {n}" for n in notes), file=sys.stderr)
     for f in files:
         print(f"  {f} ({os.path.getsize(f)} bytes)", file=sys.stderr)
     return 1 if can_errors else 0
