@@ -43,6 +43,8 @@ OBSTACLE_GROUP = 0x2
 COLOURS = {"metal": (0.6, 0.62, 0.66, 1.0), "human": (0.9, 0.7, 0.55, 1.0),
            "plastic": (0.95, 0.95, 0.9, 1.0)}
 GRAVITY = -9.81
+# how far past an approaching obstacle's stop distance its gap is searched for
+GAP_SEARCH_MARGIN_M = 0.02
 
 
 def ur10_urdf_path() -> Path:
@@ -311,11 +313,25 @@ class SimArm:
         pos, rot = self._link_frame(self.link_index[o.target.link])
         return pos + rot @ np.array(o.target.offset)
 
-    def _gap(self, body: int) -> float:
-        """Distance [m] from an obstacle to the nearest point of the arm (< 0: inside)."""
-        pts = pb.getClosestPoints(body, self.robot, distance=10.0,
+    def _gap(self, body: int, max_distance: float = 10.0) -> float:
+        """Distance [m] from an obstacle to the nearest point of the arm (< 0: inside);
+        inf when nothing of the arm is within ``max_distance``."""
+        pts = pb.getClosestPoints(body, self.robot, distance=max_distance,
                                   physicsClientId=self.client)
         return min((p[8] for p in pts), default=float("inf"))
+
+    def _approach_gap(self, body: int, o: Obstacle) -> float:
+        """The gap an ``approach`` obstacle stops at, or a lower bound of it when it is
+        clearly larger than the stop distance (``touch`` needs none: it stops on contact).
+
+        getClosestPoints costs about 0.4 ms against the whole arm with a large search
+        distance; searching only just past the stop distance lets the broad phase drop
+        every link that is not near, at a few microseconds.
+        """
+        if o.motion != "approach":
+            return float("inf")
+        reach = o.stop_distance_m + GAP_SEARCH_MARGIN_M
+        return min(self._gap(body, reach), reach)
 
     def _place_obstacles(self, t: float, h: float) -> None:
         c = self.client
@@ -333,7 +349,7 @@ class SimArm:
                 if o.aim and tr.direction is None:
                     tr.start_aim(self._target_point(o))
                 point = self._target_point(o) if active else tr.pos
-                gap = self._gap(body) if active else float("inf")
+                gap = self._approach_gap(body, o) if active else float("inf")
                 pos = tr.update(t, h, point, gap, body in self._touching)
                 pb.resetBasePositionAndOrientation(body, pos.tolist(), tr.orientation(),
                                                    physicsClientId=c)
