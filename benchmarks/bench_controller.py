@@ -93,6 +93,24 @@ def prox_msg(b: int, t: float, d: float, mat: str, app: float) -> dict:
 
 def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) -> dict:
     core = ControllerCore(cfg, kin, algorithm)
+    # Where the tick goes: the time inside kinematics, QP and fuzzy calls, per tick.
+    parts = {"kinematics": 0, "qp": 0, "fuzzy": 0}
+    part_ns: dict[str, list[int]] = {k: [] for k in parts}
+
+    def timed(name: str, fn: Callable) -> Callable:
+        def wrapper(*a, **kw):
+            t0 = time.perf_counter_ns()
+            try:
+                return fn(*a, **kw)
+            finally:
+                parts[name] += time.perf_counter_ns() - t0
+        return wrapper
+    kin_update = kin.update
+    kin.update = timed("kinematics", kin_update)  # type: ignore[method-assign]
+    if core.qp is not None:
+        core.qp.solve = timed("qp", core.qp.solve)  # type: ignore[method-assign]
+    if core.fuzzy is not None:
+        core.fuzzy.ratio = timed("fuzzy", core.fuzzy.ratio)  # type: ignore[method-assign]
     period = 1.0 / cfg.controller.rate_hz
     q = Q0.copy()
     qd = np.zeros(6)
@@ -112,18 +130,26 @@ def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) 
             d = 120.0 + 60.0 * math.sin(0.01 * k + b)
             app = 600.0 * math.cos(0.01 * k + b) * 0.01 / period / 125.0
             core.on_proximity(prox_msg(b, t, d, "human" if b % 3 else "metal", app), t)
+        for name in parts:
+            parts[name] = 0
         t1 = pc()
         cmd, status = core.step(t)
         t2 = pc()
         if k >= 100:
             feed_ns.append(t1 - t0)
             step_ns.append(t2 - t1)
+            for name, v in parts.items():
+                part_ns[name].append(v)
             modes[cmd["mode"]] = modes.get(cmd["mode"], 0) + 1
             qp_fail += 0 if status.get("qp_ok", True) else 1
         qd = np.array(cmd["qd"])
         q = q + qd * period
-    return {"step": stats_us(step_ns), "feed": stats_us(feed_ns), "modes": modes,
-            "qp_failures": qp_fail}
+    kin.update = kin_update  # type: ignore[method-assign]
+    inside = {f"{k}_p50_us": stats_us(v)["p50_us"] for k, v in part_ns.items()}
+    rest = np.array(step_ns) - sum(np.array(v) for v in part_ns.values())
+    inside["rest_p50_us"] = stats_us(rest)["p50_us"]
+    return {"step": stats_us(step_ns), "feed": stats_us(feed_ns), "inside_step": inside,
+            "modes": modes, "qp_failures": qp_fail}
 
 
 def per_frame_baseline(kin: Kinematics) -> Callable[[np.ndarray], None]:
@@ -330,6 +356,10 @@ def main() -> int:
         print(f"tick {alg:>18}: step p50 {r['step']['p50_us']} us, p99 {r['step']['p99_us']}"
               f" us, max {r['step']['max_us']} us; input handlers p50 {r['feed']['p50_us']} us;"
               f" modes {r['modes']}, QP failures {r['qp_failures']}")
+        i = r["inside_step"]
+        print(f"{'':>24}inside the step (p50): kinematics {i['kinematics_p50_us']} us, QP "
+              f"{i['qp_p50_us']} us, fuzzy {i['fuzzy_p50_us']} us, the rest (laws, "
+              f"constraint rows, payloads) {i['rest_p50_us']} us")
     full = ticks["vac+qp+fuzzy+vlim"]["step"]
     verdict = {"tick_p99_us": full["p99_us"], "tick_p99_target_us": 500.0,
                "tick_p99_ok": full["p99_us"] <= 500.0,
