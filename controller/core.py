@@ -37,8 +37,7 @@ from controller.vac import (
     NONE,
     VacStep,
     VariableAdmittance,
-    buffer_distance,
-    repulsive_force,
+    eq13,
     stiffness_schedule,
 )
 from proxgate import topics
@@ -57,18 +56,20 @@ W_TCP = 1.0
 W_SENSOR = 10.0
 W_POSTURE = 0.05
 TASK_GAIN_1_S = 4.0
-# A sensor's virtual force is felt by the TCP admittance too when the sensor is within
-# TCP_COUPLING_NEAR_M of the TCP, fading out by TCP_COUPLING_FAR_M (wrist and end-cap
-# boards: they and the TCP yield together; an upper-arm board does not drag the TCP).
-TCP_COUPLING_NEAR_M = 0.15
-TCP_COUPLING_FAR_M = 0.30
 # A sensor's 1-D admittance is "at rest" (row dropped, state cleared) below these.
 REST_POSITION_M = 1e-4
 REST_SPEED_M_S = 1e-3
 # Fraction of the TCP acceleration limit (Table I) the reference trajectory may use.
 REF_TCP_ACCEL_FRACTION = 0.5
+_NO_ROWS_G = np.zeros((0, 6))
+_NO_ROWS_H = np.zeros(0)
 _VLIM_TCP = [f"vlim_tcp:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
 _VLIM_POINT = [f"vlim_point:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
+# Status fields of the admittance and the tank before the first running tick.
+_NO_VAC_STATUS: dict[str, Any] = dict.fromkeys((
+    "stiffness_desired_n_m", "tank_sigma", "tank_gamma", "tank_limited", "tank_paid_j",
+    "tank_stored_j", "tank_returned_j", "V_j", "T_j", "W_j", "dW_j", "port_power_w",
+    "dissipated_power_w", "passive"))
 # Status fields that only a running tick computes (null while stopped).
 _NO_RUN_STATUS: dict[str, Any] = {"tcp_error_m": None, "admittance_offset_m": None,
                                   "tcp_force_n": None, "sensor_force_n": {},
@@ -137,6 +138,7 @@ class ControllerCore:
         self._dist = np.full(n, np.inf)          # m; inf = nothing in range
         self._mat = np.zeros(n, dtype=int)
         self._app = np.zeros(n)                  # approach speed, m/s
+        self._F = np.zeros(n)                    # eq. 13 force of the latest reading [N]
         self._t_prox = np.full(n, -np.inf)       # min(arrival, t_rx) of the latest frame
         self._t_rx_last = np.full(n, -np.inf)
         self._health = ["unknown"] * n
@@ -173,7 +175,28 @@ class ControllerCore:
         self._w[:3] = W_TCP
         self._w[3 + n:] = W_POSTURE
         self._force = np.zeros(3 + n)
+        # A board's force acts on the TCP admittance too when the board is on the TCP's
+        # own link (the wrist and end-cap boards: they and the TCP yield together; an
+        # upper-arm board does not drag the TCP off its path).  Stored negated: the
+        # avoidance direction is -n_i.
+        self._neg_coupling = -self._tcp_coupling()
+        self._Jrow = self._J[3:3 + n].reshape(n, 1, 6)   # view: the sensor rows
+        self._tmp = np.zeros((n, 3))
+        self._act = np.zeros(n, dtype=bool)
+        self._bid_str = [str(b) for b in self.board_ids]
+        self._obs_names = [f"obstacle:{b}" for b in self.board_ids]
         self._status_extra: dict[str, Any] = dict(_NO_RUN_STATUS)
+
+    def _tcp_coupling(self) -> np.ndarray:
+        """1 for boards rigidly on the TCP frame's link, else 0."""
+        kin = self.kin
+        model = getattr(kin, "model", None)
+        if model is None:
+            return np.zeros(self.n)
+        tcp_joint = model.frames[model.getFrameId(kin.tcp_frame)].parentJoint
+        return np.array([
+            1.0 if model.frames[model.getFrameId(kin.sensor_frame_name(b))].parentJoint
+            == tcp_joint else 0.0 for b in self.board_ids])
 
     # -- inputs --------------------------------------------------------------------
 
@@ -240,10 +263,14 @@ class ControllerCore:
             self._drop(f"proximity/{self.board_ids[i]}")
             return
         self._t_rx_last[i] = t_rx
-        none = d is None or mat == "none"
-        self._dist[i] = np.inf if none else max(float(d), 0.0) / 1000.0
-        self._mat[i] = NONE if none else MATERIAL_CODES[mat]
-        self._app[i] = 0.0 if none else app / 1000.0
+        if d is None or mat == "none":
+            dist, code, app_m = math.inf, NONE, 0.0
+        else:
+            dist, code, app_m = max(float(d), 0.0) / 1000.0, MATERIAL_CODES[mat], app / 1000.0
+        self._dist[i] = dist
+        self._mat[i] = code
+        self._app[i] = app_m
+        self._F[i] = eq13(dist, code, app_m, self.k0, self.d_des, self.d_lim)[1]
         # Age counts from the frame's reception when that is earlier than the message's
         # arrival here: a backlog of old frames never looks fresh.
         self._t_prox[i] = min(float(t), t_rx)
@@ -362,33 +389,22 @@ class ControllerCore:
         N = kin.sensor_normals()
         Js = kin.sensor_jacobians()
 
-        # Obstacles: eq. 13 per sensor, buffer growing as a human approaches.
-        dist, mat, app = self._dist, self._mat, self._app
-        seen = dist < self.d_lim
-        F = repulsive_force(dist, buffer_distance(mat, app), self.k0, self.d_des, self.d_lim)
-        U = -N                                            # avoidance directions
-        rel = P - x_tcp
-        coupling = (TCP_COUPLING_FAR_M - np.sqrt(np.einsum("ki,ki->k", rel, rel))) \
-            * (1.0 / (TCP_COUPLING_FAR_M - TCP_COUPLING_NEAR_M))
-        np.minimum(np.maximum(coupling, 0.0, out=coupling), 1.0, out=coupling)
+        # Obstacles: eq. 13 per board (computed as each reading arrived).
+        dist, F = self._dist, self._F
         force = self._force
-        coupling *= F
-        force[:3] = coupling @ U
+        force[:3] = (self._neg_coupling * F) @ N        # sum_i c_i F_i u_i, u_i = -n_i
         force[3:] = F
-        i_min = int(np.argmin(dist))
+        i_min = int(dist.argmin())
         d_min = float(dist[i_min])
         if not d_min < self.d_lim:
             i_min, d_min = -1, math.inf
 
         # Damping ratio (Fig. 8) and stiffness schedule (Sec. III-D).
         if self.fuzzy is not None:
-            qd_m = self._qd_meas
-            v_pts = Js @ qd_m
-            v_tcp = J_tcp @ qd_m
-            robot_speed = math.sqrt(max(float(v_tcp @ v_tcp),
-                                        float(np.einsum("ki,ki->k", v_pts, v_pts).max())))
+            v_tcp = J_tcp @ self._qd_meas
+            robot_speed = math.sqrt(float(v_tcp @ v_tcp))
             d_mm = DISTANCE_MM[1] if i_min < 0 else 1000.0 * d_min
-            o_mm_s = 0.0 if i_min < 0 else 1000.0 * float(app[i_min])
+            o_mm_s = 0.0 if i_min < 0 else 1000.0 * float(self._app[i_min])
             alpha = self.fuzzy.ratio(d_mm, robot_speed, o_mm_s)
         else:
             alpha = self.alpha0
@@ -400,24 +416,42 @@ class ControllerCore:
         if not vs.passive:
             self.passivity_violations += 1
         z, zd = self.vac.z, self.vac.zd
+        z3, zd3 = z[3:], zd[3:]
 
-        # Sensors whose 1-D admittance is at rest and see nothing: no row, state cleared.
-        active = (F > 0.0) | (np.abs(z[3:]) > REST_POSITION_M) | (np.abs(zd[3:]) > REST_SPEED_M_S)
-        rest = ~active
-        if rest.any():
-            self.vac.reset(np.flatnonzero(rest) + 3)
+        # A board's 1-D admittance takes part while it pushes or is not yet at rest; at
+        # rest its row is dropped and its (negligible) state cleared.
+        act = np.greater(F, 0.0, out=self._act)
+        act |= np.abs(z3) > REST_POSITION_M
+        act |= np.abs(zd3) > REST_SPEED_M_S
+        z3 *= act
+        zd3 *= act
 
-        # Stacked tasks (eq. 14): TCP, sensor points along -n_i, posture.
+        # Stacked tasks (eq. 14): TCP, sensor points along u_i = -n_i, posture.
         Jst, x, w = self._J, self._x, self._w
+        k = TASK_GAIN_1_S
         Jst[:3] = J_tcp
-        x[:3] = (ref.points_vel[0] + zd[:3]
-                 + TASK_GAIN_1_S * (ref.points[0] + z[:3] - x_tcp))
-        Jst[3:3 + n] = np.einsum("ki,kij->kj", U, Js)
-        y_act = np.einsum("ki,ki->k", U, P - ref.points[1:])
-        x[3:3 + n] = (np.einsum("ki,ki->k", U, ref.points_vel[1:]) + zd[3:]
-                      + TASK_GAIN_1_S * (z[3:] - y_act))
-        w[3:3 + n] = np.where(active, W_SENSOR, 0.0)
-        x[3 + n:] = ref.qd + TASK_GAIN_1_S * (ref.q - q)
+        xt = x[:3]
+        np.subtract(ref.points[0], x_tcp, out=xt)
+        xt += z[:3]
+        xt *= k
+        xt += zd[:3]
+        xt += ref.points_vel[0]
+        np.matmul(N[:, None, :], Js, out=self._Jrow)    # n_i^T J_i ...
+        self._Jrow *= -1.0                               # ... u_i^T J_i
+        # u_i^T p_ref' + y' + k (y - u_i^T (p - p_ref)) = y' + k y - n_i^T (p_ref' + k (p_ref - p))
+        tmp = np.subtract(ref.points[1:], P, out=self._tmp)
+        tmp *= k
+        tmp += ref.points_vel[1:]
+        tmp *= N
+        xs = x[3:3 + n]
+        np.multiply(z3, k, out=xs)
+        xs += zd3
+        xs -= tmp.sum(axis=1)
+        np.multiply(act, W_SENSOR, out=w[3:3 + n])
+        xp = x[3 + n:]
+        np.subtract(ref.q, q, out=xp)
+        xp *= k
+        xp += ref.qd
 
         lb, ub = qpmod.joint_limit_bounds(q, self.q_lower, self.q_upper, self.qd_max,
                                           self.a_joint, dt)
@@ -429,8 +463,7 @@ class ControllerCore:
                     "qp_iterations": 0, "qp_active": []}
             v_allowed = None
         else:
-            G, h, names, v_allowed, n_obs = self._constraints(seen, N, Js, J_tcp, dist, mat,
-                                                             i_min, d_min, dt)
+            G, h, names, v_allowed, n_obs = self._constraints(N, Js, J_tcp, i_min, d_min, dt)
             res = self.qp.solve(Jst, x, w, lb, ub, G, h)
             relaxed = False
             if not res.ok and res.status == "primal_infeasible" and n_obs:
@@ -448,16 +481,19 @@ class ControllerCore:
             if not res.ok:
                 self._stop(dt)
                 self.reason = f"qp {res.status}"
-                self._status_extra = self._run_status(ref, x_tcp, d_min, i_min, v_allowed)
+                self._status_extra = self._run_status(ref, x_tcp, v_allowed)
                 return info
             qd = res.qd
 
         # Eq. 18, then the TCP's Cartesian acceleration (Table I) on the same segment.
         qd = qpmod.acceleration_limit(self.qd_cmd, qd, self.a_joint, dt)
-        dv = float(np.linalg.norm(J_tcp @ (qd - self.qd_cmd)))
+        dqd = qd - self.qd_cmd
+        dv_tcp = J_tcp @ dqd
+        dv = math.sqrt(float(dv_tcp @ dv_tcp))
         if dv > self.a_cart * dt:
-            qd = self.qd_cmd + (self.a_cart * dt / dv) * (qd - self.qd_cmd)
-        if not np.all(np.isfinite(qd)):
+            dqd *= self.a_cart * dt / dv
+            qd = self.qd_cmd + dqd
+        if not math.isfinite(float(qd @ qd)):
             self._stop(dt)
             self.reason = "non-finite command"
             return info
@@ -468,26 +504,32 @@ class ControllerCore:
         self._waypoint_reached()
         self.done = self._wp_next >= len(self.cfg.trajectory.waypoints) \
             and self.tau >= self.traj.duration
-        self._status_extra = self._run_status(ref, x_tcp, d_min, i_min, v_allowed)
+        self._status_extra = self._run_status(ref, x_tcp, v_allowed)
         return info
 
-    def _constraints(self, seen: np.ndarray, N: np.ndarray, Js: np.ndarray,
-                     J_tcp: np.ndarray, dist: np.ndarray, mat: np.ndarray, i_min: int,
+    def _constraints(self, N: np.ndarray, Js: np.ndarray, J_tcp: np.ndarray, i_min: int,
                      d_min: float, dt: float
                      ) -> tuple[np.ndarray, np.ndarray, list[str], float | None, int]:
         """G qd <= h: eq. 19 per sensor seeing an obstacle (first), eqs. 16-17 with +vlim.
 
         Returns G, h, the rows' names, the eq. 17 speed in force and the eq. 19 row count.
         """
-        Gs, hs, names = [], [], []
-        idx = np.flatnonzero(seen)
-        if idx.size:
+        Gs, hs = [], []
+        names: list[str] = []
+        dist, mat = self._dist, self._mat
+        idx = np.flatnonzero(dist < self.d_lim)
+        m = int(idx.size)
+        if m == self.n:
+            G, h = qpmod.obstacle_rows_batch(N, Js, 1000.0 * dist, mat == METAL, self.qd_cmd,
+                                             dt, self.limits)
+            names += self._obs_names
+        elif m:
             G, h = qpmod.obstacle_rows_batch(N[idx], Js[idx], 1000.0 * dist[idx],
-                                             mat[idx] == METAL, self.qd_cmd, dt,
-                                             self.limits)
+                                             mat[idx] == METAL, self.qd_cmd, dt, self.limits)
+            names += [self._obs_names[i] for i in idx.tolist()]
+        if m:
             Gs.append(G)
             hs.append(h)
-            names += [f"obstacle:{self.board_ids[i]}" for i in idx]
         v_allowed = None
         if self.use_vlim and i_min >= 0:
             v = qpmod.cartesian_speed_limit(1000.0 * d_min, MATERIAL_NAMES[int(mat[i_min])],
@@ -502,36 +544,38 @@ class ControllerCore:
                     hs.append(h)
                     names += label
         if not Gs:
-            return np.zeros((0, 6)), np.zeros(0), names, v_allowed, 0
-        return np.vstack(Gs), np.concatenate(hs), names, v_allowed, int(idx.size)
+            return _NO_ROWS_G, _NO_ROWS_H, names, v_allowed, 0
+        if len(Gs) == 1:
+            return Gs[0], hs[0], names, v_allowed, m
+        return np.concatenate(Gs), np.concatenate(hs), names, v_allowed, m
 
     # -- payloads ------------------------------------------------------------------
 
-    def _run_status(self, ref: RefSample, x_tcp: np.ndarray, d_min: float, i_min: int,
+    def _run_status(self, ref: RefSample, x_tcp: np.ndarray,
                     v_allowed: float | None) -> dict[str, Any]:
-        F = self._force[3:]
+        e = ref.points[0] - x_tcp
+        z3 = self.vac.z[:3]
         return {
-            "tcp_error_m": float(np.linalg.norm(ref.points[0] - x_tcp)),
-            "admittance_offset_m": float(np.linalg.norm(self.vac.z[:3])),
-            "tcp_force_n": [float(v) for v in self._force[:3]],
-            "sensor_force_n": {str(self.board_ids[i]): float(F[i])
-                               for i in np.flatnonzero(F > 0.0)},
+            "tcp_error_m": math.sqrt(float(e @ e)),
+            "admittance_offset_m": math.sqrt(float(z3 @ z3)),
+            "tcp_force_n": self._force[:3].tolist(),
+            "sensor_force_n": {b: f for b, f in zip(self._bid_str, self._F.tolist(),
+                                                    strict=True) if f > 0.0},
             "v_allowed_m_s": v_allowed,
         }
 
     def _cmd_payload(self, t: float) -> dict[str, Any]:
         msg = {"v": topics.SCHEMA_VERSION, "seq": self._seq_cmd, "t_pub": t,
-               "qd": [float(v) for v in self.qd_cmd], "algorithm": self.algorithm,
+               "qd": self.qd_cmd.tolist(), "algorithm": self.algorithm,
                "mode": self.mode, "reason": self.reason, "t_state": self._t_meas}
         self._seq_cmd += 1
         return msg
 
     def _status_payload(self, t: float, qp_info: dict[str, Any]) -> dict[str, Any]:
-        vs = self._last_vac
-        seen = self._dist < self.d_lim
-        if seen.any():
-            i = int(np.argmin(self._dist))
-            nearest_mm: float | None = 1000.0 * float(self._dist[i])
+        i = int(self._dist.argmin())
+        d = float(self._dist[i])
+        if d < self.d_lim:
+            nearest_mm: float | None = 1000.0 * d
             nearest_board: int | None = self.board_ids[i]
             nearest_mat = MATERIAL_NAMES[int(self._mat[i])]
             nearest_app: float | None = 1000.0 * float(self._app[i])
@@ -539,6 +583,7 @@ class ControllerCore:
             nearest_mm = nearest_board = nearest_app = None
             nearest_mat = "none"
         oldest = float(self._prox_age.max())
+        vac = self.vac
         msg: dict[str, Any] = {
             "v": topics.SCHEMA_VERSION, "seq": self._seq_status, "t_pub": t,
             "mode": self.mode, "reason": self.reason, "algorithm": self.algorithm,
@@ -547,25 +592,27 @@ class ControllerCore:
             "traj_duration_s": self.traj.duration if self.traj is not None else None,
             "waypoint_next": self._wp_next, "done": self.done,
             "tank_energy_j": self.tank.energy,
-            "stiffness_n_m": self.vac.k, "damping_ns_m": self.vac.d,
-            "mass_kg": self.vac.m, "alpha": self.vac.alpha,
-            "damping_ratio": self.vac.alpha / 2.0,
+            "stiffness_n_m": vac.k, "damping_ns_m": vac.d, "mass_kg": vac.m,
+            "alpha": vac.alpha, "damping_ratio": vac.alpha / 2.0,
             "nearest_mm": nearest_mm, "nearest_material": nearest_mat,
             "nearest_board": nearest_board, "nearest_approach_mm_s": nearest_app,
-            "qd_cmd": [float(v) for v in self.qd_cmd],
+            "qd_cmd": self.qd_cmd.tolist(),
             "joint_state_age_s": None if self._t_js is None else t - self._t_js,
             "proximity_age_s": oldest if math.isfinite(oldest) else None,
-            "boards_bad": [self.board_ids[i] for i in np.flatnonzero(self._bad).tolist()],
+            "boards_bad": [self.board_ids[j] for j in np.flatnonzero(self._bad).tolist()],
             "malformed": dict(self.malformed), "dropped": dict(self.dropped),
             "passivity_violations": self.passivity_violations,
         }
         msg.update(qp_info)
-        if vs is not None:
+        vs = self._last_vac
+        if vs is None:
+            msg.update(_NO_VAC_STATUS)
+        else:
+            ts = vs.tank
             msg.update({
-                "stiffness_desired_n_m": vs.k_desired, "tank_sigma": vs.tank.sigma,
-                "tank_gamma": vs.tank.gamma, "tank_limited": vs.tank.limited,
-                "tank_paid_j": vs.tank.paid, "tank_stored_j": vs.tank.stored,
-                "tank_returned_j": vs.tank.returned,
+                "stiffness_desired_n_m": vs.k_desired, "tank_sigma": ts.sigma,
+                "tank_gamma": ts.gamma, "tank_limited": ts.limited, "tank_paid_j": ts.paid,
+                "tank_stored_j": ts.stored, "tank_returned_j": ts.returned,
                 "V_j": vs.v, "T_j": vs.t, "W_j": vs.w, "dW_j": vs.dw,
                 "port_power_w": vs.port_power, "dissipated_power_w": vs.dissipated_power,
                 "passive": vs.passive,

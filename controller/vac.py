@@ -75,6 +75,19 @@ def repulsive_force(distance_m: np.ndarray, delta_d_m: np.ndarray, k_d: float,
     return f
 
 
+def eq13(distance_m: float, material: int, approach_speed_m_s: float, k_d: float,
+         d_desired_m: float, detection_limit_m: float) -> tuple[float, float]:
+    """``(delta_d, F)`` of one sensor: ``buffer_distance`` and ``repulsive_force`` for a
+    single reading, in plain floats (the core evaluates it once per proximity message)."""
+    if material == HUMAN:
+        delta = min(max(approach_speed_m_s * BUFFER_TIME_S, 0.0), BUFFER_MAX_M)
+    else:
+        delta = 0.0
+    if not distance_m < detection_limit_m:
+        return delta, 0.0
+    return delta, max(k_d * (d_desired_m + delta - distance_m), 0.0)
+
+
 def stiffness_schedule(d_min_m: float, force_n: float, k0: float, d_desired_m: float,
                        detection_limit_m: float) -> float:
     """Desired stiffness for the nearest obstacle distance (Sec. III-D).

@@ -95,6 +95,17 @@ def test_buffer_grows_only_for_an_approaching_human() -> None:
     assert b == pytest.approx([0.1 * vac.BUFFER_TIME_S, 0.0, vac.BUFFER_MAX_M, 0.0, 0.0, 0.0])
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.floats(0.0, 0.4), st.just(math.inf)),
+       st.sampled_from([vac.NONE, vac.HUMAN, vac.METAL, vac.PLASTIC]), st.floats(-2.0, 2.0))
+def test_scalar_eq13_is_the_vectorised_law(d: float, mat: int, v: float) -> None:
+    delta, f = vac.eq13(d, mat, v, 1000.0, 0.1, 0.2)
+    vd = vac.buffer_distance(np.array([mat]), np.array([v]))
+    assert delta == pytest.approx(float(vd[0]), abs=1e-15)
+    assert f == pytest.approx(float(vac.repulsive_force(np.array([d]), vd, 1000.0, 0.1,
+                                                        0.2)[0]), abs=1e-12)
+
+
 # --- stiffness schedule -----------------------------------------------------------
 
 def test_stiffness_schedule_by_hand() -> None:
