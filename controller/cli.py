@@ -3,11 +3,12 @@
 zenoh callbacks (background threads) only parse, stamp and queue; every tick the loop
 hands the core everything that arrived, in arrival order (the latest value wins; a
 short-lived ``lost`` or a malformed message is never overwritten unseen); malformed
-payloads go to ``core.count_malformed``.  The loop runs on
-absolute ``time.monotonic`` deadlines (no drift; missed ticks are skipped, not caught up),
-hands the inputs to the core, steps it with the wall-clock time, and publishes the
-command and the status.  SIGTERM, SIGINT or ``--duration``: the core stops the arm under
-the acceleration limit, then a last zero-velocity ``stopped`` command goes out.
+payloads go to ``core.count_malformed``.  The loop runs on absolute ``time.monotonic``
+deadlines (no drift; missed ticks are skipped, not caught up), steps the core with the
+wall-clock time, and publishes the command and the status.  SIGTERM, SIGINT,
+``--duration`` or ``--exit-when-done``: the shell decelerates from the last command
+within the acceleration limit (eq. 18), then a last zero-velocity ``stopped`` command
+goes out.  docs/controller.md, "The process".
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from proxgate import bus, sdnotify, topics
 from proxgate.common import StopFlag, add_config_args, load_config
 from proxgate.config import ALGORITHMS, Config
 
-# Longest a shutdown waits for the core's controlled stop before the final zero command.
+# Longest the shutdown deceleration may take before the final zero command.
 STOP_TIMEOUT_S = 2.0
 # Ticks in the rolling window of the jitter and compute-time percentiles.
 TIMING_WINDOW = 1024
