@@ -170,6 +170,10 @@ def record(cfg: Config, args: argparse.Namespace, stop: StopFlag | threading.Eve
         print("proxgate record: --output writes one file; use --output-dir to rotate",
               file=sys.stderr)
         return 2
+    if args.output and Path(args.output).exists():
+        print(f"proxgate record: {args.output} exists; a recording is never overwritten",
+              file=sys.stderr)
+        return 2
     config_blob = Path(cfg.path).read_bytes() if Path(cfg.path).is_file() else b""
     meta = {"robot": robot, "proxgate_version": __version__, "host": socket.gethostname(),
             "config": str(cfg.path), "keys": json.dumps(keys),
@@ -208,6 +212,7 @@ def record(cfg: Config, args: argparse.Namespace, stop: StopFlag | threading.Eve
     bus_name = str(cfg.can.channel)
     zen = _ZenohSide(cfg, keys, not args.no_liveliness, inbox)
     where = args.output or f"{args.output_dir}/"
+    write_error = None
     try:
         if can_thread:
             can_thread.start()
@@ -230,11 +235,15 @@ def record(cfg: Config, args: argparse.Namespace, stop: StopFlag | threading.Eve
                 if not ready:
                     sdnotify.ready()
                     ready = True
-            _drain(inbox, rec, bus_name, max_items=10_000, timeout=0.1)
-            if now >= next_flush:
-                rec.flush()
-                next_flush = now + args.flush_seconds
-                sdnotify.watchdog()
+            try:
+                _drain(inbox, rec, bus_name, max_items=10_000, timeout=0.1)
+                if now >= next_flush:
+                    rec.flush()
+                    next_flush = now + args.flush_seconds
+                    sdnotify.watchdog()
+            except OSError as e:  # disk full, file system gone: stop, keep what is written
+                write_error = e
+                break
             if can_errors:
                 print(f"proxgate record: CAN error: {can_errors[0]}", file=sys.stderr)
                 break
@@ -246,8 +255,19 @@ def record(cfg: Config, args: argparse.Namespace, stop: StopFlag | threading.Eve
             can_thread.join(2.0)
         if can_bus is not None:
             can_bus.close()
-        _drain(inbox, rec, bus_name, max_items=None, timeout=0.0)
-        files = rec.close()
+        try:
+            if write_error is None:
+                _drain(inbox, rec, bus_name, max_items=None, timeout=0.0)
+        except OSError as e:
+            write_error = e
+        try:
+            files = rec.close()
+        except OSError as e:
+            write_error = write_error or e
+            files = list(rec.files)
+    if write_error is not None:
+        print(f"proxgate record: write error, recording stopped: {write_error}",
+              file=sys.stderr)
     total = sum(rec.counts.values())
     notes = []
     if inbox.dropped:
@@ -259,8 +279,8 @@ def record(cfg: Config, args: argparse.Namespace, stop: StopFlag | threading.Eve
     print(f"proxgate record: {total} messages in {len(files)} file(s)"
           + "".join(f", {n}" for n in notes), file=sys.stderr)
     for f in files:
-        print(f"  {f} ({os.path.getsize(f)} bytes)", file=sys.stderr)
-    return 1 if can_errors else 0
+        print(f"  {f} ({os.path.getsize(f) if f.exists() else 0} bytes)", file=sys.stderr)
+    return 1 if can_errors or write_error is not None else 0
 
 
 def _drain(inbox: _Inbox, rec: mcap_io.McapRecorder, bus_name: str,

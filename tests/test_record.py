@@ -467,6 +467,11 @@ def test_record_cli_rejects_output_with_rotation(tmp_path):
     r = subprocess.run([sys.executable, "-m", "proxgate.cli", "record", "--max-bytes", "12"],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "4096" in r.stderr
+    (tmp_path / "kept.mcap").write_bytes(b"an earlier recording")
+    r = subprocess.run([sys.executable, "-m", "proxgate.cli", "record", "-o",
+                        str(tmp_path / "kept.mcap")], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "never overwritten" in r.stderr
+    assert (tmp_path / "kept.mcap").read_bytes() == b"an earlier recording"
 
 
 @pytest.mark.vcan
