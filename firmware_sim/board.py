@@ -28,6 +28,7 @@ AMBIENT_C = 25.0
 WARMUP_C = 6.0  # self-heating of the board after power-on ...
 WARMUP_TAU_S = 300.0  # ... with this time constant
 CLOCK_PPM = 30.0  # crystal tolerance: each board's clock is off by up to this much
+TEMP_EVAL_S = 0.05
 BABBLE_MAX_PER_STEP = 50  # catch-up bound when step() is called late
 RATE_MIN_HZ, RATE_MAX_HZ = 1, codec.RATE_MAX_HZ
 
@@ -65,6 +66,8 @@ class Board:
         self.truth_source: Callable[[float], Truth] | None = None
         self.temperature_override: float | None = None
         self.temperature_source: Callable[[float], float | None] | None = None
+        self._temp = ambient_c
+        self._temp_t = -INF
         self.sent = {"data": 0, "status": 0, "ack": 0, "babble": 0}
         self.dropped_silent = 0
         self.boots = 0
@@ -135,6 +138,15 @@ class Board:
     def rebaselining(self) -> bool:
         return self._rb is not None
 
+    def _temperature_fast(self, t: float) -> float:
+        """``temperature_c`` re-evaluated at most every ``TEMP_EVAL_S`` (it moves slowly)."""
+        if self.temperature_override is not None:
+            return self.temperature_override
+        if not self._temp_t <= t < self._temp_t + TEMP_EVAL_S:
+            self._temp = self.temperature_c(t)
+            self._temp_t = t
+        return self._temp
+
     def temperature_c(self, t: float) -> float:
         if self.temperature_override is not None:
             return self.temperature_override
@@ -200,7 +212,7 @@ class Board:
 
     def _data(self, t: float, out: list[can.Message]) -> None:
         d, mat = self.truth_source(t) if self.truth_source is not None else self.truth
-        cap, ind, flags = self.model.sample(d, mat, self.temperature_c(t))
+        cap, ind, flags = self.model.sample(d, mat, self._temperature_fast(t))
         flags |= self._sensor_flags
         if self.mode == "cap_only":
             ind = 0
@@ -377,4 +389,8 @@ class Firmware:
 
     @property
     def next_wake(self) -> float:
-        return min(b._wake for b in self._list)
+        w = INF
+        for b in self._list:
+            if b._wake < w:
+                w = b._wake
+        return w

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import functools
 import queue
+import socket
 import sys
 import threading
 import time
@@ -151,6 +152,30 @@ class ZenohLink:
                 self.session = None
 
 
+def _raw_socketcan_sender(bus: can.BusABC) -> Any:
+    """A non-blocking write of the frame to a SocketCAN bus' socket, or None.
+
+    python-can's ``SocketcanBus.send`` runs a select() and logging per frame; the
+    boards' schedule must never block on a full transmit queue either, so the shell
+    writes with MSG_DONTWAIT and counts a refused frame as a transmit error.
+    """
+    try:
+        from can.interfaces.socketcan.socketcan import SocketcanBus, build_can_frame
+    except ImportError:  # not on Linux
+        return None
+    if not isinstance(bus, SocketcanBus):
+        return None
+    sock = bus.socket
+    flags = socket.MSG_DONTWAIT
+
+    def send(msg: can.Message) -> None:
+        frame = build_can_frame(msg)
+        if sock.send(frame, flags) != len(frame):
+            raise OSError("short write to the CAN socket")
+
+    return send
+
+
 def open_bus(cfg: Config) -> can.BusABC:
     """The config's bus, receiving command frames only (kernel filter on SocketCAN)."""
     return can.Bus(interface=cfg.can.interface, channel=cfg.can.channel,
@@ -162,15 +187,17 @@ class Shell:
     """Runs a Firmware on the wall clock against a python-can bus."""
 
     def __init__(self, fw: Firmware, bus: can.BusABC, *, feed: TruthFeed | None = None,
-                 log: TextIO = sys.stderr, truth_name: str = "timeline"):
-        self.fw, self.bus, self.feed, self.log = fw, bus, feed, log
+                 log: TextIO | None = None, truth_name: str = "timeline"):
+        self.fw, self.bus, self.feed = fw, bus, feed
+        self.log = log if log is not None else sys.stderr
         self.truth_name = truth_name
         self.rx: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
         self.tx_errors = 0
         self.commands = 0
-        self.sent_total = 0
+        self.sent_total: dict[int, int] = {}
         self._rx_stop = threading.Event()
         self._feed_version = 0
+        self._raw_send = _raw_socketcan_sender(bus)
 
     def _rx_loop(self) -> None:
         while not self._rx_stop.is_set():
@@ -186,15 +213,19 @@ class Shell:
                 self.rx.put(msg)
 
     def _send(self, msgs: list[can.Message], counts: dict[int, int]) -> None:
+        raw = self._raw_send
         for m in msgs:
             try:
-                self.bus.send(m, timeout=SEND_TIMEOUT_S)
-            except can.CanError:
+                if raw is not None:
+                    raw(m)
+                else:
+                    self.bus.send(m, timeout=SEND_TIMEOUT_S)
+            except (can.CanError, OSError):
                 self.tx_errors += 1
                 continue
             b = m.arbitration_id & 0xF
             counts[b] = counts.get(b, 0) + 1
-        self.sent_total += len(msgs)
+            self.sent_total[b] = self.sent_total.get(b, 0) + 1
 
     def run(self, stop: StopFlag, duration: float | None = None) -> int:
         rx = threading.Thread(target=self._rx_loop, name="can-rx", daemon=True)
@@ -246,6 +277,11 @@ class Shell:
             sdnotify.stopping()
             self._rx_stop.set()
             rx.join(timeout=2 * RX_POLL_S + 1.0)
+            t = time.monotonic() - start
+            per = " ".join(f"{b}:{self.sent_total.get(b, 0)}" for b in fw.boards)
+            print(f"firmware-sim: stopped after {t:.1f}s; frames sent {per} "
+                  f"commands={self.commands} tx_errors={self.tx_errors}", file=self.log,
+                  flush=True)
         return 0
 
     def _log(self, t: float, counts: dict[int, int]) -> None:
@@ -272,14 +308,14 @@ def build_firmware(cfg: Config, board_ids: list[int], seed: int, faults: list[Fa
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args)
     board_ids = parse_boards(args.boards, cfg)
-    timeline = load_timeline(args.timeline, tuple(board_ids)) if args.timeline else None
+    timeline = load_timeline(args.timeline, cfg.board_ids) if args.timeline else None
     faults = [parse_fault_spec(s) for s in args.fault]
     for f in faults:
         if f.board not in board_ids:
             raise ConfigError("--fault", "fault.board", f"a simulated board {board_ids}",
                               f.board)
-    if timeline is not None:
-        faults += timeline.faults
+    if timeline is not None:  # a timeline may script boards this run does not simulate
+        faults += [f for f in timeline.faults if f.board in board_ids]
     duration = args.duration if args.duration is not None else (
         timeline.duration_s if timeline is not None else None)
     if duration is not None and duration <= 0:

@@ -89,6 +89,7 @@ class SensorModel:
         self._k_cap = 1.0 / (2.0 * math.pi * math.sqrt(units.CAP_L_H * 1e-15))
         self._k_ind = 1.0 / (2.0 * math.pi * math.sqrt(units.IND_TANK_F * 1e-6))
         self._data_per_hz = units.DATA_FULL / units.F_REF_HZ
+        self._human_ratio = IND_HUMAN_STRAY_PF / (units.IND_TANK_F * 1e12)
 
     def _n(self) -> float:
         i = self._i
@@ -131,10 +132,26 @@ class SensorModel:
 
     def sample(self, distance_mm: float | None, material: str,
                temperature_c: float = T_REF_C) -> tuple[int, int, int]:
-        """One conversion of both channels: ``(cap_raw, ind_raw, flags)`` with noise."""
-        c = self.cap_ff(distance_mm, material, temperature_c) + self.p.cap_noise_ff * self._n()
-        l_uh = self.ind_uh(distance_mm, material, temperature_c) * (
-            1.0 + self.p.ind_noise_ppm * 1e-6 * self._n())
+        """One conversion of both channels: ``(cap_raw, ind_raw, flags)`` with noise.
+
+        The same physics as ``cap_ff`` and ``ind_uh``, inlined: this runs per frame.
+        """
+        p = self.p
+        dt = temperature_c - T_REF_C
+        c = p.cap_parasitic_ff + CAP_TEMPCO_FF_PER_C * dt
+        l_uh = p.ind_l0_uh * (1.0 + IND_TEMPCO_PPM_PER_C * 1e-6 * dt)
+        if distance_mm is not None and distance_mm <= p.max_range_mm:
+            amp = p.cap_amplitude_ff.get(material) if material in MATERIALS else None
+            if amp is not None:
+                d = distance_mm if distance_mm > 0.0 else 0.0
+                e = math.exp(-d / p.cap_decay_mm)
+                c += amp * e
+                if material == "metal":
+                    l_uh *= 1.0 - IND_METAL_K * math.exp(-d / IND_METAL_DECAY_MM)
+                elif material == "human":
+                    l_uh *= 1.0 + self._human_ratio * e
+        c += p.cap_noise_ff * self._n()
+        l_uh *= 1.0 + p.ind_noise_ppm * 1e-6 * self._n()
         flags = 0
         c_tot = self._c_tank_ff + c
         cd = int(self._k_cap / math.sqrt(c_tot) * self._data_per_hz) if c_tot > 0 else 0

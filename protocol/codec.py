@@ -416,18 +416,38 @@ def _mode_code(mode: str | int) -> int:
     return MODE_CODES[mode]
 
 
+_DATA_MODE_CODE = {**{v: k for k, v in _DATA_MODES.items()}, **{k: k for k in _DATA_MODES}}
+
+
 def encode_data(board: int, cap_raw: int, ind_raw: int, flags: int, counter: int,
                 mode: str | int = "normal") -> tuple[int, bytes]:
-    _check_board(board)
-    m = _mode_code(mode)
-    if m not in _DATA_MODES:
-        raise ValueError("mode: a board in standby sends no data frames")
-    v = ((_check_int("counter", counter, 0, _D_CNT[1]) << _D_CNT[0])
-         | (_check_int("flags", flags, 0, FLAGS_MASK) << _FLAGS_START)
-         | (m << _D_MODE[0])
-         | (_check_int("cap_raw", cap_raw, 0, _D_CAP[1]) << _D_CAP[0])
-         | (_check_int("ind_raw", ind_raw, 0, _D_IND[1]) << _D_IND[0]))
-    return _seal(DATA_BASE + board, v)
+    m = _DATA_MODE_CODE.get(mode)
+    # one combined check on the hot path; the detailed one names the bad argument
+    if not (type(board) is int and type(cap_raw) is int and type(ind_raw) is int
+            and type(flags) is int and type(counter) is int and m is not None
+            and BOARD_MIN <= board <= BOARD_MAX and 0 <= cap_raw <= _DC_MASK
+            and 0 <= ind_raw <= _DI_MASK and 0 <= flags <= FLAGS_MASK
+            and 0 <= counter <= _DN_MASK):
+        _check_board(board)
+        if isinstance(mode, bool) or _mode_code(mode) not in _DATA_MODES:
+            raise ValueError("mode: a board in standby sends no data frames")
+        _check_int("counter", counter, 0, _DN_MASK)
+        _check_int("flags", flags, 0, FLAGS_MASK)
+        _check_int("cap_raw", cap_raw, 0, _DC_MASK)
+        _check_int("ind_raw", ind_raw, 0, _DI_MASK)
+        raise ValueError(f"bad data frame values {board, cap_raw, ind_raw, flags, counter}")
+    arb = DATA_BASE + board
+    body = ((counter << _DN_SH) | (flags << _FLAGS_START) | (m << _DM_SH)
+            | (cap_raw << _DC_SH) | (ind_raw << _DI_SH)).to_bytes(8, "little")
+    t = CRC_TABLE
+    c = t[_CRC_SEED[arb] ^ body[1]]
+    c = t[c ^ body[2]]
+    c = t[c ^ body[3]]
+    c = t[c ^ body[4]]
+    c = t[c ^ body[5]]
+    c = t[c ^ body[6]]
+    c = t[c ^ body[7]] ^ 0xFF
+    return arb, bytes((c,)) + body[1:]
 
 
 def parse_fw_version(fw_version: str) -> tuple[int, int, int]:

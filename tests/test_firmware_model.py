@@ -99,6 +99,16 @@ def test_inductance_metal_falls_short_range_human_rises_slightly():
     assert QUIET.ind_uh(5.0, "plastic") == l0
 
 
+@given(st.sampled_from(["human", "metal", "plastic", "none"]),
+       st.one_of(st.none(), st.floats(-10.0, 400.0, allow_nan=False)),
+       st.floats(-20.0, 60.0, allow_nan=False))
+def test_sample_is_the_reference_physics(mat, d, temp):
+    cap, ind, flags = QUIET.sample(d, mat, temp)
+    assert cap == units.cap_ff_to_raw(QUIET.cap_ff(d, mat, temp))
+    assert ind == units.ind_uh_to_raw(QUIET.ind_uh(d, mat, temp))
+    assert flags == 0
+
+
 @given(materials, distances, distances)
 def test_inductive_words_monotonic(mat, d1, d2):
     lo, hi = sorted((d1, d2))
