@@ -2,9 +2,10 @@
 
     .venv/bin/python benchmarks/bench_codec.py [--quick]
 
-Per-call times are batch times / batch size (batches of 1000 calls); medians and p99 over
-the batches. The baseline is cantools' own decode of the same frame from the same DBC,
-measured in the same run. The last line of output is one JSON object.
+Per-call times are batch times / batch size (batches of 500 calls, the functions
+interleaved batch by batch); medians and p99 over the batches. The baseline is cantools'
+own decode of the same frames from the same DBC, measured in the same run (and cantools
+plus the CRC check and typed frame the codec delivers). The last line of output is one JSON object.
 """
 
 from __future__ import annotations
@@ -25,16 +26,22 @@ from protocol import codec
 from proxgate import config
 
 
-def bench(fn, batches: int, batch: int = 1000) -> dict[str, float]:
-    per = []
-    for _ in range(batches):
-        t0 = time.perf_counter()
-        for _ in range(batch):
-            fn()
-        per.append((time.perf_counter() - t0) / batch * 1e6)
-    per.sort()
-    return {"median_us": statistics.median(per), "p99_us": per[min(len(per) - 1,
-                                                                    int(len(per) * 0.99))]}
+def bench_interleaved(fns: dict[str, object], rounds: int, batch: int = 500
+                      ) -> dict[str, dict[str, float]]:
+    """One batch of each function per round, so that a busy machine slows all alike."""
+    per: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(batch):
+                fn()
+            per[k].append((time.perf_counter() - t0) / batch * 1e6)
+    out = {}
+    for k, v in per.items():
+        v.sort()
+        out[k] = {"median_us": statistics.median(v),
+                  "p99_us": v[min(len(v) - 1, int(len(v) * 0.99))]}
+    return out
 
 
 def machine() -> dict[str, object]:
@@ -74,6 +81,17 @@ def main() -> int:
         _arb, data = frames[next(it) & 63]
         return msg.decode(data)
 
+    def dec_cantools_full():
+        # what a cantools-based receiver needs for the same result: CRC check + typed frame
+        arb, data = frames[next(it) & 63]
+        if codec.crc8(data[1:], codec.data_id(arb)) != data[0]:
+            raise ValueError("crc")
+        s = msg.decode(data, decode_choices=False)
+        flags = sum(b for sig, name in codec._FLAG_SIGNALS if s[sig]
+                    for b in (codec.FLAG_BITS[name],))
+        return codec.DataFrame(arb - codec.DATA_BASE, s["CapRaw"], s["IndRaw"], flags,
+                               s["Counter"], codec.MODES[s["Mode"]])
+
     def enc():
         return codec.encode_data(3, 614316, 1927034, 0, 7)
 
@@ -82,12 +100,13 @@ def main() -> int:
     def crc():
         return codec.crc8(body, 3)
 
-    res = {
-        "decode_data": bench(dec, nb),
-        "cantools_decode_data (baseline)": bench(dec_cantools, max(nb // 10, 5), 200),
-        "encode_data": bench(enc, nb),
-        "crc8_7_bytes": bench(crc, nb),
-    }
+    res = bench_interleaved({
+        "decode_data": dec,
+        "cantools_decode_data (baseline)": dec_cantools,
+        "cantools_decode+crc+frame": dec_cantools_full,
+        "encode_data": enc,
+        "crc8_7_bytes": crc,
+    }, nb)
     cfg = config.load()
     fw = Firmware(cfg, seed=0)
     sim_s = 2.0 if a.quick else 10.0
@@ -106,10 +125,14 @@ def main() -> int:
                                       f"{kk}={vv}" for kk, vv in v.items()))
     ratio = (res["cantools_decode_data (baseline)"]["median_us"]
              / res["decode_data"]["median_us"])
-    print(f"decode speed-up over cantools: {ratio:.1f}x; "
+    ratio_full = (res["cantools_decode+crc+frame"]["median_us"]
+                  / res["decode_data"]["median_us"])
+    print(f"decode speed-up over cantools' decode alone: {ratio:.1f}x, over cantools with "
+          f"the same checks and result: {ratio_full:.1f}x; "
           f"decode-only ceiling {1e6 / res['decode_data']['median_us']:,.0f} frames/s")
     print(json.dumps({"benchmark": "bench_codec", "machine": info, "results": res,
-                      "speedup_vs_cantools": ratio}))
+                      "speedup_vs_cantools": ratio,
+                      "speedup_vs_cantools_same_result": ratio_full}))
     return 0
 
 
