@@ -8,8 +8,10 @@ far or receding and the robot is slow.
 
 Inference is textbook Mamdani: AND = min, implication = min (clipping), aggregation =
 max, centroid defuzzification.  scikit-fuzzy is the reference in the tests, but it costs
-~12 ms per evaluation; this implementation precomputes the output membership functions
-on a fixed grid and evaluates one input in a few tens of microseconds.
+5-12 ms per evaluation.  ``ratio`` evaluates one input in about ten microseconds: the
+rule strengths by a scalar loop over the firing terms only, and the centroid in closed
+form (exact, no grid) from the structure of the output terms; ``ratios`` evaluates
+arrays of inputs at once on a sampled output grid (numpy, for tests and tools).
 
 Rule base: 3 (distance) x 2 (robot speed) x 3 (obstacle speed) = 18 rules, a complete
 table.  The paper names the obstacle-speed terms "approaching, receding"; a third term
@@ -100,6 +102,7 @@ class FuzzyDamping:
     """Mamdani fuzzy damping ratio (Fig. 8); ``ratio()`` is the per-tick call."""
 
     def __init__(self, grid_points: int = 401) -> None:
+        """``grid_points``: output grid of the batch path ``ratios`` (``ratio`` is exact)."""
         if grid_points < 3:
             raise ValueError("grid_points must be >= 3")
         centers = output_centers()
@@ -108,20 +111,11 @@ class FuzzyDamping:
         # (9, N) output terms sampled once: triangles peaking at each center.
         self._mu_out = np.clip(1.0 - np.abs(self.grid[None, :] - centers[:, None]) / half,
                                0.0, 1.0)
-        # Neighbouring triangles overlap pairwise, so every grid point lies under a
-        # falling "left" term j and a rising "right" term j + 1 only; the aggregate is
-        # max(min(act[j], left), min(act[j + 1], right)) point by point.
-        left = np.minimum(((self.grid - centers[0]) / half).astype(int), len(centers) - 2)
-        self._left_idx = left
-        self._right_idx = left + 1
-        self._left_mu = self._mu_out[left, np.arange(grid_points)]
-        self._right_mu = self._mu_out[left + 1, np.arange(grid_points)]
         # Uniform-grid trapezoid rule: end points weigh half.
         w = np.full(grid_points, 1.0)
         w[0] = w[-1] = 0.5
         self._w = w
         self._wx = w * self.grid
-        self._w2 = np.stack([w, w * self.grid], axis=1)  # area and moment in one product
         self._dist = tuple(DISTANCE_TERMS.values())
         self._robot = tuple(ROBOT_SPEED_TERMS.values())
         self._obst = tuple(OBSTACLE_SPEED_TERMS.values())
@@ -132,36 +126,38 @@ class FuzzyDamping:
         # Rule -> output category as a (3, 2, 3) table for the vectorised batch path.
         self._cat = (np.array(dscore)[:, None, None] + np.array(rscore)[None, :, None]
                      + np.array(oscore)[None, None, :])
-        self._act = np.zeros(len(OUTPUT_TERMS))
-        self._buf1 = np.empty(grid_points)
-        self._buf2 = np.empty(grid_points)
+        self._centers = centers.tolist()
+        self._half = float(half)
 
     def activations(self, distance_mm: float, robot_speed_m_s: float,
                     obstacle_speed_mm_s: float) -> np.ndarray:
         """Firing strength of each of the 9 output terms (max over the rules naming it)."""
+        return np.array(self._firing(distance_mm, robot_speed_m_s, obstacle_speed_mm_s))
+
+    def _firing(self, distance_mm: float, robot_speed_m_s: float,
+                obstacle_speed_mm_s: float) -> list[float]:
         d = min(max(float(distance_mm), DISTANCE_MM[0]), DISTANCE_MM[1])
         r = min(max(float(robot_speed_m_s), ROBOT_SPEED_M_S[0]), ROBOT_SPEED_M_S[1])
         o = min(max(float(obstacle_speed_mm_s), OBSTACLE_SPEED_MM_S[0]),
                 OBSTACLE_SPEED_MM_S[1])
-        md = [_trap(d, *t) for t in self._dist]
-        mr = [_trap(r, *t) for t in self._robot]
-        mo = [_trap(o, *t) for t in self._obst]
+        mo = [(self._oscore[k], m) for k, t in enumerate(self._obst)
+              if (m := _trap(o, *t)) > 0.0]
+        mr = [(self._rscore[j], m) for j, t in enumerate(self._robot)
+              if (m := _trap(r, *t)) > 0.0]
         act = [0.0] * len(OUTPUT_TERMS)
-        for i, di in enumerate(md):
+        for i, t in enumerate(self._dist):
+            di = _trap(d, *t)
             if di <= 0.0:
                 continue
-            for j, rj in enumerate(mr):
+            ds = self._dscore[i]
+            for rs, rj in mr:
                 drj = di if di < rj else rj
-                if drj <= 0.0:
-                    continue
-                base = self._dscore[i] + self._rscore[j]
-                for k, ok in enumerate(mo):
+                base = ds + rs
+                for os_, ok in mo:
                     s = drj if drj < ok else ok
-                    c = base + self._oscore[k]
-                    if s > act[c]:
-                        act[c] = s
-        self._act[:] = act
-        return self._act
+                    if s > act[base + os_]:
+                        act[base + os_] = s
+        return act
 
     def ratio(self, distance_mm: float, robot_speed_m_s: float,
               obstacle_speed_mm_s: float) -> float:
@@ -174,17 +170,43 @@ class FuzzyDamping:
         if not (math.isfinite(distance_mm) and math.isfinite(robot_speed_m_s)
                 and math.isfinite(obstacle_speed_mm_s)):
             raise ValueError("fuzzy inputs must be finite")
-        act = self.activations(distance_mm, robot_speed_m_s, obstacle_speed_mm_s)
-        b1, b2 = self._buf1, self._buf2
-        np.take(act, self._left_idx, out=b1)
-        np.minimum(b1, self._left_mu, out=b1)
-        np.take(act, self._right_idx, out=b2)
-        np.minimum(b2, self._right_mu, out=b2)
-        np.maximum(b1, b2, out=b1)
-        den, mom = (b1 @ self._w2).tolist()
-        if den <= 0.0:  # cannot happen: every input's terms sum to 1
+        act = self._firing(distance_mm, robot_speed_m_s, obstacle_speed_mm_s)
+        # Exact centroid of the aggregate max_j min(act_j, tri_j(x)).  Neighbouring
+        # triangles overlap pairwise, so between the peaks c_j and c_j+1 (x = c_j + u h)
+        # the aggregate is max(min(a, 1 - u), min(b, u)), a = act_j, b = act_j+1: the
+        # falling part of term j up to the crossing u*, the rising part of term j+1 after.
+        h = self._half
+        area = moment = 0.0
+        b = act[0]
+        for j in range(len(act) - 1):
+            a, b = b, act[j + 1]
+            if a <= 0.0 and b <= 0.0:
+                continue
+            if a <= b:
+                us = a if a <= 0.5 else 0.5
+            else:
+                us = 1.0 - b if b <= 0.5 else 0.5
+            # left part: min(a, 1 - u) on [0, us]
+            if us <= 1.0 - a:
+                i0 = a * us
+                i1 = 0.5 * a * us * us
+            else:
+                u0 = 1.0 - a
+                i0 = a * u0 + 0.5 * (a * a - (1.0 - us) ** 2)
+                i1 = (0.5 * a * u0 * u0 + 0.5 * (us * us - u0 * u0)
+                      - (us ** 3 - u0 ** 3) / 3.0)
+            # right part: min(b, u) on [us, 1]
+            if us >= b:
+                i0 += b * (1.0 - us)
+                i1 += 0.5 * b * (1.0 - us * us)
+            else:
+                i0 += 0.5 * (b * b - us * us) + b * (1.0 - b)
+                i1 += (b ** 3 - us ** 3) / 3.0 + 0.5 * b * (1.0 - b * b)
+            area += i0
+            moment += self._centers[j] * i0 + h * i1
+        if area <= 0.0:  # cannot happen: every input's terms sum to 1
             return 0.5 * (ALPHA[0] + ALPHA[1])
-        return mom / den
+        return moment / area
 
     def ratios(self, distance_mm: np.ndarray, robot_speed_m_s: np.ndarray,
                obstacle_speed_mm_s: np.ndarray) -> np.ndarray:
