@@ -67,6 +67,7 @@ def test_matches_skfuzzy_on_a_grid(fz: F.FuzzyDamping, reference_grid) -> None:
     ours = np.array([fz.ratio(*p) for p in pts])
     err = np.abs(ours - ref)
     assert err.max() <= 0.01, pts[int(np.argmax(err))]
+    assert err.max() <= 1e-4          # in fact exact up to the reference's own grid
     # and the grid really exercises the output range, not one corner of it
     assert ref.min() < 1.2 and ref.max() > 2.8
 
@@ -75,7 +76,8 @@ def test_batch_matches_scalar_and_skfuzzy(fz: F.FuzzyDamping, reference_grid) ->
     pts, ref = reference_grid
     batch = fz.ratios(pts[:, 0], pts[:, 1], pts[:, 2])
     assert np.abs(batch - ref).max() <= 0.01
-    assert np.allclose(batch, [fz.ratio(*p) for p in pts], atol=1e-12)
+    # the scalar path is exact, the batch path integrates on a 401-point grid
+    assert np.abs(batch - [fz.ratio(*p) for p in pts]).max() <= 1e-3
 
 
 @settings(max_examples=60, deadline=None)
