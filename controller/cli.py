@@ -228,8 +228,15 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
     inbox = Inbox(robot)
     algorithm = cfg.controller.algorithm
 
+    # Wall-clock stamps (the payloads' t_rx / t_meas are epoch seconds) that a step of the
+    # system clock cannot move: a backward step must never make old inputs look fresh.
+    t0_wall, t0_mono = time.time(), time.monotonic()
+
+    def clock() -> float:
+        return t0_wall + (time.monotonic() - t0_mono)
+
     def on_sample(sample: zenoh.Sample) -> None:  # zenoh thread: parse, stamp, store only
-        inbox.put(str(sample.key_expr), sample.payload.to_bytes(), time.time())
+        inbox.put(str(sample.key_expr), sample.payload.to_bytes(), clock())
 
     from controller.qp import controlled_stop
 
@@ -273,7 +280,7 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
                 jitter = now - deadline
 
                 _feed(core, inbox, overflow_seen)
-                cmd, status = core.step(time.time())
+                cmd, status = core.step(clock())
                 status["loop"] = timing.status()
                 if qp is not None:  # eq. 14-19 solves that failed (each a controlled stop)
                     status.setdefault("qp_solves", qp.solves)
@@ -302,11 +309,11 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
                 if now < deadline:
                     time.sleep(deadline - now)
                 qd = controlled_stop(qd, a, period)
-                cmd = _stop_command(cmd, qd.tolist(), time.time(), "stopping", algorithm)
+                cmd = _stop_command(cmd, qd.tolist(), clock(), "stopping", algorithm)
                 pub_cmd.put(topics.dumps(cmd))
         finally:
             # Always (also after an exception in the loop): zero velocity, mode stopped.
-            pub_cmd.put(topics.dumps(_stop_command(cmd, [0.0] * 6, time.time(), "stopped",
+            pub_cmd.put(topics.dumps(_stop_command(cmd, [0.0] * 6, clock(), "stopped",
                                                    algorithm)))
             for s in subs:
                 s.undeclare()

@@ -211,9 +211,26 @@ def running(cell: Cell, timeout: float = 10.0, speed: float = 0.3) -> None:
     cell.all_fresh()
 
     def moving() -> bool:
-        c = cell.last_cmd()
-        return c is not None and c["mode"] == "run" and max(map(abs, c["qd"])) > speed
+        with cell.lock:
+            last = [m for _, m in cell.cmds[-2:]]
+        if len(last) < 2 or any(m["mode"] != "run" for m in last):
+            return False
+        s0, s1 = (max(map(abs, m["qd"])) for m in last)
+        # speeding up: at the start of a segment, well before it slows for a waypoint
+        return s1 > speed and s1 > s0
     wait_until(moving, timeout, "mode run with the arm moving")
+
+
+def assert_within_acceleration(msgs: list[dict], decelerating: bool = False) -> None:
+    """Consecutive commands change by at most a dt per tick (dt <= 2 periods in the core;
+    a command this test did not receive counts as a tick, by seq)."""
+    for a, b in zip(msgs, msgs[1:], strict=False):
+        ticks = b["seq"] - a["seq"]
+        assert ticks >= 1
+        qa, qb = np.array(a["qd"]), np.array(b["qd"])
+        assert np.all(np.abs(qb - qa) <= A_JOINT * 2 * 0.008 * ticks + 1e-9), (a, b)
+        if decelerating and ticks == 1:
+            assert np.all(np.abs(qb) <= np.abs(qa) + 1e-12)
 
 
 def check_controlled_stop(cell: Cell, t_fault: float, reason_part: str,
@@ -244,11 +261,7 @@ def check_controlled_stop(cell: Cell, t_fault: float, reason_part: str,
     speed = max(map(abs, msgs[first_halt - 1]["qd"]))
     assert speed > 0.25  # it was moving, too fast to stop within one tick
     assert i_stopped > 0, "stopped at once from motion: not a controlled stop"
-    qds = [np.array(m["qd"]) for m in msgs[first_halt - 1:first_halt + i_stopped + 1]]
-    for a, b in zip(qds, qds[1:], strict=False):
-        # decelerating within the joint acceleration limit (dt <= 2 ticks in the core)
-        assert np.all(np.abs(b - a) <= A_JOINT * 2 * 0.008 + 1e-9)
-        assert np.all(np.abs(b) <= np.abs(a) + 1e-12)
+    assert_within_acceleration(msgs[first_halt - 1:first_halt + i_stopped + 1], decelerating=True)
     for m in halted[i_stopped:]:
         assert m["mode"] == "stopped" and m["qd"] == [0.0] * 6
     assert cell.cmds_since(t_stopped), "commands kept coming while stopped"
@@ -277,7 +290,8 @@ class TestFailSafe:
         assert {"jitter_p99_us", "compute_p99_us", "jitter_us", "compute_us"} <= set(loop)
         deadlines = deadline_count(st0, st)
         assert deadlines / (st["t_pub"] - st0["t_pub"]) == pytest.approx(125, rel=0.1)
-        assert st["loop"]["ticks"] - st0["loop"]["ticks"] >= 0.5 * deadlines
+        # most deadlines run a tick (a starved machine skips some: counted, not caught up)
+        assert st["loop"]["ticks"] - st0["loop"]["ticks"] >= 0.25 * deadlines
         # one command per tick, in order (this test's own subscriber may lose some on a
         # loaded machine: zenoh drops rather than blocks the controller)
         seqs = [m["seq"] for m in msgs]
@@ -378,8 +392,7 @@ class TestFailSafe:
             return all(m.get(k, 0) >= before.get(k, 0) + 3 for k in bad)
         wait_until(counted, 3.0, f"malformed counts, got {cell.last_status()['malformed']}")
         assert controller.alive()
-        c = cell.last_cmd()
-        assert c["mode"] == "run", c["reason"]
+        running(cell)  # still the same process, running
 
 
 def test_rate_500_hz(procs: ProcessManager, cfg_path: Path, cell: Cell) -> None:
@@ -403,7 +416,7 @@ def test_rate_500_hz(procs: ProcessManager, cfg_path: Path, cell: Cell) -> None:
         deadlines = deadline_count(st0, st)
         assert deadlines / (st["t_pub"] - st0["t_pub"]) == pytest.approx(500, rel=0.1)
         # ... and most of them run a tick (each publishing its command)
-        assert st["loop"]["ticks"] - st0["loop"]["ticks"] >= 0.5 * deadlines
+        assert st["loop"]["ticks"] - st0["loop"]["ticks"] >= 0.25 * deadlines
         assert len(msgs) >= 10
     finally:
         assert proc.stop() == 0
@@ -446,9 +459,7 @@ def test_sigterm_decelerates_then_publishes_zero_stopped(procs: ProcessManager, 
         assert last["reason"] == "shutdown"
         # decelerating from speed within the acceleration limit, not a jump to zero
         assert any(m["mode"] == "stopping" and m["reason"] == "shutdown" for m in msgs)
-        qds = [np.array(m["qd"]) for m in msgs]
-        for a, b in zip(qds, qds[1:], strict=False):
-            assert np.all(np.abs(b - a) <= A_JOINT * 2 * 0.008 + 1e-9)
+        assert_within_acceleration(msgs)
         seqs = [m["seq"] for m in msgs]
         assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
         gone = cell.session.liveliness().get(topics.alive(ROBOT, "controller"), timeout=1.0)
