@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import yaml
 import zenoh
-from conftest import SLOWDOWN, free_port
+from conftest import SLOWDOWN, free_port, proxgate_argv
 
 from proxgate import bus, topics
 from proxgate.config import DEFAULT_CONFIG, REPO_ROOT, AuthConfig, ConfigError, ZenohConfig
@@ -126,16 +126,24 @@ def test_only_the_controller_gets_a_command_to_the_robot(cell):
         # every identity is connected to the router (so a refusal is the ACL, not the link)
         for s in [robot, controller, *others.values()]:
             assert list(s.info.routers_zid()), "session not connected to the router"
+        # declared publishers too (what the daemons use; they send only to subscribers
+        # the router announced)
+        pubs = {name: s.declare_publisher(CMD) for name, s in others.items()}
+        ctl_pub = controller.declare_publisher(CMD)
         time.sleep(0.3)
         for name, s in others.items():
             s.put(CMD, cmd(name))
-        # the controller's command is sent last: once it arrives, earlier ones had time to
-        first = cmd("controller")
-        controller.put(CMD, first)
-        assert inbox.wait_for(first), "the authorised controller's command did not arrive"
+            pubs[name].put(cmd(name + "-publisher"))
+        # the controller's commands are sent last: once they arrive, earlier ones had time to
+        controller.put(CMD, cmd("controller"))
+        last = cmd("controller-publisher")
+        ctl_pub.put(last)
+        assert inbox.wait_for(last), "the authorised controller's command did not arrive"
         time.sleep(0.3)
         got = [json.loads(p)["reason"] for p in inbox.payloads()]
-        assert got == ["controller"], got
+        assert got == ["controller", "controller-publisher"], got
+        for pub in [ctl_pub, *pubs.values()]:
+            pub.undeclare()
     finally:
         sub.undeclare()
         for s in [controller, robot, *others.values()]:
@@ -397,3 +405,45 @@ def test_mutual_tls_remote_monitor_needs_its_certificate(tls_cell):
     for cert in (None, "forged"):
         with pytest.raises(zenoh.ZError):
             remote_session(d, remote, cert).close()
+
+
+def test_the_real_daemons_work_under_the_acl(cell, procs):
+    """`proxgate controller` and `proxgate robot` (pybullet) with their own identities,
+    watched by `proxgate monitor` as user monitor: everything they need is allowed."""
+    ep, files = cell
+
+    def env(user: str) -> dict[str, str]:
+        return {bus.ENV_USER: user, bus.ENV_PASSWORD_FILE: str(files[user])}
+    procs.start("robot", proxgate_argv("robot", "--router", ep, "--backend", "pybullet"),
+                env=env("robot"))
+    procs.start("controller", proxgate_argv("controller", "--router", ep), env=env("controller"))
+    watcher = session(ep, files, "monitor")
+    up: dict[str, threading.Event] = {"robot": threading.Event(),
+                                      "controller": threading.Event()}
+
+    def on_alive(s: zenoh.Sample) -> None:
+        name = str(s.key_expr).rsplit("/", 1)[-1]
+        if name in up and s.kind == zenoh.SampleKind.PUT:
+            up[name].set()
+    lsub = watcher.liveliness().declare_subscriber(topics.alive(ROBOT, "*"), on_alive,
+                                                    history=True)
+    try:
+        for name, ev in up.items():
+            assert ev.wait(60 * SLOWDOWN), f"{name} never came up under the ACL"
+    finally:
+        lsub.undeclare()
+        watcher.close()
+    mon = procs.start("monitor", proxgate_argv("monitor", "--router", ep, "--once", "3",
+                                               "--json"), env=env("monitor"))
+    assert mon.wait(60 * SLOWDOWN) == 0, mon.log()
+    snap = json.loads(mon.log().strip().splitlines()[-1])
+    assert snap["malformed"]["total"] == 0
+    procs_ = snap["processes"]
+    assert procs_["robot"]["alive"] and procs_["controller"]["alive"] and \
+        procs_["monitor"]["alive"] and procs_["router"]["alive"]
+    assert snap["controller"]["seen"] and not snap["controller"]["stale"]
+    assert snap["command"]["seen"] and not snap["command"]["stale"]
+    # no boards (no gateway here): the controller holds the arm still
+    assert snap["command"]["mode"] in ("stopping", "stopped")
+    assert snap["robot"]["seen"] and not snap["robot"]["stale"]
+    assert snap["robot"]["watchdog"] is not None and snap["robot"]["status_seen"]
