@@ -490,3 +490,83 @@ def test_cli_help_and_config_errors(procs: ProcessManager, tmp_path: Path) -> No
     assert "controller.rate_hz" in p.log()
     p = procs.start("controller-alg", proxgate_argv("controller", "--algorithm", "pid"))
     assert p.wait(60) == 2
+
+
+# ---------------------------------------------------------------------------
+# The shell's hand-over and timing, without zenoh
+
+
+class _FakeCore:
+    def __init__(self) -> None:
+        self.got: list[tuple[str, dict, float]] = []
+        self.bad: list[tuple[str, str]] = []
+
+    def on_proximity(self, msg: dict, t: float) -> None:
+        self.got.append(("proximity", msg, t))
+
+    def on_health(self, msg: dict, t: float) -> None:
+        self.got.append(("health", msg, t))
+
+    def on_joint_state(self, msg: dict, t: float) -> None:
+        if not isinstance(msg.get("q"), list):
+            raise topics.PayloadError("q: expected a list")
+        self.got.append(("joints", msg, t))
+
+    def count_malformed(self, key: str, reason: str) -> None:
+        self.bad.append((key, reason))
+
+
+def test_inbox_hands_over_everything_in_arrival_order() -> None:
+    from controller import cli
+
+    inbox = cli.Inbox(ROBOT)
+    core = _FakeCore()
+    k = lambda *p: topics.key(ROBOT, *p)  # noqa: E731
+    inbox.put(k("health", 4), topics.dumps({"v": 1, "board": 4, "state": "lost"}), 1.0)
+    inbox.put(k("proximity", 4), topics.dumps({"v": 1, "board": 4, "health": "ok"}), 2.0)
+    inbox.put(k("state", "joints"), topics.dumps({"v": 1, "q": [0] * 6}), 3.0)
+    inbox.put(k("state", "joints"), topics.dumps({"v": 1, "q": "bad"}), 4.0)
+    inbox.put(k("state", "joints"), topics.dumps({"v": 1, "q": [1] * 6}), 5.0)
+    inbox.put(k("proximity", 2), b"{not json", 6.0)
+    inbox.put(k("proximity", 3), topics.dumps({"v": 1, "board": 5}), 7.0)
+    inbox.put(k("health", 1), topics.dumps({"v": 2, "board": 1}), 8.0)
+    cli._feed(core, inbox, [0])
+    assert [(kind, t) for kind, _, t in core.got] == [
+        ("health", 1.0), ("proximity", 2.0), ("joints", 3.0), ("joints", 5.0)]
+    assert core.got[-1][1]["q"] == [1] * 6  # the latest wins
+    keys = [key for key, _ in core.bad]
+    assert keys == ["state/joints", "proximity/2", "proximity/3", "health/1"]
+    assert "does not match the key" in core.bad[2][1]
+    # taken once: the next tick starts empty
+    cli._feed(core, inbox, [0])
+    assert len(core.got) == 4 and len(core.bad) == 4
+
+
+def test_inbox_overflow_is_counted(monkeypatch: pytest.MonkeyPatch) -> None:
+    from controller import cli
+
+    monkeypatch.setattr(cli, "MAX_QUEUE", 3)
+    inbox = cli.Inbox(ROBOT)
+    for i in range(5):
+        inbox.put(topics.proximity(ROBOT, 1), topics.dumps({"v": 1, "board": 1}), float(i))
+    core = _FakeCore()
+    seen = [0]
+    cli._feed(core, inbox, seen)
+    assert len(core.got) == 3
+    assert core.bad == [("(overflow)", "controller input queue full: message dropped")] * 2
+    assert seen == [2]
+
+
+def test_loop_timing_statistics() -> None:
+    from controller import cli
+
+    lt = cli.LoopTiming(0.008)
+    for i in range(200):
+        lt.record(jitter_s=1e-4 if i % 100 else 5e-3, compute_s=2e-3 if i != 7 else 9e-3)
+    st = lt.status()
+    assert st["ticks"] == 200 and st["rate_hz"] == 125.0
+    assert st["overruns"] == 1  # the 9 ms tick exceeded the 8 ms period
+    assert st["jitter_max_us"] == pytest.approx(5000.0)
+    assert st["compute_max_us"] == pytest.approx(9000.0)
+    assert st["jitter_p50_us"] == pytest.approx(100.0)
+    assert st["compute_p50_us"] == pytest.approx(2000.0)
