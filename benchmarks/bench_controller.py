@@ -350,6 +350,8 @@ def main() -> int:
           f"{fz_res['max_deviation']}")
 
     ticks = {}
+    gc.collect()
+    gc.freeze()  # as the controller process does after start-up
     for alg in ALGORITHMS:
         r = bench_tick(cfg, kin, alg, args.ticks)
         ticks[alg] = r
