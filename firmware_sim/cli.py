@@ -234,6 +234,7 @@ class Shell:
         start = time.monotonic()
         next_log = 1.0
         counts: dict[int, int] = {}
+        pending: can.Message | None = None  # a command that ended the wait, handled first
         sdnotify.ready(f"{len(fw.boards)} boards on {self.bus.channel_info}")
         try:
             while not stop.is_set():
@@ -245,6 +246,10 @@ class Shell:
                     self._feed_version = feed.version
                     fw.set_truth(feed.latest)
                 out: list[can.Message] = []
+                if pending is not None:
+                    self.commands += 1
+                    out += fw.receive(pending, t)
+                    pending = None
                 while True:
                     try:
                         m = self.rx.get_nowait()
@@ -267,12 +272,10 @@ class Shell:
                     wake = min(wake, duration)
                 dt = wake - (time.monotonic() - start)
                 if dt > 0:
-                    try:
-                        m = self.rx.get(timeout=min(dt, 0.25))
+                    try:  # sleep until the deadline, or less if a command comes in
+                        pending = self.rx.get(timeout=min(dt, 0.25))
                     except queue.Empty:
                         pass
-                    else:
-                        self.rx.put(m)  # handled at the top, with the time it is handled
         finally:
             sdnotify.stopping()
             self._rx_stop.set()

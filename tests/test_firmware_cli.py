@@ -61,9 +61,10 @@ class Collector(threading.Thread):
             if m is not None:
                 self.frames.append(m)
             for a in list(self.actions):
-                trigger, msg = a
+                trigger, msg = a  # msg: one can.Message or a list sent back to back
                 if trigger(self):
-                    self.bus.send(msg)
+                    for m in msg if isinstance(msg, list) else [msg]:
+                        self.bus.send(m)
                     self.actions.remove(a)
 
     def close(self) -> None:
@@ -114,6 +115,9 @@ def test_in_process_on_virtual_bus_with_commands(tmp_path, capsys):
     col = Collector(chan, actions=[
         (lambda c: c.count(codec.DATA_BASE + 2) >= 30, command(2, "set_rate", 20, 11)),
         (lambda c: c.count(codec.DATA_BASE + 4) >= 30, command(4, "rebaseline", 0, 12)),
+        # back to back: handled in the order sent
+        (lambda c: c.count(codec.DATA_BASE + 6) >= 50,
+         [command(6, "set_rate", 30, 13), command(6, "set_rate", 40, 14)]),
     ])
     col.start()
     try:
@@ -126,9 +130,12 @@ def test_in_process_on_virtual_bus_with_commands(tmp_path, capsys):
     acks = {a.token: a for a in res["acks"]}
     assert acks[11].result == "ok" and acks[11].value == 20 and acks[11].board == 2
     assert acks[12].command == "rebaseline" and acks[12].board == 4 and acks[12].value > 0
+    order6 = [a.token for a in res["acks"] if a.board == 6]
+    assert order6 == [13, 14]
+    assert [s.rate_hz for s in res["status"][6]][-1] == 40
     n = {b: len(v) for b, v in res["data"].items()}
     # 100 Hz for ~1.9 s (loose: shared machine); board 2 at 20 Hz after ~0.4 s
-    assert all(140 <= n[b] <= 200 for b in n if b != 2), n
+    assert all(140 <= n[b] <= 200 for b in n if b not in (2, 6)), n
     assert n[2] < 100
     # the timeline's human at 15 mm on board 3, against that board's own baseline (same seed)
     base3 = Board(CFG.board(3), CFG.sensors, 3).model.baseline_raw(25.0)[0]
