@@ -447,3 +447,33 @@ def test_the_real_daemons_work_under_the_acl(cell, procs):
     assert snap["command"]["mode"] in ("stopping", "stopped")
     assert snap["robot"]["seen"] and not snap["robot"]["stale"]
     assert snap["robot"]["watchdog"] is not None and snap["robot"]["status_seen"]
+
+
+def test_monitor_from_another_host_over_mutual_tls(tls_cell, procs):
+    d, local, remote = tls_cell
+    laptop = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    laptop["zenoh"].update(
+        router=remote,
+        auth={"user": "remote-monitor", "password_file": str(d / "remote-monitor.password")},
+        tls={"root_ca_certificate": str(d / "ca.pem"),
+             "connect_certificate": str(d / "monitor.pem"),
+             "connect_private_key": str(d / "monitor.key"), "enable_mtls": True})
+    (d / "laptop.yaml").write_text(yaml.safe_dump(laptop))
+    mon = procs.start("monitor", proxgate_argv("monitor", "--config", str(d / "laptop.yaml"),
+                                               "--once", "3", "--json"))
+    controller = session(local, {"controller": d / "controller.password"}, "controller")
+    pub = controller.declare_publisher(topics.controller_status(ROBOT))
+    try:
+        deadline = time.monotonic() + 30 * SLOWDOWN
+        while mon.alive() and time.monotonic() < deadline:
+            pub.put(topics.dumps({"v": 1, "seq": 0, "t_pub": time.time(), "mode": "stopped",
+                                  "tank_energy_j": 0.5}))
+            time.sleep(0.02)
+    finally:
+        pub.undeclare()
+        controller.close()
+    assert mon.wait(30 * SLOWDOWN) == 0, mon.log()
+    snap = json.loads(mon.log().strip().splitlines()[-1])
+    assert snap["router"]["connected"]
+    assert snap["controller"]["mode"] == "stopped" and not snap["controller"]["stale"]
+    assert snap["processes"]["router"]["alive"] and snap["processes"]["monitor"]["alive"]
