@@ -22,6 +22,8 @@ from proxgate.config import ALGORITHMS
 
 HOME = [0.0, -1.9, 1.9, -1.571, -1.571, 0.0]
 CONE_M = 0.15          # lateral radius within which a board sees a point in front of it
+_CFG = config.load()
+_KIN = Kinematics(_CFG)  # shared by the property test's many cores
 
 
 @pytest.fixture(scope="module")
@@ -472,6 +474,40 @@ def test_backs_off_slowly_from_a_touching_human(cfg_hold: config.Config, board: 
     lp.check_limits()
 
 
+def test_runs_at_500_hz() -> None:
+    cfg = config.load(overrides={"controller": {"rate_hz": 500},
+                                 "trajectory": {"waypoints": [HOME, HOME]}})
+    lp = Loop(cfg, "vac+qp+fuzzy+vlim")
+    assert lp.dt == pytest.approx(0.002)
+    lp.run(0.05)
+    lp.put_obstacle(5, 0.06, "metal")
+    d = []
+    for _ in range(int(1.0 / lp.dt)):
+        d.append(lp.measure()[5][0])
+        lp.tick()
+    assert min(d) >= 59.5 and d[-1] > 85.0
+    assert all(s["passive"] for s in lp.statuses)
+    lp.check_limits()
+    # 2 ticks at 500 Hz are 4 ms
+    lp.send_joints = False
+    assert [lp.tick()[0]["mode"] for _ in range(3)][:2] == ["run", "run"]
+    assert "joint state stale" in lp.cmds[-1]["reason"]
+
+
+def test_full_trajectory_at_one_metre_per_second(cfg: config.Config) -> None:
+    fast = config.load(overrides={"trajectory": {"max_tcp_speed_m_s": 1.0}})
+    slow = Loop(cfg, "vac+qp+fuzzy")
+    lp = Loop(fast, "vac+qp+fuzzy")
+    for loop in (slow, lp):
+        for _ in range(int(10.0 / loop.dt)):
+            loop.tick()
+            if loop.core.done:
+                break
+        assert loop.core.done
+        loop.check_limits()
+    assert lp.t < slow.t                   # faster reference, sooner done
+
+
 # --- properties over random inputs ------------------------------------------------
 
 board_input = st.tuples(st.one_of(st.none(), st.floats(0.0, 250.0)),
@@ -479,13 +515,19 @@ board_input = st.tuples(st.one_of(st.none(), st.floats(0.0, 250.0)),
                         st.floats(-800.0, 800.0))
 
 
+tick_input = st.tuples(st.lists(board_input, min_size=11, max_size=11),
+                       st.booleans(),                        # the joint state arrives
+                       st.one_of(st.none(), st.sampled_from(_CFG.board_ids)))  # silent
+
+
 @settings(max_examples=40, deadline=None)
 @given(algorithm=st.sampled_from(ALGORITHMS),
        dq=st.lists(st.floats(-0.4, 0.4), min_size=6, max_size=6),
-       ticks=st.lists(st.lists(board_input, min_size=11, max_size=11), min_size=3,
-                      max_size=25))
+       ticks=st.lists(tick_input, min_size=3, max_size=30))
 def test_limits_and_tank_bounds_hold_for_any_inputs(algorithm: str, dq: list[float],
                                                     ticks) -> None:
+    """Random poses, readings and dropouts (joint state or a board silent for a tick):
+    in every mode the command is finite, within the speed limits and eq. 18."""
     cfg = _CFG
     core = ControllerCore(cfg, kin=_KIN, algorithm=algorithm)
     q = np.array(HOME) + np.array(dq)
@@ -494,11 +536,14 @@ def test_limits_and_tank_bounds_hold_for_any_inputs(algorithm: str, dq: list[flo
     prev = np.zeros(6)
     a = cfg.controller.max_joint_acceleration_rad_s2
     tank_lo, tank_hi = cfg.controller.tank_min_j, cfg.controller.tank_max_j
-    for k, boards in enumerate(ticks):
+    for k, (boards, joints, silent) in enumerate(ticks):
         t = k * dt
-        core.on_joint_state({"v": 1, "seq": k, "t_pub": t, "t_meas": t, "q": q.tolist(),
-                             "qd": qd.tolist(), "source": "test"}, t)
+        if joints or k == 0:
+            core.on_joint_state({"v": 1, "seq": k, "t_pub": t, "t_meas": t,
+                                 "q": q.tolist(), "qd": qd.tolist(), "source": "test"}, t)
         for b, (d, mat, app) in zip(cfg.board_ids, boards, strict=True):
+            if b == silent and k > 0:
+                continue
             core.on_proximity({"v": 1, "seq": k, "t_pub": t, "board": b, "t_rx": t,
                                "counter": 0, "distance_mm": d,
                                "material": mat if d is not None else "none",
@@ -510,11 +555,9 @@ def test_limits_and_tank_bounds_hold_for_any_inputs(algorithm: str, dq: list[flo
         assert np.all(np.abs(qd) <= core.qd_max + 1e-9)
         assert np.abs(qd - prev).max() <= a * dt * (1 + 1e-9) + 1e-12   # eq. 18
         assert tank_lo - 1e-12 <= status["tank_energy_j"] <= tank_hi + 1e-12
-        assert status["passive"]
+        assert status["passive"] in (True, None)          # None: not run yet
+        assert cmd["mode"] == "run" or not any(np.abs(qd) > np.abs(prev) + 1e-12)
         topics.dumps(status)
         prev = qd
         q = q + qd * dt
 
-
-_CFG = config.load()
-_KIN = Kinematics(_CFG)
