@@ -200,7 +200,10 @@ def test_truth_from_zenoh_and_liveliness(capsys):
     assert abs(sum(d4[:30]) / 30 - sum(d4[-30:]) / 30) < 5
     assert topics.alive("ur10", "firmware-sim") in alive
     err = capsys.readouterr().err
-    assert "truth=zenoh" in err and "truth_bad=0" not in err.splitlines()[-1]
+    last = [ln for ln in err.splitlines() if "truth_bad=" in ln][-1]
+    assert "truth=zenoh" in last
+    stats = dict(kv.split("=") for kv in last.split() if kv.startswith("truth_"))
+    assert int(stats["truth_msgs"]) > 10 and int(stats["truth_bad"]) > 10  # counted, dropped
 
 
 def _run(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
