@@ -143,8 +143,14 @@ class ControllerCore:
         self._t_rx_last = np.full(n, -np.inf)
         self._health = ["unknown"] * n
         self._bad_health = np.ones(n, dtype=bool)
+        self._n_bad_health = n                   # boards whose health is not "ok"
         self._bad = np.ones(n, dtype=bool)       # last check: board not fresh
-        self._prox_age = np.full(n, np.inf)
+        self._all_fresh = False
+        self._oldest_age = math.inf
+        # Per-reading copies in the units the constraint rows want.
+        self._dist_mm = np.full(n, np.inf)
+        self._metal = np.zeros(n, dtype=bool)
+        self._seen = np.zeros(n, dtype=bool)     # something within the detection limit
         self.malformed: dict[str, int] = {}
         self.last_malformed: str = ""
         self.dropped: dict[str, int] = {}
@@ -164,6 +170,7 @@ class ControllerCore:
         self.tau = 0.0
         self._wp_next = 0            # first config waypoint not yet reached
         self._traj_base = 0          # config index of the trajectory's second waypoint
+        self._next_arrival = 0.0     # trajectory time of the next waypoint arrival
         self._last_vac: VacStep | None = None
 
         # Preallocated task stack: TCP (3), sensors (n), posture (6).
@@ -268,14 +275,17 @@ class ControllerCore:
         else:
             dist, code, app_m = max(float(d), 0.0) / 1000.0, MATERIAL_CODES[mat], app / 1000.0
         self._dist[i] = dist
+        self._dist_mm[i] = 1000.0 * dist
         self._mat[i] = code
+        self._metal[i] = code == METAL
+        self._seen[i] = dist < self.d_lim
         self._app[i] = app_m
         self._F[i] = eq13(dist, code, app_m, self.k0, self.d_des, self.d_lim)[1]
         # Age counts from the frame's reception when that is earlier than the message's
         # arrival here: a backlog of old frames never looks fresh.
         self._t_prox[i] = min(float(t), t_rx)
         self._health[i] = health
-        self._bad_health[i] = health != GOOD_HEALTH
+        self._set_health(i, health)
 
     def on_health(self, msg: dict[str, Any], t: float) -> None:
         """A ``health/<board>`` payload received at time ``t``."""
@@ -290,19 +300,29 @@ class ControllerCore:
             self.count_malformed(self._board_key("health", msg), str(e))
             return
         self._health[i] = state
-        self._bad_health[i] = state != GOOD_HEALTH
+        self._set_health(i, state)
 
     # -- fail-safe -----------------------------------------------------------------
+
+    def _set_health(self, i: int, state: str) -> None:
+        self._health[i] = state
+        bad = state != GOOD_HEALTH
+        if bad != self._bad_health[i]:
+            self._n_bad_health += 1 if bad else -1
+            self._bad_health[i] = bad
 
     def input_problems(self, t: float) -> list[str]:
         """Why the inputs do not allow motion at ``t`` (empty: all fresh)."""
         tol = 1e-9
-        age = np.subtract(t, self._t_prox, out=self._prox_age)
+        oldest = self._oldest_age = t - float(self._t_prox.min())
+        js_ok = self._t_js is not None and t - self._t_js <= self.js_max_age + tol
+        if js_ok and self._n_bad_health == 0 and oldest <= self.prox_max_age + tol:
+            self._all_fresh = True
+            return []
+        self._all_fresh = False
+        age = t - self._t_prox
         bad = np.greater(age, self.prox_max_age + tol, out=self._bad)
         bad |= self._bad_health
-        js_ok = self._t_js is not None and t - self._t_js <= self.js_max_age + tol
-        if js_ok and not bad.any():
-            return []
         probs = []
         if self._t_js is None:
             probs.append("no joint state")
@@ -335,13 +355,19 @@ class ControllerCore:
             dwell_s=self.cfg.trajectory.dwell_s)
         self._traj_base = self._wp_next
         self.tau = 0.0
+        self._next_arrival = 0.0
 
     def _waypoint_reached(self) -> None:
         """Advance ``_wp_next`` past the waypoints the reference has reached."""
         assert self.traj is not None
+        if self.tau + 1e-9 < self._next_arrival:
+            return
         reached = self.traj.waypoints_reached(self.tau)  # in traj indexing, start = 0
         self._wp_next = max(self._wp_next, min(self._traj_base + reached,
                                                len(self.cfg.trajectory.waypoints)))
+        arrivals = self.traj.arrivals
+        self._next_arrival = arrivals[reached + 1] if reached + 1 < len(arrivals) \
+            else math.inf
 
     # -- the tick ------------------------------------------------------------------
 
@@ -516,24 +542,24 @@ class ControllerCore:
         """
         Gs, hs = [], []
         names: list[str] = []
-        dist, mat = self._dist, self._mat
-        idx = np.flatnonzero(dist < self.d_lim)
-        m = int(idx.size)
+        seen = self._seen
+        m = int(seen.sum())
         if m == self.n:
-            G, h = qpmod.obstacle_rows_batch(N, Js, 1000.0 * dist, mat == METAL, self.qd_cmd,
+            G, h = qpmod.obstacle_rows_batch(N, Js, self._dist_mm, self._metal, self.qd_cmd,
                                              dt, self.limits)
             names += self._obs_names
         elif m:
-            G, h = qpmod.obstacle_rows_batch(N[idx], Js[idx], 1000.0 * dist[idx],
-                                             mat[idx] == METAL, self.qd_cmd, dt, self.limits)
+            idx = np.flatnonzero(seen)
+            G, h = qpmod.obstacle_rows_batch(N[idx], Js[idx], self._dist_mm[idx],
+                                             self._metal[idx], self.qd_cmd, dt, self.limits)
             names += [self._obs_names[i] for i in idx.tolist()]
         if m:
             Gs.append(G)
             hs.append(h)
         v_allowed = None
         if self.use_vlim and i_min >= 0:
-            v = qpmod.cartesian_speed_limit(1000.0 * d_min, MATERIAL_NAMES[int(mat[i_min])],
-                                            self.limits)
+            v = qpmod.cartesian_speed_limit(1000.0 * d_min,
+                                            MATERIAL_NAMES[int(self._mat[i_min])], self.limits)
             if math.isfinite(v):
                 # Eq. 16 on the TCP (the paper's J) and on the sensor point nearest to the
                 # obstacle: the part of the arm next to the person moves slowly too.
@@ -582,7 +608,9 @@ class ControllerCore:
         else:
             nearest_mm = nearest_board = nearest_app = None
             nearest_mat = "none"
-        oldest = float(self._prox_age.max())
+        oldest = self._oldest_age
+        bad = [] if self._all_fresh else \
+            [self.board_ids[j] for j in np.flatnonzero(self._bad).tolist()]
         vac = self.vac
         msg: dict[str, Any] = {
             "v": topics.SCHEMA_VERSION, "seq": self._seq_status, "t_pub": t,
@@ -599,7 +627,7 @@ class ControllerCore:
             "qd_cmd": self.qd_cmd.tolist(),
             "joint_state_age_s": None if self._t_js is None else t - self._t_js,
             "proximity_age_s": oldest if math.isfinite(oldest) else None,
-            "boards_bad": [self.board_ids[j] for j in np.flatnonzero(self._bad).tolist()],
+            "boards_bad": bad,
             "malformed": dict(self.malformed), "dropped": dict(self.dropped),
             "passivity_violations": self.passivity_violations,
         }
