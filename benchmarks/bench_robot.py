@@ -5,7 +5,7 @@
 Per-call times in microseconds, medians and p99 over single calls (after a warm-up).
 Measured: ``SimArm.step_tick`` (8 physics steps of 1 ms, scripted obstacles, contact
 collection) with no obstacles and in the static-metal and two-humans-one-link scenarios;
-``sense`` (11 boards x 19 rays in one rayTestBatch); ``joint_state``; the command guard's
+``sense`` (11 boards x 37 rays in two rayTestBatch calls); ``joint_state``; the command guard's
 ``accept`` of a raw message plus ``output``; building a ``SimArm``.  The baseline, measured
 in the same run, is 8 bare ``pybullet.stepSimulation`` calls on the same arm: the ratio is
 what the world adds on top of the physics.  The last line of output is one JSON object.

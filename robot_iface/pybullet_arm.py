@@ -98,7 +98,7 @@ class SimArm:
     """A velocity-controlled UR10 with the obstacles of ``scenario`` (see module doc)."""
 
     def __init__(self, cfg: Config, scenario: Scenario | None = None, gui: bool = False,
-                 rays_per_sensor: int = 19, cone_half_angle_deg: float = 25.0,
+                 rays_per_sensor: int = 37, cone_half_angle_deg: float = 45.0,
                  q0: Sequence[float] | None = None):
         self.cfg = cfg
         self.scenario = scenario

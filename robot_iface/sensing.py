@@ -1,10 +1,14 @@
-"""Proximity ground truth: each sensor's field as a small cone of rays.
+"""Proximity ground truth: each sensor's field as a cone of rays.
 
 A dual-type board senses the nearest object in front of it out to 200 mm.  Its field is
 modelled as a cone of rays about the board's outward normal (one along the normal, rings
-around it); the nearest hit of any ray is the distance, the hit body's material the
-material.  ``cone_directions`` and ``reduce_hits`` are pure numpy; ``cast`` runs the rays
-through pybullet's ``rayTestBatch`` in batches of at most 256 rays (pybullet's limit).
+around it); the nearest hit of any ray is the distance (from the board's point to that
+surface point), the hit body's material the material.  A capacitive electrode's field is
+broad, so the default cone is wide (45 degrees half-angle, 37 rays): an object beside a
+link, not only straight in front of a board, is seen, as on the real arm.
+``cone_offsets``, ``cone_directions``, ``ray_segments`` and ``reduce_hits`` are pure numpy;
+``cast`` runs the rays through pybullet's ``rayTestBatch`` in batches of at most 256 rays
+(pybullet's limit).
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import numpy as np
 MAX_RAYS_PER_CALL = 256  # pybullet.rayTestBatch limit (NOTES.md section 7)
 
 
-def cone_offsets(n_rays: int = 19, half_angle_deg: float = 25.0) -> np.ndarray:
+def cone_offsets(n_rays: int = 37, half_angle_deg: float = 45.0) -> np.ndarray:
     """Unit directions (n_rays, 3) of a cone about +z: the axis, then rings.
 
     Rings of 6, 12, 18, ... rays at evenly spaced polar angles up to ``half_angle_deg``;

@@ -2,24 +2,24 @@
 name: two-hands-two-links
 description: >
   While the arm sweeps from the pick to the place pose, a person behind the robot reaches
-  for the upper arm and another, in front, for the wrist.  Each hand follows its link,
+  for the upper arm and another comes at the wrist from the side it moves towards.  Each hand follows its link,
   stops 40 mm from it, holds for 1.5 s and withdraws: the arm must keep its distance at
   both links at once.
-duration_s: 9
+duration_s: 15
 config:
   trajectory:
     waypoints:
-      - [0.9, -1.4, 2.2, -2.371, -1.571, 0.0]    # pick (down)
-      - [0.9, -1.6, 1.9, -1.871, -1.571, 0.0]    # lift
-      - [-0.5, -1.6, 1.9, -1.871, -1.571, 0.0]   # over to the place pose
-      - [-0.5, -1.4, 2.2, -2.371, -1.571, 0.0]   # place (down)
+      - [-0.5, -1.4, 2.2, -2.371, -1.571, 0.0]   # pick (down)
+      - [-0.5, -1.6, 1.9, -1.871, -1.571, 0.0]   # lift
+      - [0.9, -1.6, 1.9, -1.871, -1.571, 0.0]    # over to the place pose
+      - [0.9, -1.4, 2.2, -2.371, -1.571, 0.0]    # place (down)
     max_tcp_speed_m_s: 0.3
     dwell_s: 0.3
 obstacles:
   - name: hand_upper_arm
     material: human
     shape: human_arm
-    pos: [-0.45, 0.45, 0.60]
+    pos: [-0.45, 0.25, 0.60]
     motion: approach
     aim: true
     target: {link: upper_arm_link, offset: [0.0, 0.0, 0.4]}   # the upper arm's sensor ring
@@ -30,7 +30,7 @@ obstacles:
   - name: hand_wrist
     material: human
     shape: human_arm
-    pos: [0.95, 0.20, 0.62]
+    pos: [0.254, 0.652, 0.55]
     motion: approach
     aim: true
     target: {link: wrist_3_link}
