@@ -1,0 +1,579 @@
+"""proxgate calibrate: the curve fit, the session, the config edit, and the whole procedure
+against the simulated firmware, whose true curve is known (firmware_sim takes it from
+the config it runs with: here amplitudes and a decay length unlike the defaults)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+import yaml
+from conftest import SLOWDOWN, ProcessManager, Router, proxgate_argv
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware_sim.board import Firmware
+from gateway import calibrate as cal
+from gateway.core import Gateway
+from gateway.fit import FitError, SweepPoint, fit_curve
+from proxgate import config as cfgmod
+from proxgate import topics
+from proxgate.config import ConfigError
+
+BOARD = 3
+TRUE_CAL = {"cap_amplitude_ff": {"human": 380.0, "metal": 1000.0, "plastic": 55.0},
+            "cap_decay_mm": 50.0}
+SWEEP = {"human": (20.0, 35.0, 50.0, 70.0, 90.0, 120.0, 150.0, 180.0),
+         "metal": (20.0, 50.0, 90.0, 130.0, 180.0),
+         "plastic": (20.0, 50.0, 90.0, 130.0)}
+
+
+def _default_data() -> dict[str, Any]:
+    return yaml.safe_load(cfgmod.DEFAULT_CONFIG.read_text())
+
+
+def true_config() -> cfgmod.Config:
+    """The simulated boards' physics: every board with the TRUE_CAL curve."""
+    data = _default_data()
+    for b in data["boards"]:
+        b["calibration"] = dict(TRUE_CAL)
+    return cfgmod.loads(yaml.safe_dump(data), "<true>")
+
+
+# ---------------------------------------------------------------------------
+# the fit (pure)
+
+
+def _points(amps: dict[str, float], decay: float, dists: tuple[float, ...], sigma: float,
+            rng: np.random.Generator | None = None) -> list[SweepPoint]:
+    out = []
+    for m, a in amps.items():
+        for d in dists:
+            y = a * math.exp(-d / decay)
+            if rng is not None:
+                y += sigma * float(rng.standard_normal())
+            out.append(SweepPoint(m, d, y, sigma, 100))
+    return out
+
+
+def test_fit_recovers_an_exact_curve() -> None:
+    amps = {"human": 420.0, "metal": 900.0}
+    f = fit_curve(_points(amps, 45.0, (20, 40, 80, 120, 180), 0.05))
+    for m, a in amps.items():
+        assert f.amplitude_ff[m] == pytest.approx(a, rel=1e-9)
+    assert f.decay_mm == pytest.approx(45.0, rel=1e-9)
+    assert f.max_abs_residual_mm < 1e-6 and f.chi2 < 1e-12
+    assert f.distance_mm(f.shift_ff(77.0, "metal"), "metal") == pytest.approx(77.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(a_h=st.floats(100, 1000), a_m=st.floats(300, 2000), decay=st.floats(20, 80),
+       sigma=st.floats(0.01, 0.3), seed=st.integers(0, 2**32 - 1))
+def test_fit_is_within_its_error_bars(a_h: float, a_m: float, decay: float, sigma: float,
+                                      seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    amps = {"human": a_h, "metal": a_m}
+    dists = tuple(d for d in (15, 30, 50, 75, 100, 130, 160, 190)
+                  if a_h * math.exp(-d / decay) > 10 * sigma)
+    if len(dists) < 3:
+        return
+    f = fit_curve(_points(amps, decay, dists, sigma, rng))
+    for m, a in amps.items():
+        assert abs(f.amplitude_ff[m] - a) <= 5 * f.amplitude_sigma_ff[m]
+    assert abs(f.decay_mm - decay) <= 5 * f.decay_sigma_mm
+    # the log-linear start is already close; the refinement only polishes it
+    assert f.initial_decay_mm == pytest.approx(decay, rel=0.1)
+
+
+def test_residuals_in_mm_are_what_the_curve_reads() -> None:
+    pts = _points({"human": 400.0}, 40.0, (20, 50, 80, 140, 180), 1e-4)
+    # the target at "100 mm" was really at 105 mm; a large sigma keeps it out of the fit
+    pts.append(SweepPoint("human", 100.0, 400.0 * math.exp(-105.0 / 40.0), 100.0, 100))
+    f = fit_curve(pts)
+    r = next(p for p in f.residuals if p.distance_mm == 100.0)
+    assert r.fit_distance_mm == pytest.approx(105.0, abs=1e-3)
+    assert r.residual_mm == pytest.approx(5.0, abs=1e-3)
+    assert r.residual_ff == pytest.approx(400.0 * math.exp(-2.5) - r.shift_ff, rel=1e-6)
+    assert f.max_abs_residual_mm == pytest.approx(5.0, abs=1e-3)
+
+
+def test_fit_refuses_what_cannot_be_fitted() -> None:
+    with pytest.raises(FitError, match="no sweep points"):
+        fit_curve([])
+    with pytest.raises(FitError, match="two distances"):
+        fit_curve([SweepPoint("human", 50.0, 100.0, 0.1), SweepPoint("metal", 50.0, 200.0, 0.1)])
+    with pytest.raises(FitError, match="metal: no point shows a capacitance"):
+        fit_curve(_points({"human": 400.0}, 45.0, (20, 60), 0.1)
+                  + [SweepPoint("metal", 40.0, -0.2, 0.1)])
+    with pytest.raises(FitError, match="does not fall with distance"):
+        fit_curve([SweepPoint("human", 20.0, 10.0, 0.1), SweepPoint("human", 80.0, 50.0, 0.1)])
+    with pytest.raises(FitError, match="sigma must be > 0"):
+        fit_curve([SweepPoint("human", 20.0, 10.0, 0.0), SweepPoint("human", 80.0, 5.0, 0.1)])
+
+
+# ---------------------------------------------------------------------------
+# sweep, prompts, holds, drift correction (pure)
+
+
+def test_sweep_specs() -> None:
+    assert cal.parse_sweep("human:20,40.5,180") == ("human", (20.0, 40.5, 180.0))
+    for bad in ("human", "wood:20,30", "human:", "human:20,x", "metal:0,50", "metal:50,250",
+                "metal:20,20"):
+        with pytest.raises(ConfigError) as e:
+            cal.parse_sweep(bad)
+        assert e.value.file == "--sweep"
+
+
+def test_plan_and_prompts() -> None:
+    steps = cal.plan({"human": (20.0, 60.0), "metal": (30.0,)})
+    assert [(s.kind, s.material, s.distance_mm) for s in steps] == [
+        ("baseline", None, None), ("point", "human", 20.0), ("point", "human", 60.0),
+        ("point", "metal", 30.0), ("baseline", None, None)]
+    assert steps[1].prompt(3) == "[2/5] hold a human target at 20 mm from board 3 and " \
+        "press Enter"
+    assert steps[0].prompt(3).startswith("[1/5] baseline (start): remove every object")
+    assert steps[-1].prompt(3).startswith("[5/5] baseline (end)")
+
+
+def _prox(board: int, cap: float, flags: list[str] | None = None) -> dict[str, Any]:
+    return {"v": 1, "seq": 0, "t_pub": 0.0, "board": board, "cap_ff": cap,
+            "sensor_flags": flags or []}
+
+
+def test_hold_window_keeps_only_valid_samples_in_the_window() -> None:
+    step = cal.plan({"human": (20.0,)})[1]
+    w = cal.HoldWindow(step, 3, t0=10.0, settle_s=0.5, hold_s=1.0)
+    assert not w.feed(_prox(3, 999.0), 10.2)  # settling: ignored
+    for i in range(100):
+        t = 10.5 + i * 0.01
+        w.feed(_prox(3, 8100.0 + (1.0 if i % 2 else -1.0)), t)
+    w.feed(_prox(4, 7000.0), 11.0)
+    w.feed(_prox(3, 8100.0, ["cap_watchdog"]), 11.0)
+    w.feed(_prox(3, float("nan")), 11.0)
+    w.feed({"board": 3, "cap_ff": True, "sensor_flags": []}, 11.0)
+    assert w.feed(_prox(3, 8100.0), 11.5)  # the end
+    assert w.feed(_prox(3, 5.0), 11.6)  # beyond: not used
+    h = w.result()
+    assert h.samples == 101 and h.rejected == 4
+    assert h.mean_ff == pytest.approx(8100.0, abs=0.02)
+    assert h.std_ff == pytest.approx(1.0, abs=0.01)
+    assert h.t_begin == 10.5 and h.t_end == 11.5
+
+
+def _feed_hold(session: cal.Session, step: cal.Step, t0: float, cap_of_t: Any,
+               rate: float = 100.0) -> cal.Hold:
+    w = session.window(step, t0)
+    t = t0
+    while not w.feed(_prox(session.board, cap_of_t(t)), t):
+        t = round(t + 1.0 / rate, 9)
+    return w.result()
+
+
+def test_session_corrects_a_linear_drift_and_rejects_bad_holds() -> None:
+    amps, decay = {"human": 400.0, "metal": 800.0}, 40.0
+    sweep = {"human": (20.0, 60.0, 120.0), "metal": (30.0, 90.0)}
+    s = cal.Session(3, sweep, rate_hz=100.0, settle_s=0.2, hold_s=1.0)
+    drift = 0.05  # fF/s: the board warming up
+
+    def base(t: float) -> float:
+        return 8000.0 + drift * t
+
+    t = 0.0
+    for step in s.steps:
+        if step.kind == cal.BASELINE:
+            h = _feed_hold(s, step, t, base)
+        else:
+            shift = amps[step.material] * math.exp(-step.distance_mm / decay)
+            h = _feed_hold(s, step, t, lambda tt, sh=shift: base(tt) + sh)
+        assert s.accept(h) == []
+        t = h.t_end + 3.0  # the operator takes 3 s to move the target
+    res = s.result(position_sigma_mm=0.0)
+    assert res.drift_ff == pytest.approx(drift * (res.baseline_end.t_mid
+                                                  - res.baseline_start.t_mid), rel=1e-6)
+    for p in res.points:
+        assert p.shift_ff == pytest.approx(amps[p.material] * math.exp(-p.distance_mm / decay),
+                                           abs=1e-6)
+    assert res.fit.decay_mm == pytest.approx(decay, rel=1e-6)
+    vals = res.calibration_values(cfgmod.Calibration())
+    assert vals["cap_amplitude_ff"] == {"human": 400.0, "metal": 800.0, "plastic": 40.0}
+    assert vals["cap_decay_mm"] == 40.0
+    assert vals["cap_baseline_ff"] == pytest.approx(base(res.baseline_end.t_mid), abs=1e-3)
+    assert "cap_baseline_ff" not in res.calibration_values(cfgmod.Calibration(), False)
+
+    # a target that moves during the hold, a board that falls silent
+    step = s.steps[1]
+    moving = _feed_hold(s, step, 0.0, lambda tt: 8100.0 + 40.0 * tt)
+    assert "hold the target still" in s.problems(moving)[0]
+    w = s.window(step, 0.0)
+    for i in range(10):
+        w.feed(_prox(3, 8100.0), 0.2 + 0.01 * i)
+    assert "only 10 valid samples" in s.problems(w.result())[0]
+
+
+# ---------------------------------------------------------------------------
+# against the simulated firmware, in lock-step (firmware core -> CAN -> gateway core)
+
+
+class Bench:
+    """One board of the firmware core read through the gateway core, at 1 ms steps; the
+    proximity payloads go through JSON as on zenoh."""
+
+    def __init__(self, true_cfg: cfgmod.Config, gw_cfg: cfgmod.Config, seed: int,
+                 temperature_c: float | None = None):
+        self.fw = Firmware(true_cfg, seed=seed, boards=[BOARD])
+        self.board = self.fw.boards[BOARD]
+        self.board.temperature_override = temperature_c
+        self.truth: tuple[float | None, str] = (None, "none")
+        self.board.truth_source = lambda t: self.truth
+        self.gw = Gateway(gw_cfg)
+        self.key = topics.proximity(gw_cfg.robot, BOARD)
+        self.k = 0
+        self.t = 0.0
+
+    def run(self, until: float, on_prox: Any = None) -> None:
+        while self.t < until:
+            self.k += 1
+            t = self.t = round(self.k * 0.001, 9)
+            for m in self.fw.step(t):
+                for key, p in self.gw.on_message(m, t):
+                    if key == self.key and on_prox is not None:
+                        on_prox(topics.loads(self.gw.encode(key, p)), t)
+            self.gw.poll(t)
+
+    def sweep(self, session: cal.Session, position_sigma_mm: float = 0.0
+              ) -> cal.CalibrationResult:
+        self.run(0.5)  # boot
+        for step in session.steps:
+            self.truth = (None, "none") if step.kind == cal.BASELINE else \
+                (step.distance_mm, step.material)
+            w = session.window(step, self.t)
+            done = [False]
+
+            def on(p: dict[str, Any], t: float, w: cal.HoldWindow = w,
+                   done: list[bool] = done) -> None:
+                done[0] = done[0] or w.feed(p, t)
+
+            while not done[0]:
+                self.run(self.t + 0.01, on)
+            assert session.accept(w.result()) == []
+            self.run(self.t + 1.0)  # the operator moves the target
+        return session.result(position_sigma_mm)
+
+
+@pytest.fixture(scope="module")
+def lockstep_fit() -> tuple[cal.CalibrationResult, Bench]:
+    bench = Bench(true_config(), cfgmod.load(None), seed=5)
+    session = cal.Session(BOARD, SWEEP, settle_s=0.3, hold_s=1.0)
+    return bench.sweep(session), bench
+
+
+def test_fit_against_the_firmware_finds_its_true_curve(lockstep_fit: Any) -> None:
+    res, bench = lockstep_fit
+    truth = bench.board.model.p
+    f = res.fit
+    # the board warmed up during the sweep (~0.5 fF): the two baselines show it
+    assert 0.2 < res.drift_ff < 1.5
+    # within 4 standard errors of the noise (0.3 fF RMS per sample, 100 samples a hold),
+    # and so within a fraction of a percent
+    for m in ("human", "metal", "plastic"):
+        assert abs(f.amplitude_ff[m] - truth.cap_amplitude_ff[m]) <= 4 * f.amplitude_sigma_ff[m]
+        assert f.amplitude_ff[m] == pytest.approx(truth.cap_amplitude_ff[m], rel=0.01)
+    assert abs(f.decay_mm - truth.cap_decay_mm) <= 4 * f.decay_sigma_mm
+    assert f.decay_mm == pytest.approx(truth.cap_decay_mm, rel=0.005)
+    assert f.chi2_red < 3.0  # the model and the noise explain the data
+    # the baseline is the board's parasitic capacitance (+ the warm-up, 1.6 fF/degC)
+    t_end = res.baseline_end.t_mid
+    temp = bench.board.temperature_c(t_end)
+    assert res.baseline_end.mean_ff == pytest.approx(
+        truth.cap_parasitic_ff + 1.6 * (temp - 25.0), abs=0.1)
+    # distances read with the fitted curve, across the range
+    for m, top in (("human", 180), ("metal", 180), ("plastic", 130)):
+        for d in range(20, top + 1, 5):
+            shift = truth.cap_amplitude_ff[m] * math.exp(-d / truth.cap_decay_mm)
+            assert f.distance_mm(shift, m) == pytest.approx(d, abs=2.0), (m, d)
+    assert max(abs(r.residual_mm) for r in f.residuals) < 3.0
+    assert res.warnings == []
+
+
+def test_the_gateway_reads_true_distances_with_the_new_calibration(tmp_path: Path) -> None:
+    """Calibrate (temperature held, so the written baseline stays right), write the config,
+    then a gateway core loaded with it converts the board's capacitances to the distances
+    the target is at; the old calibration did not."""
+    warm = 31.0
+    conf = tmp_path / "robot.yaml"
+    conf.write_text(cfgmod.DEFAULT_CONFIG.read_text())
+    old_cfg = cfgmod.load(conf)
+    session = cal.Session(BOARD, {"human": SWEEP["human"], "metal": SWEEP["metal"]},
+                          settle_s=0.3, hold_s=1.0)
+    res = Bench(true_config(), old_cfg, seed=9, temperature_c=warm).sweep(session, 0.5)
+    values = res.calibration_values(old_cfg.board(BOARD).calibration)
+    bak, preserved = cal.write_calibration(conf, BOARD, values)
+    assert preserved and bak.read_text() == cfgmod.DEFAULT_CONFIG.read_text()
+    new_cfg = cfgmod.load(conf)
+    got = new_cfg.board(BOARD).calibration
+    assert got.cap_baseline_ff == values["cap_baseline_ff"]
+    assert got.cap_amplitude_ff == values["cap_amplitude_ff"]
+
+    def readings(cfg: cfgmod.Config, targets: list[tuple[float, str]]
+                 ) -> list[tuple[float, str, float, str]]:
+        bench = Bench(true_config(), cfg, seed=9, temperature_c=warm)
+        bench.run(1.0)
+        out = []
+        for d, m in targets:
+            bench.truth = (d, m)
+            got: list[dict[str, Any]] = []
+            bench.run(bench.t + 0.5, lambda p, t, got=got: got.append(p))
+            tail = got[-20:]  # settled: the classifier's debounce and speed filter done
+            mean = sum(p["distance_mm"] for p in tail) / len(tail)
+            out.append((d, m, mean, tail[-1]["material"]))
+        return out
+
+    targets = [(float(d), "human") for d in range(20, 181, 20)] + \
+        [(d, "metal") for d in (20.0, 30.0, 40.0)]  # metal is told apart up to ~50 mm
+    for d, m, mean, mat in readings(new_cfg, targets):
+        assert mat == m
+        assert mean == pytest.approx(d, abs=3.0), (d, m)
+    errors = [abs(mean - d) for d, m, mean, _ in readings(old_cfg, targets)]
+    assert max(errors) > 5.0  # the default curve is not this board's
+
+
+# ---------------------------------------------------------------------------
+# the config edit
+
+
+def test_config_edit_changes_only_the_board(tmp_path: Path) -> None:
+    text = cfgmod.DEFAULT_CONFIG.read_text()
+    values = {"cap_baseline_ff": 8012.345, "cap_amplitude_ff": {"human": 381.5},
+              "cap_decay_mm": 49.87}
+    new, preserved = cal.update_config_text(text, BOARD, values)
+    assert preserved
+    old_lines, new_lines = text.splitlines(), new.splitlines()
+    changed = [i for i, (a, b) in enumerate(zip(old_lines, new_lines, strict=True)) if a != b]
+    assert len(changed) == 1 and "id: 3," in new_lines[changed[0]]
+    assert "# 11 dual-type boards" in new  # comments kept
+    data, old = yaml.safe_load(new), yaml.safe_load(text)
+    assert data["boards"][2]["calibration"] == values
+    data["boards"][2].pop("calibration")
+    assert data == old
+    # again: the calibration now exists (flow style) and is replaced in place
+    again, preserved = cal.update_config_text(new, BOARD, {"cap_decay_mm": 50.5})
+    assert preserved
+    c = cfgmod.loads(again).board(BOARD).calibration
+    assert c.cap_decay_mm == 50.5 and c.cap_baseline_ff == 8012.345
+    assert c.cap_amplitude_ff["human"] == 381.5
+
+
+BLOCK_CONFIG = """\
+# a robot with block-style boards
+schema: 1
+boards:
+  - id: 1
+    link: upper_arm_link   # the first one
+    position: [0.075, 0.0, 0.40]
+    normal: [1, 0, 0]
+  - id: 3
+    link: forearm_link
+    position: [0.06, 0.0, 0.30]
+    normal: [1, 0, 0]
+    calibration:
+      ind_baseline: 1944000   # measured by hand
+      cap_amplitude_ff:
+        human: 400.0
+        plastic: 33.0
+  # trailing comment of the list
+  - id: 5
+    link: wrist_3_link
+    position: [0.0, 0.0922, 0.0]
+    normal: [0, 1, 0]
+controller:
+  rate_hz: 125
+"""
+
+
+def test_config_edit_of_block_style_keeps_other_keys(tmp_path: Path) -> None:
+    values = {"cap_baseline_ff": 7990.5, "cap_amplitude_ff": {"human": 390.25, "metal": 950.0},
+              "cap_decay_mm": 47.0}
+    new, preserved = cal.update_config_text(BLOCK_CONFIG, 3, values)
+    assert preserved
+    assert "# measured by hand" not in new  # the calibration block itself is re-written
+    for keep in ("# a robot with block-style boards", "# the first one",
+                 "# trailing comment of the list", "controller:\n  rate_hz: 125"):
+        assert keep in new
+    c = cfgmod.loads(new).board(3).calibration
+    assert c.ind_baseline == 1944000.0  # kept
+    assert c.cap_amplitude_ff == {"human": 390.25, "metal": 950.0, "plastic": 33.0}
+    assert c.cap_baseline_ff == 7990.5 and c.cap_decay_mm == 47.0
+    # a block board without calibration gets one
+    new5, preserved = cal.update_config_text(new, 5, values)
+    assert preserved
+    assert cfgmod.loads(new5).board(5).calibration.cap_decay_mm == 47.0
+    assert cfgmod.loads(new5).board(3).calibration == c
+    assert new5.endswith("controller:\n  rate_hz: 125\n")
+
+
+def test_config_edit_refuses_bad_results_and_leaves_the_file(tmp_path: Path) -> None:
+    conf = tmp_path / "robot.yaml"
+    conf.write_text(BLOCK_CONFIG)
+    with pytest.raises(ConfigError) as e:
+        cal.write_calibration(conf, 3, {"cap_decay_mm": -1.0})
+    assert e.value.key == "boards[1].calibration.cap_decay_mm"
+    with pytest.raises(ConfigError, match="a board with id 7"):
+        cal.write_calibration(conf, 7, {"cap_decay_mm": 40.0})
+    assert conf.read_text() == BLOCK_CONFIG
+    assert not (tmp_path / "robot.yaml.bak").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["robot.yaml"]  # no temp file left
+
+
+# ---------------------------------------------------------------------------
+# the command line
+
+
+def _calibrate(*args: str, timeout: float = 60.0) -> Any:
+    import subprocess
+
+    return subprocess.run(proxgate_argv("calibrate", *args), capture_output=True, text=True,
+                          timeout=timeout * SLOWDOWN)
+
+
+def test_help_is_complete() -> None:
+    p = _calibrate("--help")
+    assert p.returncode == 0
+    for opt in ("--board", "--config", "--router", "--sweep", "--hold-s", "--settle-s",
+                "--yes", "--dry-run", "--keep-baseline", "--no-rebaseline", "--max-std-ff",
+                "--position-sigma-mm", "--timeout", "--json", "exit status", ".bak"):
+        assert opt in p.stdout, opt
+
+
+def test_argument_errors_exit_2_naming_the_option(tmp_path: Path) -> None:
+    conf = tmp_path / "robot.yaml"
+    conf.write_text(cfgmod.DEFAULT_CONFIG.read_text())
+    p = _calibrate("--config", str(conf), "--board", "12")
+    assert p.returncode == 2 and "--board: board: expected a board id of the config" in p.stderr
+    p = _calibrate("--board", "3")
+    assert p.returncode == 2 and "--config" in p.stderr and "--dry-run" in p.stderr
+    p = _calibrate("--config", str(conf), "--board", "3", "--sweep", "wood:20,40")
+    assert p.returncode == 2 and "--sweep" in p.stderr
+    p = _calibrate("--config", str(conf), "--board", "3", "--hold-s", "0")
+    assert p.returncode == 2 and "--hold-s" in p.stderr
+
+
+def test_no_gateway_exits_1_with_the_reason(zenoh_router: Router, tmp_path: Path) -> None:
+    conf = tmp_path / "robot.yaml"
+    conf.write_text(cfgmod.DEFAULT_CONFIG.read_text())
+    p = _calibrate("--config", str(conf), "--router", zenoh_router.endpoint, "--board", "3",
+                   "--yes", "--timeout", "1")
+    assert p.returncode == 1
+    assert "no proximity message of board 3" in p.stderr and "gateway running" in p.stderr
+    assert conf.read_text() == cfgmod.DEFAULT_CONFIG.read_text()
+
+
+class FirmwareThread:
+    """The firmware core on a python-can virtual bus in a thread (the board's truth is
+    whatever ``truth`` holds)."""
+
+    def __init__(self, cfg: cfgmod.Config, channel: str, seed: int):
+        self.fw = Firmware(cfg, seed=seed, boards=[BOARD])
+        self.truth: tuple[float | None, str] = (None, "none")
+        self.fw.boards[BOARD].truth_source = lambda t: self.truth
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        start = time.monotonic()
+        while not self.stop.is_set():
+            t = time.monotonic() - start
+            out = []
+            while (m := self.bus.recv(0)) is not None:
+                out += self.fw.receive(m, t)
+            out += self.fw.step(t)
+            for m in out:
+                self.bus.send(m)
+            time.sleep(0.001)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+        self.bus.shutdown()
+
+
+def test_cli_end_to_end_over_zenoh(zenoh_router: Router, procs: ProcessManager,
+                                   tmp_path: Path) -> None:
+    """``proxgate calibrate`` as a process, against the gateway shell and the firmware core
+    on python-can's virtual bus in this process; an operator thread places the target as
+    each prompt appears."""
+    from gateway import cli as gwcli
+
+    conf = tmp_path / "robot.yaml"
+    original = cfgmod.DEFAULT_CONFIG.read_text()
+    conf.write_text(original)
+    channel = f"calibrate-{zenoh_router.port}"
+    fwt = FirmwareThread(true_config(), channel, seed=11)
+    truth = fwt.fw.boards[BOARD].model.p
+    proc = procs.start("calibrate", proxgate_argv(
+        "calibrate", "--config", str(conf), "--router", zenoh_router.endpoint,
+        "--board", str(BOARD), "--sweep", "human:20,60,120,180", "--sweep", "metal:20,80,160",
+        "--hold-s", "1", "--settle-s", "0.8", "--yes", "--json", "--timeout", "20"))
+    prompt = re.compile(r"^\[(\d+)/(\d+)\] (.*)$", re.M)
+    target = re.compile(r"hold a (\w+) target at ([\d.]+) mm")
+    handled: list[str] = []
+
+    def operator() -> None:
+        seen = 0
+        while proc.alive():
+            found = prompt.findall(proc.log())
+            for _, _, text in found[seen:]:
+                m = target.search(text)
+                fwt.truth = (float(m.group(2)), m.group(1)) if m else (None, "none")
+                handled.append(text)
+            seen = len(found)
+            time.sleep(0.02)
+        os.kill(os.getpid(), signal.SIGTERM)  # stops the gateway shell below
+
+    args = argparse.Namespace(config=str(conf), router=zenoh_router.endpoint,
+                              can=f"virtual:{channel}", duration=120.0 * SLOWDOWN,
+                              status_every=0.0)
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    op = threading.Thread(target=operator, daemon=True)
+    try:
+        fwt.thread.start()
+        op.start()
+        assert gwcli.run(args) == 0
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+        fwt.close()
+    op.join(5)
+    assert proc.wait(10) == 0, proc.log()
+    log = proc.log()
+    assert len(handled) == 9 and "re-baseline done" in log
+    out = json.loads(log.strip().splitlines()[-1])
+    assert out["written"] is True and out["layout_preserved"] is True
+    f = out["fit"]
+    for m in ("human", "metal"):
+        assert abs(f["amplitude_ff"][m] - truth.cap_amplitude_ff[m]) <= \
+            4 * f["amplitude_sigma_ff"][m] + 0.01 * truth.cap_amplitude_ff[m]
+    assert f["decay_mm"] == pytest.approx(truth.cap_decay_mm, rel=0.02)
+    assert f["max_abs_residual_mm"] < 3.0
+    assert "distance residuals rms" in log and "res [mm]" in log
+    # the file: the board's calibration is the one printed, the rest as it was, a backup
+    assert Path(out["backup"]).read_text() == original
+    new = cfgmod.load(conf)
+    c = new.board(BOARD).calibration
+    assert c.cap_amplitude_ff == out["calibration"]["cap_amplitude_ff"]
+    assert c.cap_decay_mm == out["calibration"]["cap_decay_mm"]
+    assert c.cap_baseline_ff == out["calibration"]["cap_baseline_ff"]
+    assert c.cap_baseline_ff == pytest.approx(truth.cap_parasitic_ff, abs=2.0)
+    assert [b for b in new.boards if b.id != BOARD] == \
+        [b for b in cfgmod.load(None).boards if b.id != BOARD]
