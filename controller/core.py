@@ -129,6 +129,7 @@ class ControllerCore:
         self.q_lower = np.asarray(self.kin.q_lower, float)
         self.q_upper = np.asarray(self.kin.q_upper, float)
         self.qd_max = np.asarray(self.kin.qd_max, float)
+        self._neg_qd_max = -self.qd_max
 
         # Inputs (latest accepted).
         self._q: np.ndarray | None = None
@@ -484,7 +485,8 @@ class ControllerCore:
         info: dict[str, Any]
         if self.qp is None:
             qd = qpmod.damped_least_squares(Jst, x, w, self.mu)
-            qd = np.clip(qpmod.scale_into_bounds(qd, -self.qd_max, self.qd_max), lb, ub)
+            qd = qpmod.scale_into_bounds(qd, self._neg_qd_max, self.qd_max)
+            np.minimum(np.maximum(qd, lb, out=qd), ub, out=qd)   # eq. 15 per joint
             info = {"qp_status": "dls", "qp_ok": True, "qp_relaxed": False,
                     "qp_iterations": 0, "qp_active": []}
             v_allowed = None
