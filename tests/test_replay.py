@@ -13,6 +13,7 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -188,6 +189,58 @@ def test_malformed_joint_states_are_counted_not_fatal(incident: dict) -> None:
     r = rp.replay(incident["cfg"], inputs.frames, js, ticks)
     assert r.controller_malformed == {"state/joints": 2}
     assert len(r.commands) == 50
+
+
+def _rewrite_recording(inputs: rp.ReplayInputs, directory: Path, offset: float) -> None:
+    """The recording again, as ``proxgate record`` writes a long session: rotated files,
+    the bus channel's name, times ``offset`` seconds later (wall-clock stamps)."""
+    rec = mcap_io.McapRecorder(directory, "proxgate-ur10", max_seconds=1.0,
+                               metadata={"robot": ROBOT},
+                               attachments=[("config.yaml", "application/yaml",
+                                             (inputs.config_text or "").encode())])
+    events: list[tuple[float, int, Any]] = []
+    for m in inputs.frames:
+        events.append((m.timestamp + offset, 0, can.Message(
+            timestamp=m.timestamp + offset, arbitration_id=m.arbitration_id, data=m.data,
+            is_extended_id=False, dlc=m.dlc)))
+    for key, items, fields in ((topics.joint_state(ROBOT), [json.loads(r) for _, r in
+                                                             inputs.joint_states],
+                                ("t_pub", "t_meas")),
+                               (topics.joint_velocity_cmd(ROBOT), inputs.reference,
+                                ("t_pub", "t_state"))):
+        for msg in items:
+            msg = {**msg, **{f: msg[f] + offset for f in fields}}
+            events.append((msg["t_pub"], 1, (key, topics.dumps(msg))))
+    events.sort(key=lambda e: (e[0], e[1]))
+    for t, kind, ev in events:
+        if kind == 0:
+            rec.write_can(ev, "vcan0", int(round(t * 1e9)))
+        else:
+            rec.write_zenoh(ev[0], ev[1], int(round(t * 1e9)))
+    assert len(rec.close()) >= 3
+
+
+def test_rotated_and_wall_clock_recordings_replay(incident: dict, tmp_path: Path) -> None:
+    inputs = rp.read_mcap(incident["path"])
+    cfg = incident["cfg"]
+    rotated = tmp_path / "rotated"
+    _rewrite_recording(inputs, rotated, 0.0)
+    back = rp.read_mcap(rotated, bus="vcan0")
+    r = rp.replay(cfg, back.frames, back.joint_states, [c["t_pub"] for c in back.reference])
+    assert rp.compare(r.commands, inputs.reference, 0.0).ok  # a directory: exactly the same
+    # on the wall clock (epoch seconds) the times have ~0.2 us resolution: the commands
+    # differ by rounding only, and every mode is the same
+    epoch = tmp_path / "epoch"
+    offset = 1_765_000_000.0
+    _rewrite_recording(inputs, epoch, offset)
+    back = rp.read_mcap(epoch)
+    assert back.frames[0].timestamp > offset
+    ticks = [c["t_pub"] for c in back.reference]
+    r = rp.replay(cfg, back.frames, back.joint_states, ticks)
+    c = rp.compare(r.commands, back.reference, 1e-3)
+    assert c.ok and c.mode_mismatches == 0 and c.replayed == len(inputs.reference)
+    r2 = rp.replay(cfg, back.frames, back.joint_states, ticks)
+    assert r2.commands == r.commands
 
 
 # ---------------------------------------------------------------------------
