@@ -14,8 +14,10 @@
   ``ControlSystemSimulation`` when scikit-fuzzy's control API can load (it needs
   networkx), else its functional Mamdani API (trapmf / interp_membership / defuzz).
 
-Targets: tick p99 <= 0.5 ms, fuzzy >= 200x faster than scikit-fuzzy.  Prints machine info,
-medians and p99, and one JSON object as the last line.
+Targets: tick p99 <= 0.5 ms, fuzzy >= 200x faster than scikit-fuzzy.  The tick is also
+timed in thread CPU time, which leaves out the time the process waited for a core (on a
+shared machine the wall-clock p99 measures the other jobs).  Prints machine info, medians
+and p99, and one JSON object as the last line.
 """
 
 from __future__ import annotations
@@ -120,6 +122,8 @@ def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) 
     modes: dict[str, int] = {}
     qp_fail = 0
     pc = time.perf_counter_ns
+    tc = time.thread_time_ns  # CPU time of this thread: without the waits for a core
+    cpu_ns: list[int] = []
     for k in range(ticks + 100):
         t += period
         t0 = pc()
@@ -132,12 +136,15 @@ def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) 
             core.on_proximity(prox_msg(b, t, d, "human" if b % 3 else "metal", app), t)
         for name in parts:
             parts[name] = 0
+        c1 = tc()
         t1 = pc()
         cmd, status = core.step(t)
         t2 = pc()
+        c2 = tc()
         if k >= 100:
             feed_ns.append(t1 - t0)
             step_ns.append(t2 - t1)
+            cpu_ns.append(c2 - c1)
             for name, v in parts.items():
                 part_ns[name].append(v)
             modes[cmd["mode"]] = modes.get(cmd["mode"], 0) + 1
@@ -148,7 +155,8 @@ def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) 
     inside = {f"{k}_p50_us": stats_us(v)["p50_us"] for k, v in part_ns.items()}
     rest = np.array(step_ns) - sum(np.array(v) for v in part_ns.values())
     inside["rest_p50_us"] = stats_us(rest)["p50_us"]
-    return {"step": stats_us(step_ns), "feed": stats_us(feed_ns), "inside_step": inside,
+    return {"step": stats_us(step_ns), "step_cpu": stats_us(cpu_ns), "feed": stats_us(feed_ns),
+            "inside_step": inside,
             "modes": modes, "qp_failures": qp_fail}
 
 
@@ -358,16 +366,23 @@ def main() -> int:
         print(f"tick {alg:>18}: step p50 {r['step']['p50_us']} us, p99 {r['step']['p99_us']}"
               f" us, max {r['step']['max_us']} us; input handlers p50 {r['feed']['p50_us']} us;"
               f" modes {r['modes']}, QP failures {r['qp_failures']}")
+        print(f"{'':>24}step CPU time (this thread only, without preemption): p50 "
+              f"{r['step_cpu']['p50_us']} us, p99 {r['step_cpu']['p99_us']} us")
         i = r["inside_step"]
         print(f"{'':>24}inside the step (p50): kinematics {i['kinematics_p50_us']} us, QP "
               f"{i['qp_p50_us']} us, fuzzy {i['fuzzy_p50_us']} us, the rest (laws, "
               f"constraint rows, payloads) {i['rest_p50_us']} us")
     full = ticks["vac+qp+fuzzy+vlim"]["step"]
+    full_cpu = ticks["vac+qp+fuzzy+vlim"]["step_cpu"]
     verdict = {"tick_p99_us": full["p99_us"], "tick_p99_target_us": 500.0,
                "tick_p99_ok": full["p99_us"] <= 500.0,
+               "tick_cpu_p99_us": full_cpu["p99_us"],
+               "tick_cpu_p99_ok": full_cpu["p99_us"] <= 500.0,
                "fuzzy_speedup": fz_res["speedup_p50"], "fuzzy_target": 200.0,
                "fuzzy_ok": fz_res["speedup_p50"] >= 200.0}
-    print(f"targets: tick p99 {full['p99_us']} us <= 500 us: {verdict['tick_p99_ok']}; "
+    print(f"targets: tick p99 {full['p99_us']} us <= 500 us: {verdict['tick_p99_ok']} "
+          f"(CPU time p99 {full_cpu['p99_us']} us: {verdict['tick_cpu_p99_ok']}; load average "
+          f"{info['loadavg'][0]:.1f} on {info['cpus']} CPUs); "
           f"fuzzy {fz_res['speedup_p50']}x >= 200x: {verdict['fuzzy_ok']}")
     print(json.dumps({"benchmark": "controller", "machine": info, "kinematics": kin_res,
                       "qp": qp_res, "fuzzy": fz_res, "tick": ticks, "verdict": verdict}))
