@@ -74,7 +74,6 @@ class SafetyQP:
         s.settings.eps_abs = eps
         s.settings.eps_rel = eps
         s.settings.max_iter = max_iter
-        s.settings.check_duality_gap = False
         s.settings.preconditioner_iter = 0
         s.setup(self._P, self._c, None, None, self._G, None, self._hu, self._xl, self._xu)
         self._solver = s
