@@ -486,6 +486,7 @@ class FirmwareThread:
         self.fw = Firmware(cfg, seed=seed, boards=[BOARD])
         self.truth: tuple[float | None, str] = (None, "none")
         self.fw.boards[BOARD].truth_source = lambda t: self.truth
+        self.channel = channel
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -508,56 +509,46 @@ class FirmwareThread:
         self.bus.shutdown()
 
 
-def test_cli_end_to_end_over_zenoh(zenoh_router: Router, procs: ProcessManager,
-                                   tmp_path: Path) -> None:
-    """``proxgate calibrate`` as a process, against the gateway shell and the firmware core
-    on python-can's virtual bus in this process; an operator thread places the target as
-    each prompt appears."""
+def _serve_gateway(router: Router, conf: Path, fwt: FirmwareThread, operator: Any) -> None:
+    """The gateway shell in this (main) thread, for as long as ``operator`` runs in
+    another: its end stops the shell with SIGTERM, as systemd would."""
     from gateway import cli as gwcli
 
-    conf = tmp_path / "robot.yaml"
-    original = cfgmod.DEFAULT_CONFIG.read_text()
-    conf.write_text(original)
-    channel = f"calibrate-{zenoh_router.port}"
-    fwt = FirmwareThread(true_config(), channel, seed=11)
-    truth = fwt.fw.boards[BOARD].model.p
-    proc = procs.start("calibrate", proxgate_argv(
-        "calibrate", "--config", str(conf), "--router", zenoh_router.endpoint,
-        "--board", str(BOARD), "--sweep", "human:20,60,120,180", "--sweep", "metal:20,80,160",
-        "--hold-s", "1", "--settle-s", "0.8", "--yes", "--json", "--timeout", "20"))
-    prompt = re.compile(r"^\[(\d+)/(\d+)\] (.*)$", re.M)
-    target = re.compile(r"hold a (\w+) target at ([\d.]+) mm")
-    handled: list[str] = []
-
-    def operator() -> None:
-        seen = 0
-        while proc.alive():
-            found = prompt.findall(proc.log())
-            for _, _, text in found[seen:]:
-                m = target.search(text)
-                fwt.truth = (float(m.group(2)), m.group(1)) if m else (None, "none")
-                handled.append(text)
-            seen = len(found)
-            time.sleep(0.02)
-        os.kill(os.getpid(), signal.SIGTERM)  # stops the gateway shell below
-
-    args = argparse.Namespace(config=str(conf), router=zenoh_router.endpoint,
-                              can=f"virtual:{channel}", duration=120.0 * SLOWDOWN,
+    args = argparse.Namespace(config=str(conf), router=router.endpoint,
+                              can=f"virtual:{fwt.channel}", duration=120.0 * SLOWDOWN,
                               status_every=0.0)
     handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
-    op = threading.Thread(target=operator, daemon=True)
+    lock = threading.Lock()
+    serving = [True]
+
+    def run_operator() -> None:
+        try:
+            operator()
+        finally:
+            with lock:
+                if serving[0]:
+                    os.kill(os.getpid(), signal.SIGTERM)
+
+    op = threading.Thread(target=run_operator, daemon=True)
     try:
         fwt.thread.start()
         op.start()
         assert gwcli.run(args) == 0
     finally:
-        for s, h in handlers.items():
-            signal.signal(s, h)
+        with lock:
+            serving[0] = False
+            for s, h in handlers.items():
+                signal.signal(s, h)
         fwt.close()
     op.join(5)
-    assert proc.wait(10) == 0, proc.log()
-    log = proc.log()
-    assert len(handled) == 9 and "re-baseline done" in log
+
+
+PROMPT = re.compile(r"^(\[\d+/\d+\] .*|  repeat this step\? \[Y/n\]|"
+                    r"write this calibration into .*\? \[y/N\])$", re.M)
+TARGET = re.compile(r"hold a (\w+) target at ([\d.]+) mm")
+
+
+def _check_written(log: str, conf: Path, original: str, truth: Any) -> dict[str, Any]:
     out = json.loads(log.strip().splitlines()[-1])
     assert out["written"] is True and out["layout_preserved"] is True
     f = out["fit"]
@@ -577,3 +568,100 @@ def test_cli_end_to_end_over_zenoh(zenoh_router: Router, procs: ProcessManager,
     assert c.cap_baseline_ff == pytest.approx(truth.cap_parasitic_ff, abs=2.0)
     assert [b for b in new.boards if b.id != BOARD] == \
         [b for b in cfgmod.load(None).boards if b.id != BOARD]
+    return out
+
+
+def test_cli_end_to_end_over_zenoh(zenoh_router: Router, procs: ProcessManager,
+                                   tmp_path: Path) -> None:
+    """``proxgate calibrate --yes`` as a process, against the gateway shell and the
+    firmware core on python-can's virtual bus in this process; an operator thread places
+    the target as each prompt appears (within the settle time)."""
+    conf = tmp_path / "robot.yaml"
+    original = cfgmod.DEFAULT_CONFIG.read_text()
+    conf.write_text(original)
+    fwt = FirmwareThread(true_config(), f"calibrate-{zenoh_router.port}", seed=11)
+    proc = procs.start("calibrate", proxgate_argv(
+        "calibrate", "--config", str(conf), "--router", zenoh_router.endpoint,
+        "--board", str(BOARD), "--sweep", "human:20,60,120,180", "--sweep", "metal:20,80,160",
+        "--hold-s", "1", "--settle-s", "0.8", "--yes", "--json", "--timeout", "20"))
+    handled: list[str] = []
+
+    def operator() -> None:
+        seen = 0
+        while proc.alive():
+            found = PROMPT.findall(proc.log())
+            for text in found[seen:]:
+                m = TARGET.search(text)
+                fwt.truth = (float(m.group(2)), m.group(1)) if m else (None, "none")
+                handled.append(text)
+            seen = len(found)
+            time.sleep(0.02)
+
+    _serve_gateway(zenoh_router, conf, fwt, operator)
+    assert proc.wait(10) == 0, proc.log()
+    log = proc.log()
+    assert len(handled) == 9 and "re-baseline done" in log
+    _check_written(log, conf, original, fwt.fw.boards[BOARD].model.p)
+
+
+def test_cli_interactive_repeats_a_step_and_asks_before_writing(zenoh_router: Router,
+                                                                  tmp_path: Path) -> None:
+    """The prompts answered on stdin: the target is placed, then Enter; the first try of
+    one point is spoilt (the target moves during the hold), refused and repeated; the
+    write is confirmed with y."""
+    import subprocess
+
+    conf = tmp_path / "robot.yaml"
+    original = cfgmod.DEFAULT_CONFIG.read_text()
+    conf.write_text(original)
+    fwt = FirmwareThread(true_config(), f"calibrate-i-{zenoh_router.port}", seed=12)
+    log_path = tmp_path / "calibrate.log"
+    settle, hold = 0.3, 1.0
+    with open(log_path, "wb") as logf:
+        proc = subprocess.Popen(proxgate_argv(
+            "calibrate", "--config", str(conf), "--router", zenoh_router.endpoint,
+            "--board", str(BOARD), "--sweep", "human:30,90,170", "--sweep", "metal:20,100",
+            "--hold-s", str(hold), "--settle-s", str(settle), "--json", "--timeout", "20"),
+            stdin=subprocess.PIPE, stdout=logf, stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    answered: list[str] = []
+
+    def operator() -> None:
+        assert proc.stdin is not None
+        seen = 0
+        spoilt = False
+        while proc.poll() is None:
+            found = PROMPT.findall(log_path.read_text())
+            for text in found[seen:]:
+                answer = "\n"
+                if text.startswith("write this calibration"):
+                    answer = "y\n"
+                elif text.startswith("["):
+                    m = TARGET.search(text)
+                    fwt.truth = (float(m.group(2)), m.group(1)) if m else (None, "none")
+                    time.sleep(0.1)
+                answered.append(text)
+                proc.stdin.write(answer.encode())
+                proc.stdin.flush()
+                if text.startswith("[3/") and not spoilt:
+                    spoilt = True
+                    time.sleep(settle + 0.4)
+                    fwt.truth = (140.0, "human")  # the target slips away mid-hold
+            seen = len(found)
+            time.sleep(0.02)
+
+    try:
+        _serve_gateway(zenoh_router, conf, fwt, operator)
+        assert proc.wait(10 * SLOWDOWN) == 0, log_path.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    log = log_path.read_text()
+    assert "step 3: the reading moved during the hold" in log and "hold the target still" in log
+    steps = [a for a in answered if a.startswith("[")]
+    assert [a[:5] for a in steps] == ["[1/7]", "[2/7]", "[3/7]", "[3/7]", "[4/7]", "[5/7]",
+                                      "[6/7]", "[7/7]"]
+    assert "  repeat this step? [Y/n]" in answered
+    assert answered[-1].startswith("write this calibration into")
+    _check_written(log, conf, original, fwt.fw.boards[BOARD].model.p)
