@@ -31,7 +31,7 @@ import json
 import math
 import sys
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -265,12 +265,15 @@ class ReplayResult:
 
 def replay(cfg: Config, frames: Sequence[can.Message],
            joint_states: Sequence[tuple[float, bytes]], ticks: Sequence[float],
-           algorithm: str | None = None, poll_s: float = POLL_S) -> ReplayResult:
+           algorithm: str | None = None, poll_s: float = POLL_S,
+           on_tick: Callable[[dict[str, Any], dict[str, Any]], None] | None = None
+           ) -> ReplayResult:
     """Run the gateway and controller cores over the log; one command per tick.
 
     Order of events, as in ``proxgate.sim.lockstep``: frames and gateway polls up to and
     including a tick's time, then the joint states received by then, then the tick.  At
     equal times a frame comes before the poll.  ``frames`` must be in time order.
+    ``on_tick(command, status)`` sees each tick's ``controller/status`` too.
     """
     from controller.core import ControllerCore
     from gateway.core import Gateway
@@ -321,6 +324,8 @@ def replay(cfg: Config, frames: Sequence[can.Message],
             ctl.on_joint_state(msg, t_js)
         cmd, status = ctl.step(tick)
         commands.append(cmd)
+        if on_tick is not None:
+            on_tick(cmd, status)
         modes[cmd["mode"]] += 1
         n_mm = status.get("nearest_mm")
         # while stopped (start-up learning, a fault) the gateway's "cannot measure"
@@ -519,6 +524,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    f"{DEFAULT_TOLERANCE:g}, for logs recorded from a lock-step run)")
     p.add_argument("--out", metavar="FILE", default=None,
                    help="write the replayed commands here, one JSON payload per line")
+    p.add_argument("--status-out", metavar="FILE", default=None,
+                   help="write the controller/status of every tick here, one JSON payload "
+                   "per line (tank, stiffness, damping, QP, nearest obstacle, reasons)")
     p.add_argument("--bus", metavar="NAME", default=None,
                    help="MCAP only: the CAN channel to take (topic can/NAME; default all)")
     p.add_argument("--json", action="store_true",
@@ -574,7 +582,12 @@ def _run(args: argparse.Namespace) -> int:
     algorithm = args.algorithm or next(
         (c["algorithm"] for c in reference if c.get("algorithm") in ALGORITHMS), None)
 
-    result = replay(cfg, frames, states, ticks, algorithm)
+    if args.status_out:
+        with open(args.status_out, "wb") as sf:
+            result = replay(cfg, frames, states, ticks, algorithm,
+                            on_tick=lambda _cmd, st: sf.write(topics.dumps(st) + b"\n"))
+    else:
+        result = replay(cfg, frames, states, ticks, algorithm)
     if args.out:
         Path(args.out).write_bytes(b"".join(topics.dumps(c) + b"\n"
                                             for c in result.commands))
@@ -601,6 +614,8 @@ def _report(args: argparse.Namespace, log: Path, cfg_name: str, inputs: ReplayIn
         lines.append(f"  controller: malformed inputs {r.controller_malformed}")
     if args.out:
         lines.append(f"  commands written to {args.out}")
+    if args.status_out:
+        lines.append(f"  controller status written to {args.status_out}")
     if cmp is not None:
         verdict = "MATCH" if cmp.ok else "DIFFER"
         lines.append(

@@ -95,7 +95,8 @@ def test_lockstep_recording_has_the_record_layout(incident: dict) -> None:
 
 def test_replay_reproduces_the_recorded_commands_exactly(incident: dict) -> None:
     out = incident["dir"] / "a.jsonl"
-    p = _run(str(incident["path"]), "--out", str(out), "--json")
+    status = incident["dir"] / "status.jsonl"
+    p = _run(str(incident["path"]), "--out", str(out), "--status-out", str(status), "--json")
     assert p.returncode == 0, p.stdout + p.stderr
     summary = json.loads(p.stdout.strip().splitlines()[-1])
     c = summary["compare"]
@@ -109,6 +110,14 @@ def test_replay_reproduces_the_recorded_commands_exactly(incident: dict) -> None
     assert summary["nearest_mm"] is not None and summary["nearest_mm"] < 150.0
     assert "MATCH" in p.stdout
     incident["a"] = out
+    # the controller's status of every tick, beside its command
+    st = [json.loads(x) for x in _lines(status)]
+    cmds = [json.loads(x) for x in _lines(out)]
+    assert [(s["t_pub"], s["mode"], s["qd_cmd"]) for s in st] == \
+        [(c["t_pub"], c["mode"], c["qd"]) for c in cmds]
+    near = [s["nearest_mm"] for s in st if s["mode"] == "run" and s["nearest_mm"] is not None]
+    assert min(near) == summary["nearest_mm"]
+    assert any(a.startswith("vlim") for s in st for a in s["qp_active"])  # it slowed down
 
 
 def test_two_replays_are_byte_identical(incident: dict) -> None:
@@ -375,7 +384,7 @@ def test_help_is_complete() -> None:
                        timeout=60 * SLOWDOWN, cwd=REPO)
     assert p.returncode == 0
     for opt in ("--config", "--algorithm", "--joint-state", "--q", "--compare", "--tolerance",
-                "--out", "--bus", "--json", "exit status", "candump", "MCAP"):
+                "--out", "--status-out", "--bus", "--json", "exit status", "candump", "MCAP"):
         assert opt in p.stdout, opt
 
 
