@@ -29,8 +29,8 @@ import numpy as np
 
 JOINT_SPEED_FRACTION = 0.5
 JOINT_ACCEL_FRACTION = 0.5
-MIN_SEGMENT_SAMPLES = 24
-SAMPLE_STEP_RAD = 0.01   # at most this much joint motion between two path samples
+MIN_SEGMENT_SAMPLES = 16
+SAMPLE_STEP_RAD = 0.02   # at most this much joint motion between two path samples
 
 
 @dataclass(slots=True)
