@@ -27,7 +27,9 @@ import math
 import os
 import queue
 import shutil
+import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -39,7 +41,7 @@ import yaml
 from gateway.fit import CurveFit, FitError, SweepPoint, fit_curve
 from proxgate import config as cfgmod
 from proxgate import topics
-from proxgate.common import StopFlag, add_config_args, load_config
+from proxgate.common import add_config_args, load_config
 from proxgate.config import MATERIALS, Calibration, Config, ConfigError
 
 PROCESS = "calibrate"
@@ -592,9 +594,9 @@ def _ask(args: argparse.Namespace, text: str) -> str:
         raise _Abort("no input (use --yes for a run without prompts)") from None
 
 
-def _collect(link: _Link, window: HoldWindow, stop: StopFlag, timeout: float) -> Hold:
+def _collect(link: _Link, window: HoldWindow, timeout: float) -> Hold:
     last = time.monotonic()
-    while not stop.is_set():
+    while True:
         try:
             t, raw = link.prox.get(timeout=0.05)
         except queue.Empty:
@@ -610,8 +612,6 @@ def _collect(link: _Link, window: HoldWindow, stop: StopFlag, timeout: float) ->
             continue
         if window.feed(msg, t):
             break
-    if stop.is_set():
-        raise _Abort("interrupted")
     return window.result()
 
 
@@ -693,24 +693,41 @@ def run(args: argparse.Namespace) -> int:
 
     from proxgate import bus
 
-    stop = StopFlag().install()
-    zs = bus.open_client_until(cfg.zenoh, stop, deadline=time.monotonic() + args.timeout)
-    if zs is None:
-        print(f"proxgate calibrate: cannot reach the zenoh router at {cfg.zenoh.router}",
-              file=sys.stderr)
-        return 1
+    if threading.current_thread() is threading.main_thread():
+        # SIGTERM ends the run wherever it waits (a prompt too), closing the session;
+        # Ctrl-C does the same through KeyboardInterrupt
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        link = _Link(zs, cfg.robot, args.board)
+        zs = bus.open_client_until(cfg.zenoh, None, deadline=time.monotonic() + args.timeout)
+        if zs is None:
+            print(f"proxgate calibrate: cannot reach the zenoh router at {cfg.zenoh.router}",
+                  file=sys.stderr)
+            return 1
         try:
-            return _session(args, cfg, session, link, stop)
+            link = _Link(zs, cfg.robot, args.board)
+            try:
+                return _session(args, cfg, session, link)
+            finally:
+                link.close()
         finally:
-            link.close()
-    finally:
-        zs.close()
+            zs.close()
+    except (_Terminated, KeyboardInterrupt) as e:
+        what = "terminated" if isinstance(e, _Terminated) else "interrupted"
+        done = "the calibration was written" if getattr(args, "written", False) else \
+            "the config is unchanged"
+        print(f"proxgate calibrate: {what}; {done}", file=sys.stderr)
+        return 1 if isinstance(e, _Terminated) else 130
 
 
-def _session(args: argparse.Namespace, cfg: Config, session: Session, link: _Link,
-             stop: StopFlag) -> int:
+class _Terminated(Exception):
+    pass
+
+
+def _on_sigterm(*_: Any) -> None:
+    raise _Terminated
+
+
+def _session(args: argparse.Namespace, cfg: Config, session: Session, link: _Link) -> int:
     board = args.board
     print(f"proxgate calibrate: board {board} of {cfg.path}; waiting for its proximity "
           f"messages on {topics.proximity(cfg.robot, board)}", flush=True)
@@ -726,7 +743,7 @@ def _session(args: argparse.Namespace, cfg: Config, session: Session, link: _Lin
             while True:
                 _ask(args, step.prompt(board))
                 link.drain()
-                hold = _collect(link, session.window(step, time.time()), stop, args.timeout)
+                hold = _collect(link, session.window(step, time.time()), args.timeout)
                 probs = session.accept(hold)
                 if not probs:
                     break
@@ -766,7 +783,14 @@ def _session(args: argparse.Namespace, cfg: Config, session: Session, link: _Lin
     if not args.dry_run:
         answer = "y" if args.yes else _ask_write(args, cfg.path)
         if answer.startswith("y"):
-            bak, preserved = write_calibration(cfg.path, board, values)
+            # all or nothing: a SIGTERM waits until the file is written and read back
+            blocked = {signal.SIGTERM, signal.SIGINT}
+            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, blocked)
+            try:
+                bak, preserved = write_calibration(cfg.path, board, values)
+                args.written = True
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
             out.update(written=True, backup=str(bak), layout_preserved=preserved)
             note = "" if preserved else " (its layout could not be kept: comments were lost)"
             print(f"wrote boards[id={board}].calibration into {cfg.path}{note}; the previous "

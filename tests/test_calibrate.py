@@ -478,6 +478,22 @@ def test_no_gateway_exits_1_with_the_reason(zenoh_router: Router, tmp_path: Path
     assert conf.read_text() == cfgmod.DEFAULT_CONFIG.read_text()
 
 
+def test_sigterm_while_waiting_ends_cleanly(zenoh_router: Router, procs: ProcessManager,
+                                            tmp_path: Path) -> None:
+    conf = tmp_path / "robot.yaml"
+    conf.write_text(cfgmod.DEFAULT_CONFIG.read_text())
+    p = procs.start("calibrate", proxgate_argv(
+        "calibrate", "--config", str(conf), "--router", zenoh_router.endpoint, "--board", "3",
+        "--timeout", "60"))
+    p.wait_for("waiting for its proximity messages", timeout=30 * SLOWDOWN)
+    t0 = time.monotonic()
+    p.signal(signal.SIGTERM)
+    assert p.wait(10 * SLOWDOWN) == 1
+    assert time.monotonic() - t0 < 5 * SLOWDOWN
+    assert "terminated; the config is unchanged" in p.log()
+    assert conf.read_text() == cfgmod.DEFAULT_CONFIG.read_text()
+
+
 class FirmwareThread:
     """The firmware core on a python-can virtual bus in a thread (the board's truth is
     whatever ``truth`` holds)."""
