@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "record": ("proxgate.record", "record CAN frames and every proxgate topic into MCAP"),
     "replay": ("proxgate.replay", "replay a recorded CAN log through gateway and controller"),
     "calibrate": ("gateway.calibrate", "commission a board: baseline and distance-curve fit"),
+    "can-hub": ("proxgate.canhub", "a userspace CAN bus for the processes of one host (no vcan)"),
 }
 
 
