@@ -88,27 +88,27 @@ def is_mcap(path: str | Path) -> bool:
 
 
 def _mcap_config_and_meta(path: str | Path) -> tuple[str | None, dict[str, str]]:
-    from mcap.reader import make_reader
+    """The attached config and the ``proxgate`` metadata of the first file.  They are
+    written before any chunk, so a file whose writer was killed (no summary) has them."""
+    from mcap.records import Attachment, Chunk, Metadata
+    from mcap.stream_reader import StreamReader
 
     files = mcap_io.mcap_files(path)
     if not files:
         raise ReplayError(path, "no MCAP files")
+    text: str | None = None
+    meta: dict[str, str] = {}
     with open(files[0], "rb") as f:
         try:
-            reader = make_reader(f)
-            text = None
-            for att in reader.iter_attachments():
-                if att.name == CONFIG_ATTACHMENT:
-                    text = bytes(att.data).decode("utf-8", errors="replace")
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Attachment) and rec.name == CONFIG_ATTACHMENT:
+                    text = bytes(rec.data).decode("utf-8", errors="replace")
+                elif isinstance(rec, Metadata) and rec.name == "proxgate":
+                    meta = dict(rec.metadata)
+                elif isinstance(rec, Chunk):
                     break
-            f.seek(0)
-            meta: dict[str, str] = {}
-            for m in make_reader(f).iter_metadata():
-                if m.name == "proxgate":
-                    meta = dict(m.metadata)
-                    break
-        except Exception:  # noqa: BLE001 - a file without summary: no attachments read
-            return None, {}
+        except Exception:  # noqa: BLE001 - a damaged head: replay without them
+            pass
     return text, meta
 
 
@@ -133,8 +133,11 @@ def read_mcap(path: str | Path, robot: str | None = None, bus: str | None = None
                 js.append((r.log_time, r.payload))
                 continue
             try:
-                cmd = topics.loads(r.payload, required=("t_pub", "qd", "mode"))
+                cmd = topics.loads(r.payload)
             except topics.PayloadError:
+                skipped += 1
+                continue
+            if _command_problem(cmd) is not None:
                 skipped += 1
                 continue
             if cmd.get("reason") == "shutdown":  # the process' exit stop, not a tick
@@ -193,17 +196,25 @@ def read_joint_states(path: str | Path) -> list[tuple[float, bytes]]:
     return out
 
 
+def _command_problem(obj: dict[str, Any]) -> str | None:
+    """Why a ``cmd/joint_velocity`` payload cannot serve as a reference (None: it can)."""
+    if not _finite(obj.get("t_pub")):
+        return "t_pub: expected a number"
+    qd = obj.get("qd")
+    if not isinstance(qd, list) or len(qd) != 6 or not all(_finite(v) for v in qd):
+        return "qd: expected 6 finite numbers"
+    if obj.get("mode") not in ("run", "stopping", "stopped"):
+        return "mode: expected run, stopping or stopped"
+    return None
+
+
 def read_commands(path: str | Path) -> list[dict[str, Any]]:
     """JSON lines of ``cmd/joint_velocity`` payloads (a reference to compare with)."""
     out = []
     for i, _, obj in _jsonl(path):
-        if not _finite(obj.get("t_pub")):
-            raise ReplayError(path, f"line {i}: t_pub: expected a number")
-        qd = obj.get("qd")
-        if not isinstance(qd, list) or len(qd) != 6 or not all(_finite(v) for v in qd):
-            raise ReplayError(path, f"line {i}: qd: expected 6 finite numbers")
-        if obj.get("mode") not in ("run", "stopping", "stopped"):
-            raise ReplayError(path, f"line {i}: mode: expected run, stopping or stopped")
+        problem = _command_problem(obj)
+        if problem is not None:
+            raise ReplayError(path, f"line {i}: {problem}")
         out.append(obj)
     return out
 

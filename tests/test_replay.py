@@ -379,6 +379,28 @@ def test_bad_inputs_exit_2_with_the_reason(incident: dict, tmp_path: Path) -> No
     assert p.returncode == 2 and "cannot read the CAN log" in p.stderr
 
 
+def test_a_killed_recording_keeps_its_config_and_bad_references_are_skipped(
+        incident: dict, tmp_path: Path) -> None:
+    data = incident["path"].read_bytes()
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(data[:len(data) // 2])  # the writer died: no summary, a partial chunk
+    inputs = rp.read_mcap(cut)
+    assert inputs.metadata["scenario"] == "static-metal"
+    assert cfgmod.loads(inputs.config_text or "", incident["cfg"].path) == incident["cfg"]
+    # recorded commands that cannot be a reference are counted and left out
+    rec = mcap_io.McapRecorder(single_file=tmp_path / "odd.mcap", metadata={"robot": ROBOT})
+    good = json.loads(incident["recorded"][0])
+    key = topics.joint_velocity_cmd(ROBOT)
+    for i, payload in enumerate([topics.dumps(good), b"{broken",
+                                 topics.dumps({**good, "qd": [0.0] * 5}),
+                                 topics.dumps({**good, "mode": "fly"}),
+                                 topics.dumps({**good, "reason": "shutdown"})]):
+        rec.write_zenoh(key, payload, 1000 + i)
+    rec.close()
+    odd = rp.read_mcap(tmp_path / "odd.mcap")
+    assert odd.reference == [good] and odd.reference_skipped == 4
+
+
 def test_help_is_complete() -> None:
     p = subprocess.run(proxgate_argv("replay", "--help"), capture_output=True, text=True,
                        timeout=60 * SLOWDOWN, cwd=REPO)
