@@ -422,6 +422,48 @@ def test_config_edit_of_block_style_keeps_other_keys(tmp_path: Path) -> None:
     assert new5.endswith("controller:\n  rate_hz: 125\n")
 
 
+ONE_BOARD = """schema: 1
+boards:
+  - id: 3
+    link: forearm_link
+    position: [0.06, 0.0, 0.30]
+    normal: [1, 0, 0]
+    calibration:{X}
+  - id: 4
+    link: forearm_link   # next
+    position: [0.06, 0.0, 0.30]
+    normal: [1, 0, 0]
+"""
+
+
+@pytest.mark.parametrize("existing", ["", " {}", " null", " {cap_decay_mm: 40.0}  # c"])
+def test_config_edit_of_empty_or_flow_calibrations(existing: str) -> None:
+    text = ONE_BOARD.replace("{X}", existing)
+    new, preserved = cal.update_config_text(text, 3, {"cap_decay_mm": 47.5,
+                                                      "cap_amplitude_ff": {"human": 400.0}})
+    assert preserved and "# next" in new
+    assert ("# c" in new) == ("# c" in existing)
+    c = cfgmod.loads(new).board(3).calibration
+    assert c.cap_decay_mm == 47.5 and c.cap_amplitude_ff["human"] == 400.0
+    assert cfgmod.loads(new).board(4) == cfgmod.loads(text).board(4)
+
+
+def test_config_edit_falls_back_to_a_rewrite_when_the_layout_cannot_be_kept() -> None:
+    # board 4 shares board 3's calibration through an alias: editing 3 in place would
+    # change (or break) 4, so the document is written anew, with 4 as it was
+    text = """schema: 1
+boards:
+  - {id: 3, link: forearm_link, position: [0, 0, 0.3], normal: [1, 0, 0],
+     calibration: &c {cap_decay_mm: 40.0}}
+  - {id: 4, link: forearm_link, position: [0, 0, 0.3], normal: [0, 1, 0], calibration: *c}
+"""
+    new, preserved = cal.update_config_text(text, 3, {"cap_decay_mm": 47.5})
+    assert not preserved
+    c = cfgmod.loads(new)
+    assert c.board(3).calibration.cap_decay_mm == 47.5
+    assert c.board(4).calibration.cap_decay_mm == 40.0
+
+
 def test_config_edit_refuses_bad_results_and_leaves_the_file(tmp_path: Path) -> None:
     conf = tmp_path / "robot.yaml"
     conf.write_text(BLOCK_CONFIG)
