@@ -526,7 +526,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="joint states as JSON lines of state/joints payloads, each fed to "
                     "the controller at its t_pub (on the log's clock); overrides an MCAP's")
     js.add_argument("--q", metavar="Q1,...,Q6", default=None,
-                    help="a fixed pose [rad] at zero velocity instead, fresh at every tick")
+                    help="a fixed pose [rad] at zero velocity instead, fresh at every tick "
+                    "(--q=-0.5,... when it starts with a minus)")
     p.add_argument("--compare", metavar="FILE", default=None,
                    help="reference commands (JSON lines of cmd/joint_velocity, e.g. an "
                    "earlier --out): tick at their t_pub and compare; overrides an MCAP's")
