@@ -178,7 +178,8 @@ def _check_approach(o, run: Run, pos: np.ndarray) -> None:
     assert np.all(step[waiting[1:]] == 0.0)
     assert t[k_hold] > o.start_s
     moving = [k for k in range(1, k_hold) if step[k - 1] > 0]
-    assert moving and np.allclose(step[moving[1:-1]], o.speed_m_s * run.dt, rtol=1e-6)
+    # at the scripted speed (a tracking obstacle curves within a tick: chord < arc)
+    assert moving and np.allclose(step[moving[1:-1]], o.speed_m_s * run.dt, rtol=1e-3)
     # it stops within the tick (one physics substep) of reaching: the gap seen at the end
     # of that tick moved by at most what the arm did in the rest of the tick
     slack = 0.005

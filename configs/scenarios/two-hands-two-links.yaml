@@ -2,9 +2,9 @@
 name: two-hands-two-links
 description: >
   While the arm sweeps from the pick to the place pose, a person behind the robot reaches
-  for the upper arm and another comes at the wrist from the side it moves towards.  Each hand follows its link,
-  stops 40 mm from it, holds for 1.5 s and withdraws: the arm must keep its distance at
-  both links at once.
+  for the upper arm (board 3 faces them) and another reaches up at the tool from below
+  (board 11).  Each hand follows its link, stops 40 mm from the arm, holds for 1.5 s and
+  withdraws: the arm must keep its distance at both links at once.
 duration_s: 15
 config:
   trajectory:
@@ -30,10 +30,10 @@ obstacles:
   - name: hand_wrist
     material: human
     shape: human_arm
-    pos: [0.254, 0.652, 0.55]
+    pos: [0.45, 0.55, 0.10]
     motion: approach
     aim: true
-    target: {link: wrist_3_link}
+    target: {link: wrist_3_link, offset: [0.0, 0.0922, 0.0]}   # the end cap
     start_s: 2.0
     speed_m_s: 0.2
     stop_distance_m: 0.04
