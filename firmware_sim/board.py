@@ -186,17 +186,20 @@ class Board:
                 self._off_until = f.end_s
 
     def _compute_wake(self) -> None:
-        w = self._edges[self._edge_i] if self._edge_i < len(self._edges) else INF
+        edges, i = self._edges, self._edge_i
+        w = edges[i] if i < len(edges) else INF
         if self._off_until > -INF:
-            self._wake = min(w, self._off_until)
+            self._wake = w if w < self._off_until else self._off_until
             return
-        w = min(w, self._next_hb)
+        if self._next_hb < w:
+            w = self._next_hb
         if self._booting:
-            w = min(w, self._boot_end)
-        elif self.mode != "standby":
-            w = min(w, self._next_data)
-        if self._babble:
-            w = min(w, self._next_babble)
+            if self._boot_end < w:
+                w = self._boot_end
+        elif self.mode != "standby" and self._next_data < w:
+            w = self._next_data
+        if self._babble and self._next_babble < w:
+            w = self._next_babble
         self._wake = w
 
     # --- frames ----------------------------------------------------------------

@@ -12,6 +12,7 @@ import argparse
 import functools
 import queue
 import socket
+import struct
 import sys
 import threading
 import time
@@ -29,6 +30,8 @@ from proxgate.config import Config, ConfigError
 
 PROCESS = "firmware-sim"
 RX_POLL_S = 0.1
+WAKE_TICK_S = 0.002  # the loop's finest granularity: frames are sent at most this late
+MAX_SLEEP_S = 0.02  # bound on a command's wait when no frame is due (standby, silent)
 SEND_TIMEOUT_S = 0.01
 
 EPILOG = f"""\
@@ -152,26 +155,31 @@ class ZenohLink:
                 self.session = None
 
 
-def _raw_socketcan_sender(bus: can.BusABC) -> Any:
-    """A non-blocking write of the frame to a SocketCAN bus' socket, or None.
+_CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame: id, len, pad, res0, res1, data[8]
 
-    python-can's ``SocketcanBus.send`` runs a select() and logging per frame; the
-    boards' schedule must never block on a full transmit queue either, so the shell
-    writes with MSG_DONTWAIT and counts a refused frame as a transmit error.
+
+def _raw_socketcan_sender(bus: can.BusABC) -> Any:
+    """A non-blocking write of a classic frame to a SocketCAN bus' socket, or None.
+
+    python-can's ``SocketcanBus.send`` runs a select(), logging and a generic frame
+    builder per frame (~95 us each inside the VM); the boards' schedule must never block
+    on a full transmit queue either, so the shell packs the standard-id frame itself
+    and writes with MSG_DONTWAIT; a refused frame counts as a transmit error.
     """
     try:
-        from can.interfaces.socketcan.socketcan import SocketcanBus, build_can_frame
+        from can.interfaces.socketcan.socketcan import SocketcanBus
     except ImportError:  # not on Linux
         return None
     if not isinstance(bus, SocketcanBus):
         return None
     sock = bus.socket
     flags = socket.MSG_DONTWAIT
+    pack = _CAN_FRAME.pack
 
     def send(msg: can.Message) -> None:
-        frame = build_can_frame(msg)
-        if sock.send(frame, flags) != len(frame):
-            raise OSError("short write to the CAN socket")
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_fd or msg.is_error_frame:
+            raise OSError("the boards send classic standard-id data frames only")
+        sock.send(pack(msg.arbitration_id, len(msg.data), bytes(msg.data)), flags)
 
     return send
 
@@ -234,8 +242,8 @@ class Shell:
         start = time.monotonic()
         next_log = 1.0
         counts: dict[int, int] = {}
-        pending: can.Message | None = None  # a command that ended the wait, handled first
         sdnotify.ready(f"{len(fw.boards)} boards on {self.bus.channel_info}")
+        rxq = self.rx
         try:
             while not stop.is_set():
                 t = time.monotonic() - start
@@ -246,17 +254,9 @@ class Shell:
                     self._feed_version = feed.version
                     fw.set_truth(feed.latest)
                 out: list[can.Message] = []
-                if pending is not None:
+                while not rxq.empty():  # this thread is the only consumer
                     self.commands += 1
-                    out += fw.receive(pending, t)
-                    pending = None
-                while True:
-                    try:
-                        m = self.rx.get_nowait()
-                    except queue.Empty:
-                        break
-                    self.commands += 1
-                    out += fw.receive(m, t)
+                    out += fw.receive(rxq.get_nowait(), t)
                 out += fw.step(t)
                 if out:
                     self._send(out, counts)
@@ -267,15 +267,14 @@ class Shell:
                     if next_log <= t:
                         next_log = t + 1.0
                     sdnotify.watchdog()
-                wake = min(fw.next_wake, next_log)
+                # wake for the next frame due, but not more often than every WAKE_TICK_S:
+                # boards due within a tick share one wake (frames up to a tick late)
+                wake = min(max(fw.next_wake, t + WAKE_TICK_S), next_log, t + MAX_SLEEP_S)
                 if duration is not None:
                     wake = min(wake, duration)
                 dt = wake - (time.monotonic() - start)
                 if dt > 0:
-                    try:  # sleep until the deadline, or less if a command comes in
-                        pending = self.rx.get(timeout=min(dt, 0.25))
-                    except queue.Empty:
-                        pass
+                    time.sleep(dt)
         finally:
             sdnotify.stopping()
             self._rx_stop.set()

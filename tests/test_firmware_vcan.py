@@ -7,6 +7,7 @@ heartbeats, a command's ack and a reboot are checked exactly.
 
 from __future__ import annotations
 
+import math
 import socket
 import subprocess
 import sys
@@ -23,26 +24,37 @@ REPO = Path(__file__).resolve().parent.parent
 TIMELINE = REPO / "configs" / "timelines" / "vcan_test.yaml"
 BOARDS = range(1, 12)
 DURATION_S = 6.0
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 
 
 @pytest.mark.vcan
 def test_firmware_sim_on_vcan0():
+    t_start = time.monotonic()
     reader = can.Bus(interface="socketcan", channel="vcan0")
-    reader.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
+    # room for the whole run, so a slow reader in the VM loses nothing (FORCE: as root,
+    # past net.core.rmem_max)
+    try:
+        reader.socket.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 16 * 1024 * 1024)
+    except PermissionError:
+        reader.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16 * 1024 * 1024)
     proc = subprocess.Popen(
         [sys.executable, "-m", "proxgate.cli", "firmware-sim", "--can", "socketcan:vcan0",
          "--timeline", str(TIMELINE), "--duration", str(DURATION_S)],
         cwd=REPO, stderr=subprocess.PIPE, text=True)
     frames: list[can.Message] = []
+    n_board1 = 0
     sent_cmd = False
+    t_first = math.nan
     deadline = time.monotonic() + 600
     try:
         while time.monotonic() < deadline:
             m = reader.recv(timeout=0.2)
             if m is not None:
+                if not frames:
+                    t_first = time.monotonic()
                 frames.append(m)
-                if not sent_cmd and sum(1 for f in frames
-                                        if f.arbitration_id == codec.DATA_BASE + 1) >= 20:
+                n_board1 += m.arbitration_id == codec.DATA_BASE + 1
+                if not sent_cmd and n_board1 >= 20:
                     arb, data = codec.encode_command(1, "set_rate", 50, 77)
                     reader.send(can.Message(arbitration_id=arb, data=data,
                                             is_extended_id=False))
@@ -56,6 +68,9 @@ def test_firmware_sim_on_vcan0():
             proc.kill()
             proc.wait()
         reader.shutdown()
+    t_end = time.monotonic()
+    print(f"vcan: first frame after {t_first - t_start:.1f} s, {len(frames)} frames in "
+          f"{t_end - t_first:.1f} s; firmware-sim said:\n{err}")
     assert rc == 0, err
     assert sent_cmd, err
     # what the firmware says it sent, per board (its last stderr line)
