@@ -12,7 +12,7 @@ places the bodies.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -471,7 +471,8 @@ class OpenLoopPath:
     """
 
     def __init__(self, waypoints: Sequence[Sequence[float]], max_tcp_speed: float,
-                 fk: Any, qd_max: Sequence[float], dwell_s: float = 0.0, samples: int = 50):
+                 fk: Callable[[np.ndarray], np.ndarray], qd_max: Sequence[float],
+                 dwell_s: float = 0.0, samples: int = 50):
         self.waypoints = np.asarray(waypoints, dtype=float)
         self.dwell_s = float(dwell_s)
         qd_max = np.asarray(qd_max, dtype=float)
