@@ -36,9 +36,13 @@ Truth = tuple[float | None, str]
 INF = math.inf
 
 
+_Message = can.Message
+
+
 def _msg(t: float, arb: int, data: bytes) -> can.Message:
-    return can.Message(timestamp=t, arbitration_id=arb, data=data, is_extended_id=False,
-                       dlc=len(data))
+    # positional (timestamp, arbitration_id, is_extended_id, is_remote_frame,
+    # is_error_frame, channel, dlc, data): this runs per frame
+    return _Message(t, arb, False, False, False, None, len(data), data)
 
 
 class Board:
@@ -214,27 +218,32 @@ class Board:
         return _msg(t, arb, data)
 
     def _data(self, t: float, out: list[can.Message]) -> None:
-        d, mat = self.truth_source(t) if self.truth_source is not None else self.truth
+        src = self.truth_source
+        d, mat = src(t) if src is not None else self.truth
         cap, ind, flags = self.model.sample(d, mat, self._temperature_fast(t))
         flags |= self._sensor_flags
-        if self.mode == "cap_only":
-            ind = 0
-            flags &= codec.CAP_ERROR_FLAGS
-        elif self.mode == "ind_only":
-            cap = 0
-            flags &= codec.IND_ERROR_FLAGS
+        mode = self.mode
+        if mode != "normal":
+            if mode == "cap_only":
+                ind = 0
+                flags &= codec.CAP_ERROR_FLAGS
+            else:
+                cap = 0
+                flags &= codec.IND_ERROR_FLAGS
         if flags:
             self.error_count += 1
-        counter = self._frozen_counter if self._freeze else self._data_counter
-        self._data_counter = (self._data_counter + 1) % codec.COUNTER_MODULO
-        arb, data = codec.encode_data(self.id, cap, ind, flags, counter, self.mode)
+        counter = self._data_counter
+        self._data_counter = (counter + 1) & 0xF
+        if self._freeze:
+            counter = self._frozen_counter
+        arb, data = codec.encode_data(self.id, cap, ind, flags, counter, mode)
         if self._bad_crc:
             data = bytes((data[0] ^ 0x5A,)) + data[1:]
         if self._bad_dlc:
             data = data[:7]
         self._last_data = data
         self.sent["data"] += 1
-        out.append(_msg(t, arb, data))
+        out.append(_Message(t, arb, False, False, False, None, len(data), data))
         if self._rb is not None:
             self._rb.append((cap, ind))
             if len(self._rb) >= REBASELINE_SAMPLES:
