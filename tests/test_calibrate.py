@@ -29,9 +29,11 @@ from gateway.core import Gateway
 from gateway.fit import FitError, SweepPoint, fit_curve
 from proxgate import config as cfgmod
 from proxgate import topics
+from proxgate.canhub import wait_for_hub
 from proxgate.config import ConfigError
 
 BOARD = 3
+ROBOT_NAME = "ur10"
 TRUE_CAL = {"cap_amplitude_ff": {"human": 380.0, "metal": 1000.0, "plastic": 55.0},
             "cap_decay_mm": 50.0}
 SWEEP = {"human": (20.0, 35.0, 50.0, 70.0, 90.0, 120.0, 150.0, 180.0),
@@ -660,6 +662,66 @@ def test_cli_end_to_end_over_zenoh(zenoh_router: Router, procs: ProcessManager,
     log = proc.log()
     assert len(handled) == 9 and "re-baseline done" in log
     _check_written(log, conf, original, fwt.fw.boards[BOARD].model.p)
+
+
+def test_cli_end_to_end_as_processes_over_the_can_hub(zenoh_router: Router,
+                                                     zenoh_session: Any,
+                                                     procs: ProcessManager,
+                                                     tmp_path: Path) -> None:
+    """Every part its own process, as on the robot PC: ``proxgate can-hub``, ``proxgate
+    firmware-sim`` (the board's truth from zenoh world/truth, published here as each
+    prompt appears), ``proxgate gateway`` and ``proxgate calibrate --yes``."""
+    env = {"PROXGATE_CANHUB_DIR": str(tmp_path / "h")}
+    channel = "calibrate"
+    ep = zenoh_router.endpoint
+    true_conf = tmp_path / "true.yaml"
+    data = _default_data()
+    for b in data["boards"]:
+        b["calibration"] = dict(TRUE_CAL)
+    true_conf.write_text(yaml.safe_dump(data))
+    conf = tmp_path / "robot.yaml"
+    original = cfgmod.DEFAULT_CONFIG.read_text()
+    conf.write_text(original)
+    procs.start("can-hub", proxgate_argv("can-hub", "--channel", channel), env=env)
+    wait_for_hub(channel, directory=tmp_path / "h" / channel, timeout=20 * SLOWDOWN)
+    seed = 13
+    procs.start("firmware-sim", proxgate_argv(
+        "firmware-sim", "--config", str(true_conf), "--can", f"hub:{channel}", "--router", ep,
+        "--boards", str(BOARD), "--seed", str(seed)), env=env)
+    gw = procs.start("gateway", proxgate_argv(
+        "gateway", "--config", str(conf), "--can", f"hub:{channel}", "--router", ep,
+        "--status-every", "0"), env=env)
+    gw.wait_for("proxgate gateway: up", timeout=30 * SLOWDOWN)
+    proc = procs.start("calibrate", proxgate_argv(
+        "calibrate", "--config", str(conf), "--router", ep, "--board", str(BOARD),
+        "--sweep", "human:20,60,120,180", "--sweep", "metal:20,80,160", "--hold-s", "1",
+        "--settle-s", "0.8", "--yes", "--json", "--timeout", "30"), env=env)
+    key = topics.world_truth(ROBOT_NAME)
+    seq = 0
+    seen = 0
+    truth: tuple[float | None, str] = (None, "none")
+    last_put = 0.0
+    end = time.monotonic() + 120 * SLOWDOWN
+    while proc.alive() and time.monotonic() < end:
+        found = PROMPT.findall(proc.log())
+        for text in found[seen:]:
+            m = TARGET.search(text)
+            truth = (float(m.group(2)), m.group(1)) if m else (None, "none")
+            last_put = 0.0
+        seen = len(found)
+        if time.monotonic() - last_put > 0.25:  # the latest truth, again now and then
+            zenoh_session.put(key, topics.dumps({
+                "v": 1, "seq": seq, "t_pub": time.time(),
+                "sensors": {str(BOARD): {"distance_mm": truth[0], "material": truth[1]}}}))
+            seq += 1
+            last_put = time.monotonic()
+        time.sleep(0.02)
+    assert proc.wait(10) == 0, proc.log()
+    log = proc.log()
+    assert seen == 9 and "re-baseline done" in log
+    # the firmware's true curve: the same seed and config give the same board
+    board = Firmware(cfgmod.load(true_conf), seed=seed, boards=[BOARD]).boards[BOARD]
+    _check_written(log, conf, original, board.model.p)
 
 
 def test_cli_interactive_repeats_a_step_and_asks_before_writing(zenoh_router: Router,
