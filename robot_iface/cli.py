@@ -117,7 +117,11 @@ def run_pybullet(cfg: Config, scenario: Any, gui: bool = False,
     from robot_iface.pybullet_arm import SimArm
 
     stop = StopFlag().install()
-    arm = SimArm(cfg, scenario, gui=gui)
+    try:
+        arm = SimArm(cfg, scenario, gui=gui)
+    except RuntimeError as e:
+        _log(str(e))
+        return 2
     guard = CommandGuard.from_config(cfg, qd_max=arm.qd_max)
     robot = cfg.robot
     dt = arm.dt

@@ -22,6 +22,7 @@ the centre of mass; the URDF link frame is ``getLinkState[4:6]``, used here.
 from __future__ import annotations
 
 import importlib.metadata
+import os
 import re
 import tempfile
 from collections.abc import Sequence
@@ -112,6 +113,9 @@ class SimArm:
         self.physics_dt = self.dt / self.substeps
         self.range_m = cfg.sensors.max_range_mm / 1000.0
 
+        if gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            # pybullet's GUI would end the whole process when it finds no X server
+            raise RuntimeError("a pybullet window (--gui) needs a display: DISPLAY is not set")
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
             raise RuntimeError("pybullet: cannot connect a physics client")

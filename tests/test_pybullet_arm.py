@@ -295,3 +295,10 @@ def test_unknown_board_link_or_tcp_frame_is_a_config_error():
             "boards: [{id: 1, link: elbow, position: [0, 0, 0], normal: [1, 0, 0]}]"))
     with pytest.raises(ConfigError, match="controller.tcp_frame"):
         SimArm(config.load(overrides={"controller": {"tcp_frame": "flange"}}))
+
+
+def test_gui_without_a_display_is_a_clear_error_not_an_exit(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(RuntimeError, match="needs a display"):
+        SimArm(CFG, gui=True)
