@@ -209,13 +209,15 @@ def _command_problem(obj: dict[str, Any]) -> str | None:
 
 
 def read_commands(path: str | Path) -> list[dict[str, Any]]:
-    """JSON lines of ``cmd/joint_velocity`` payloads (a reference to compare with)."""
+    """JSON lines of ``cmd/joint_velocity`` payloads (a reference to compare with); the
+    controller process' exit stop (reason ``shutdown``) is not a tick and is left out."""
     out = []
     for i, _, obj in _jsonl(path):
         problem = _command_problem(obj)
         if problem is not None:
             raise ReplayError(path, f"line {i}: {problem}")
-        out.append(obj)
+        if obj.get("reason") != "shutdown":
+            out.append(obj)
     return out
 
 

@@ -270,7 +270,9 @@ def test_candump_log_replays_to_the_same_commands(incident: dict, tmp_path: Path
     js = tmp_path / "joints.jsonl"
     js.write_bytes(b"".join(raw + b"\n" for _, raw in inputs.joint_states))
     ref = tmp_path / "recorded.jsonl"
-    ref.write_bytes(b"".join(c + b"\n" for c in incident["recorded"]))
+    stop = {**json.loads(incident["recorded"][-1]), "reason": "shutdown", "mode": "stopping"}
+    ref.write_bytes(b"".join(c + b"\n" for c in incident["recorded"])
+                    + topics.dumps(stop) + b"\n")  # the process' exit stop: not a tick
     conf = tmp_path / "robot.yaml"
     conf.write_text(inputs.config_text or "")
     out = tmp_path / "candump.jsonl"
