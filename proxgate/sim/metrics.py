@@ -3,7 +3,8 @@
 Outcome of a run, from the contacts between the arm and the obstacles:
 
 - ``clear``: no contact at all;
-- ``touch``: contact whose peak normal force stayed at or below ``touch_force_n``
+- ``touch``: contact (a touching point, with or without force) whose peak normal force
+  stayed at or below ``touch_force_n``
   (default 30 N: below the transient-contact force that ISO/TS 15066 allows on the hand,
   and the scale of the paper's "slight shaking of the obstacle");
 - ``collision``: any contact above it.
@@ -85,7 +86,8 @@ def summarise(log: RunLog, *, scenario: str, algorithm: str, speed: float, seed:
               completion_time_s: float | None, wall_time_s: float,
               touch_force_n: float = TOUCH_FORCE_N) -> RunResult:
     dists = [d for d in log.min_distance_mm if d is not None]
-    first = next((i for i, f in enumerate(log.peak_force_n) if f > 0.0), None)
+    # a contact point with no force yet (resting against the arm) is a touch too
+    first = next((i for i, c in enumerate(log.contacts) if c), None)
     peak = max(log.peak_force_n, default=0.0)
     tank = (min(log.tank_energy_j), max(log.tank_energy_j)) if log.tank_energy_j else None
     stops = sum(1 for a, b in zip(log.mode, log.mode[1:], strict=False)
