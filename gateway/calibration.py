@@ -67,7 +67,7 @@ class BoardCalibration:
     __slots__ = ("cap_baseline_ff", "ind_baseline_raw", "amplitude_ff", "decay_mm",
                  "max_range_mm", "noise_ff", "threshold_ff", "exit_threshold_ff",
                  "learn_samples", "_cap_samples", "_ind_samples", "_cfg_cap", "_cfg_ind",
-                 "track_tau_s", "_t_track", "_ind_track")
+                 "track_tau_s", "track_max_gap_s", "_t_track", "_ind_track")
 
     def __init__(self, cal: Calibration, max_range_mm: float,
                  noise_ff: float = DEFAULT_NOISE_FF,
@@ -101,6 +101,7 @@ class BoardCalibration:
         self._cap_samples: list[float] = []
         self._ind_samples: list[float] = []
         self.track_tau_s = float(track_tau_s)
+        self.track_max_gap_s = 0.1
         self._t_track: float | None = None
         self._ind_track = self.ind_baseline_raw
 
@@ -148,7 +149,8 @@ class BoardCalibration:
         """Follow slow drift with a sample taken while nothing is in range.
 
         First-order filter with time constant ``track_tau_s`` on the receive times; a gap
-        longer than 0.1 s (an object was seen, frames were lost) restarts the clock.  The
+        longer than ``track_max_gap_s`` (an object was seen, frames were lost) restarts
+        the clock.  The
         inductive baseline moves in steps of one raw count so that the caller's per-word
         cache stays valid between steps; returns True when it stepped.
         """
@@ -157,7 +159,7 @@ class BoardCalibration:
         if t0 is None or self.track_tau_s <= 0.0 or self.cap_baseline_ff is None:
             return False
         dt = t - t0
-        if not 0.0 < dt <= 0.1:
+        if not 0.0 < dt <= self.track_max_gap_s:
             return False
         a = dt / self.track_tau_s
         self.cap_baseline_ff += a * (cap_ff - self.cap_baseline_ff)

@@ -22,8 +22,11 @@ from protocol import codec
 from proxgate import bus, sdnotify, topics
 from proxgate.common import StopFlag, add_config_args, load_config
 
-#: Longest the loop blocks in recv: bounds the latency of commands, timeouts and SIGTERM.
-MAX_WAIT_S = 0.005
+#: The loop runs the core's timeouts (and answers commands, SIGTERM) this often: a fine
+#: enough grain for the 30 ms stale timeout, and cheap.
+POLL_PERIOD_S = 0.005
+#: Under a backlog, run the timeouts and periodic publications at least this often.
+BACKLOG_POLL_S = 0.02
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -140,15 +143,31 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: Any, pubs: _Publishers,
     encode = gw.encode
     get_pub = pubs.get
     cache: dict[str, Any] = {}
+    # Health timeouts are judged only when the receive queue is drained: a board whose
+    # frames wait in the kernel's queue while this loop is busy is late, not stale.  Under
+    # a sustained backlog they are judged at the receive time of the newest frame handled.
+    drained = True
+    t_poll = now
+    t_last_rx = now
+    last_poll_wall = now
     while not stop.is_set() and now < end:
-        wait = gw.next_deadline() - now
-        msgs = io.recv(MAX_WAIT_S if wait > MAX_WAIT_S else (wait if wait > 0 else 0.0))
-        for m in msgs:
-            for key, payload in on_message(m, clock()):
-                pub = cache.get(key)
-                if pub is None:
-                    pub = cache[key] = get_pub(key)
-                pub.put(encode(key, payload))
+        if drained:
+            wait = last_poll_wall + POLL_PERIOD_S - now
+            wait = wait if wait > 0.0 else 0.0
+        else:
+            wait = 0.0
+        msgs = io.recv(wait)
+        if msgs:
+            for m in msgs:
+                for key, payload in on_message(m, clock()):
+                    pub = cache.get(key)
+                    if pub is None:
+                        pub = cache[key] = get_pub(key)
+                    pub.put(encode(key, payload))
+            t_last_rx = msgs[-1].timestamp
+            drained = False
+        else:
+            drained = True
         now = clock()
         while True:
             try:
@@ -163,9 +182,14 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: Any, pubs: _Publishers,
                     print(f"proxgate gateway: cannot send {frame}: {e}", file=sys.stderr)
             for k, p in out:
                 get_pub(k).put(encode(k, p))
-        gw.set_kernel_drops(io.kernel_drops)
-        for k, p in gw.poll(now):
-            get_pub(k).put(encode(k, p))
+        if now - last_poll_wall >= (POLL_PERIOD_S if drained else BACKLOG_POLL_S):
+            t = now if drained else min(now, t_last_rx)
+            if t > t_poll:
+                t_poll = t
+            last_poll_wall = now
+            gw.set_kernel_drops(io.kernel_drops)
+            for k, p in gw.poll(t_poll):
+                get_pub(k).put(encode(k, p))
         if wd is not None and now >= next_wd:
             sdnotify.watchdog()
             next_wd = now + wd

@@ -51,6 +51,8 @@ DECODED_KINDS = ("data", "status", "ack", "command")
 #: Drop reasons that are held against the board whose id the frame carries.
 BOARD_FAULT_REASONS = frozenset({"remote_frame", "dlc", "crc", "bad_value", "counter", "rate"})
 COMMANDS = tuple(codec.COMMAND_CODES)
+#: Samples a board averages for a re-baseline (protocol/proxgate.dbc, PgAck.Value).
+REBASELINE_SAMPLES = 16
 
 
 @dataclass(frozen=True)
@@ -113,8 +115,8 @@ class _Board:
         self.burst = float(p.rate_burst)
         self.tokens = self.burst
         self.tok_t: float | None = None
-        self.rate_hz = s.rate_hz
-        self.rate_limit = p.rate_limit_factor * s.rate_hz
+        self.rate_hz = 0.0
+        self.set_rate(s.rate_hz, p.rate_limit_factor, p.speed_max_gap_s)
         self.prox_seq = 0
         self.health_seq = 0
         self.ack_seq = 0
@@ -126,11 +128,16 @@ class _Board:
         self.ind_base = self.cal.ind_baseline_raw
         self.learning = not self.cal.ready
 
-    def set_rate(self, rate_hz: float, factor: float) -> None:
+    def set_rate(self, rate_hz: float, factor: float, max_gap_s: float) -> None:
+        """The board's data rate in effect: every per-period threshold follows it."""
         if rate_hz > 0 and rate_hz != self.rate_hz:
             self.rate_hz = rate_hz
             self.rate_limit = factor * rate_hz
             self.health.stale_s = self.stale_periods / rate_hz
+            # bridge a few missing frames, at any rate
+            gap = max(max_gap_s, 5.0 / rate_hz)
+            self.speed.max_gap_s = gap
+            self.cal.track_max_gap_s = gap
 
     def reset_tracking(self) -> None:
         self.clf.reset()
@@ -243,7 +250,9 @@ class Gateway:
         self.acks_unmatched = 0
         self._stats_seq = 0
         self._token = 0
-        self._pending: dict[tuple[int, int], tuple[str, int, float, int | None]] = {}
+        # (board, token) -> (command, value, t_sent, request seq, deadline)
+        self._pending: dict[tuple[int, int], tuple[str, int, float, int | None, float]] = {}
+        self._expired: dict[tuple[int, int], tuple[str, int, float, int | None, float]] = {}
         self._next_health = None if t0 is None else t0 + p.health_period_s
         self._next_stats = None if t0 is None else t0 + p.stats_period_s
         self._t_stats: float | None = t0
@@ -474,13 +483,18 @@ class Gateway:
             bd.speed.reset()
             bd.clf.reset()
         if fr.rate_hz:
-            bd.set_rate(float(fr.rate_hz), self.params.rate_limit_factor)
+            bd.set_rate(float(fr.rate_hz), self.params.rate_limit_factor,
+                        self.params.speed_max_gap_s)
         if h.evaluate(t_rx):
             return [self._health_msg(bd, t)]
         return []
 
     def _on_ack(self, bd: _Board, fr: codec.AckFrame, t_rx: float, t: float) -> Output:
         pend = self._pending.pop((bd.id, fr.token), None)
+        late = False
+        if pend is None:
+            pend = self._expired.pop((bd.id, fr.token), None)
+            late = pend is not None
         if pend is None:
             self.acks_unmatched += 1
             req_seq = None
@@ -498,7 +512,7 @@ class Gateway:
             if h.evaluate(t_rx):
                 out.append(self._health_msg(bd, t))
         out.append(self._ack_msg(bd, t, fr.command, fr.result, fr.value, fr.value2, fr.token,
-                                 req_seq, latency))
+                                 req_seq, latency, late=late))
         return out
 
     # ------------------------------------------------------------------ time
@@ -517,10 +531,12 @@ class Gateway:
             self._next_health = max(self._next_health + self.params.health_period_s,
                                     t + 0.5 * self.params.health_period_s)
         if self._pending:
-            tmo = self.params.command_timeout_s
-            for k, (cmd, value, t_sent, req_seq) in list(self._pending.items()):
-                if t - t_sent > tmo:
-                    del self._pending[k]
+            for k, (cmd, value, _t_sent, req_seq, deadline) in list(self._pending.items()):
+                if t > deadline:
+                    # remembered for a while: a late ack still names its request
+                    self._expired[k] = self._pending.pop(k)
+                    while len(self._expired) > 64:
+                        del self._expired[next(iter(self._expired))]
                     out.append(self._ack_msg(self._boards[k[0]], t, cmd, "timeout", value, 0,
                                              k[1], req_seq, None))
         if self._next_stats is not None and t >= self._next_stats:
@@ -536,8 +552,7 @@ class Gateway:
             cands.append(self._next_health)
         if self._next_stats is not None:
             cands.append(self._next_stats)
-        tmo = self.params.command_timeout_s
-        cands.extend(p[2] + tmo for p in self._pending.values())
+        cands.extend(p[4] for p in self._pending.values())
         return min(cands)
 
     # ------------------------------------------------------------------ commands
@@ -558,7 +573,11 @@ class Gateway:
             raise ValueError(f"command {command!r}: expected one of {list(COMMANDS)}")
         self._token = (self._token + 1) & 0xFF
         aid, data = codec.encode_command(board, command, value, self._token)
-        self._pending[(board, self._token)] = (command, value, t, request_seq)
+        tmo = self.params.command_timeout_s
+        if command == "rebaseline":
+            # the board averages its next REBASELINE_SAMPLES data samples before it answers
+            tmo += REBASELINE_SAMPLES / self._boards[board].rate_hz
+        self._pending[(board, self._token)] = (command, value, t, request_seq, t + tmo)
         self.commands_sent += 1
         return can.Message(arbitration_id=aid, data=data, is_extended_id=False, timestamp=t)
 
@@ -610,7 +629,8 @@ class Gateway:
 
     def _ack_msg(self, bd: _Board, t: float, command: str, result: str, value: int,
                  value2: int, token: int | None, req_seq: int | None,
-                 latency: float | None, error: str | None = None) -> tuple[str, dict]:
+                 latency: float | None, error: str | None = None,
+                 late: bool = False) -> tuple[str, dict]:
         seq = bd.ack_seq
         bd.ack_seq = seq + 1
         p: dict[str, Any] = {"v": 1, "seq": seq, "t_pub": t, "board": bd.id,
@@ -619,6 +639,8 @@ class Gateway:
                              "latency_s": latency}
         if error is not None:
             p["error"] = error
+        if late:
+            p["late"] = True  # after a "timeout" for the same request
         return bd.k_ack, p
 
     def stats(self, t: float) -> dict[str, Any]:

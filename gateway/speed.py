@@ -14,17 +14,21 @@ from __future__ import annotations
 ALPHA = 0.4
 #: Longest gap between samples (s) the filter bridges; longer -> restart.
 MAX_GAP_S = 0.1
-#: A residual larger than this (mm) between two samples is a new object, not motion.
-MAX_JUMP_MM = 40.0
+#: A residual larger than MAX_JUMP_MM + MAX_SPEED_MM_S * dt between two samples is a new
+#: object (or a board that came back), not motion.
+MAX_JUMP_MM = 20.0
+MAX_SPEED_MM_S = 3000.0
 
 
 class ApproachSpeed:
     """``update(t, d)`` -> approach speed in mm/s (> 0 approaching), 0 until it knows."""
 
-    __slots__ = ("alpha", "beta", "max_gap_s", "max_jump_mm", "_x", "_v", "_t", "_n")
+    __slots__ = ("alpha", "beta", "max_gap_s", "max_jump_mm", "max_speed_mm_s", "_x", "_v",
+                 "_t", "_n")
 
     def __init__(self, alpha: float = ALPHA, beta: float | None = None,
-                 max_gap_s: float = MAX_GAP_S, max_jump_mm: float = MAX_JUMP_MM):
+                 max_gap_s: float = MAX_GAP_S, max_jump_mm: float = MAX_JUMP_MM,
+                 max_speed_mm_s: float = MAX_SPEED_MM_S):
         if not 0.0 < alpha < 1.0:
             raise ValueError("alpha must be in (0, 1)")
         self.alpha = alpha
@@ -33,6 +37,7 @@ class ApproachSpeed:
             raise ValueError("beta must be in (0, 2)")
         self.max_gap_s = max_gap_s
         self.max_jump_mm = max_jump_mm
+        self.max_speed_mm_s = max_speed_mm_s
         self._x = 0.0
         self._v = 0.0
         self._t: float | None = None
@@ -65,7 +70,8 @@ class ApproachSpeed:
         dt = t - t0
         xp = self._x + self._v * dt
         r = d - xp
-        if r > self.max_jump_mm or r < -self.max_jump_mm:
+        jump = self.max_jump_mm + self.max_speed_mm_s * dt
+        if r > jump or r < -jump:
             self._x = d
             self._v = 0.0
             self._t = t

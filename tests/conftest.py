@@ -18,10 +18,12 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -34,6 +36,16 @@ REPO = Path(__file__).resolve().parent.parent
 IN_VM = os.environ.get("PROXGATE_IN_VM") == "1"
 #: How much slower than the host the tests may run (the vcan VM: ~17x for Python).
 SLOWDOWN = 17.0 if IN_VM else 1.0
+#: Bytecode cache shared by the host and the vcan VM (the VM sees the host's /tmp).  The
+#: venv ships without .pyc files and the VM's root is a throw-away overlay, so without
+#: it every Python process in the VM compiles numpy, python-can, cantools... from source
+#: at TCG speed (minutes per process).  Only in the VM; the paths are the same on both.
+PYCACHE_PREFIX = "/tmp/proxgate-pycache"
+if IN_VM:
+    os.environ["PYTHONPYCACHEPREFIX"] = PYCACHE_PREFIX
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    sys.pycache_prefix = PYCACHE_PREFIX
+    sys.dont_write_bytecode = False
 
 
 def free_port() -> int:
@@ -180,29 +192,40 @@ def _failed_in(request: pytest.FixtureRequest, prefix: str) -> bool:
                                                                           ()))
 
 
+def _log_dir(name: str) -> Path:
+    # not under pytest's basetemp: concurrent pytest runs on the host prune old basetemps,
+    # which a long run in the VM (same /tmp) would lose its logs to
+    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", name)[-60:]
+    return Path(tempfile.mkdtemp(prefix=f"proxgate-logs-{safe}-"))
+
+
+def _finish(pm: ProcessManager, failed: bool) -> None:
+    pm.stop_all()
+    if failed:
+        pm.dump_logs()
+        print(f"(logs kept in {pm.log_dir})", file=sys.stderr)
+    else:
+        shutil.rmtree(pm.log_dir, ignore_errors=True)
+
+
 @pytest.fixture
-def procs(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[ProcessManager]:
+def procs(request: pytest.FixtureRequest) -> Iterator[ProcessManager]:
     """Subprocesses of one test; their logs are printed if the test failed."""
-    pm = ProcessManager(tmp_path)
+    pm = ProcessManager(_log_dir(request.node.nodeid))
     try:
         yield pm
     finally:
-        pm.stop_all()
-        if _failed_in(request, request.node.nodeid):
-            pm.dump_logs()
+        _finish(pm, _failed_in(request, request.node.nodeid))
 
 
 @pytest.fixture(scope="module")
-def module_procs(request: pytest.FixtureRequest,
-                 tmp_path_factory: pytest.TempPathFactory) -> Iterator[ProcessManager]:
+def module_procs(request: pytest.FixtureRequest) -> Iterator[ProcessManager]:
     """Subprocesses shared by a module's tests; logs printed if any of them failed."""
-    pm = ProcessManager(tmp_path_factory.mktemp("procs"))
+    pm = ProcessManager(_log_dir(request.node.nodeid))
     try:
         yield pm
     finally:
-        pm.stop_all()
-        if _failed_in(request, request.node.nodeid):
-            pm.dump_logs()
+        _finish(pm, _failed_in(request, request.node.nodeid))
 
 
 class Router:
@@ -238,31 +261,33 @@ def zenoh_session(zenoh_router: Router) -> Iterator[Any]:
 
 
 class Collector:
-    """Every sample on ``keyexpr``: ``(t_recv, key, payload)`` with the JSON parsed.
+    """Every sample on ``keyexpr``: ``(t_recv, key, payload)``, the JSON parsed lazily.
 
-    The zenoh callback only appends (it runs on zenoh's thread); read with ``items()``.
-    Payloads that are not JSON are kept as ``{"_raw": bytes}``.
+    The zenoh callback only appends the raw bytes (it runs on zenoh's thread and must
+    keep up with the publishers even in the slow VM); read with ``items()``.  Payloads
+    that are not JSON come back as ``{"_raw": bytes}``.
     """
 
     def __init__(self, session: Any, keyexpr: str):
         self.keyexpr = keyexpr
         self._lock = threading.Lock()
+        self._raw: list[tuple[float, Any, bytes]] = []
         self._items: list[tuple[float, str, dict[str, Any]]] = []
         self._sub = session.declare_subscriber(keyexpr, self._on)
 
     def _on(self, sample: Any) -> None:
-        t = time.time()
-        raw = sample.payload.to_bytes()
-        try:
-            p = json.loads(raw)
-        except ValueError:
-            p = {"_raw": raw}
-        with self._lock:
-            self._items.append((t, str(sample.key_expr), p))
+        self._raw.append((time.time(), sample.key_expr, sample.payload.to_bytes()))
 
     def items(self, key_prefix: str = "") -> list[tuple[float, str, dict[str, Any]]]:
         with self._lock:
-            return [it for it in self._items if it[1].startswith(key_prefix)]
+            n = len(self._raw)
+            for t, k, raw in self._raw[len(self._items):n]:
+                try:
+                    p = json.loads(raw)
+                except ValueError:
+                    p = {"_raw": raw}
+                self._items.append((t, str(k), p))
+            return [it for it in self._items[:n] if it[1].startswith(key_prefix)]
 
     def payloads(self, key_prefix: str = "") -> list[dict[str, Any]]:
         return [p for _, _, p in self.items(key_prefix)]

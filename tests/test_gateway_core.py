@@ -386,10 +386,16 @@ def test_command_frame_and_ack_and_rebaseline() -> None:
 
 def test_command_timeout_and_rejections() -> None:
     gw, sims, t = started()
-    gw.command(3, "set_rate", 50, t)
+    frame = gw.command(3, "set_rate", 50, t, request_seq=9)
     out = gw.poll(t + 1.5)
     acks = [p for k, p in out if "command_ack" in k]
     assert [a["result"] for a in acks] == ["timeout"]
+    # the board answers after all: reported, naming the request, marked late
+    tok = codec.decode(frame.arbitration_id, bytes(frame.data)).token
+    aid, data = codec.encode_ack(3, "set_rate", "ok", 50, tok)
+    (late,) = [p for k, p in gw.on_message(msg(aid, data, t + 2.0)) if "command_ack" in k]
+    assert (late["result"], late["request_seq"], late.get("late")) == ("ok", 9, True)
+    assert gw.stats(t + 2.0)["commands"]["acks_unmatched"] == 0
     with pytest.raises(ValueError):
         gw.command(12, "rebaseline")
     with pytest.raises(ValueError):

@@ -12,9 +12,9 @@ from gateway.speed import ApproachSpeed
 
 
 @given(v=st.floats(-1500.0, 1500.0), d0=st.floats(50.0, 200.0),
-       dt=st.floats(0.005, 0.02))
+       dt=st.floats(0.005, 0.2))
 def test_constant_speed_is_tracked_exactly(v: float, d0: float, dt: float) -> None:
-    s = ApproachSpeed()
+    s = ApproachSpeed(max_gap_s=0.5)
     out = 0.0
     for k in range(40):
         out = s.update(k * dt, d0 - v * k * dt)
@@ -47,7 +47,7 @@ def test_no_obstacle_is_zero_and_restarts() -> None:
 
 
 def test_jump_restarts_instead_of_spiking() -> None:
-    s = ApproachSpeed(max_jump_mm=40.0)
+    s = ApproachSpeed(max_jump_mm=20.0, max_speed_mm_s=2000.0)
     for k in range(10):
         s.update(k * 0.01, 150.0)
     assert s.update(0.10, 60.0) == 0.0  # a new object 90 mm nearer in 10 ms
