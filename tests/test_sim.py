@@ -1,0 +1,117 @@
+"""proxgate sim in lock-step: the whole stack on the paper's six scenarios (issue 4)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from proxgate.sim import table
+from proxgate.sim.cli import _import_pybullet_quietly
+from proxgate.sim.metrics import RunLog, outcome_of, summarise
+
+_import_pybullet_quietly()
+
+from proxgate.sim.lockstep import run_lockstep  # noqa: E402
+from robot_iface.world import load_scenario, scenario_config, scenario_names  # noqa: E402
+
+SCENARIOS = ["static-metal", "dynamic-human", "two-metals-one-link", "two-humans-one-link",
+             "two-hands-two-links", "hand-touch"]
+FULL = "vac+qp+fuzzy+vlim"
+
+
+def run(name: str, algorithm: str = FULL, speed: float | None = None, seed: int = 0,
+        duration: float | None = None):
+    sc = load_scenario(name)
+    over: dict = {"controller": {"algorithm": algorithm}}
+    if speed is not None:
+        over["trajectory"] = {"max_tcp_speed_m_s": speed}
+    return run_lockstep(scenario_config(sc, None, over), sc, seed=seed, duration_s=duration)
+
+
+def test_the_six_scenarios_ship() -> None:
+    assert set(SCENARIOS) <= set(scenario_names())
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_full_method_is_safe_and_completes_in_every_scenario(name: str) -> None:
+    r, log = run(name)
+    # hand-touch is the paper's intended contact: a touch with the arm slowed down
+    assert r.outcome == ("touch" if name == "hand-touch" else "clear"), r.as_json()
+    assert r.peak_contact_force_n <= 30.0
+    assert r.completion_time_s is not None, r.as_json()
+    assert r.min_distance_mm is not None and r.min_distance_mm < 200.0  # it saw the obstacle
+    lo, hi = r.tank_energy_j
+    assert 0.1 - 1e-9 <= lo <= hi <= 2.0 + 1e-9
+    assert log.target_distance_m[-1] < 0.01
+    if name == "hand-touch":
+        # Fig. 15: the arm has nearly stopped when the hand touches it
+        assert r.contact_tcp_speed_m_s is not None and r.contact_tcp_speed_m_s < 0.1
+
+
+def test_same_seed_same_result_other_seed_other_noise() -> None:
+    a, la = run("dynamic-human", duration=3.0, seed=7)
+    b, lb = run("dynamic-human", duration=3.0, seed=7)
+    c, lc = run("dynamic-human", duration=3.0, seed=8)
+    strip = lambda r: {k: v for k, v in r.as_json().items() if k != "wall_time_s"}  # noqa: E731
+    assert strip(a) == strip(b)
+    assert la.tcp_xyz == lb.tcp_xyz and la.min_distance_mm == lb.min_distance_mm
+    assert la.tcp_xyz != lc.tcp_xyz  # the sensor noise reaches the arm's motion
+
+
+def test_metrics_outcome_rules() -> None:
+    assert outcome_of(0.0, False) == "clear"
+    assert outcome_of(0.0, True) == "touch"
+    assert outcome_of(30.0, True) == "touch"
+    assert outcome_of(30.5, True) == "collision"
+    log = RunLog(t=[0.1, 0.2, 0.3], min_distance_mm=[None, 50.0, 20.0],
+                 target_distance_m=[1, 1, 1], tcp_speed_m_s=[0.3, 0.2, 0.1],
+                 tcp_xyz=[(0, 0, 0)] * 3, tank_energy_j=[1.0, 0.5, 1.5],
+                 mode=["run", "stopping", "run"], peak_force_n=[0.0, 0.0, 55.0],
+                 contacts=[{}, {"link": "forearm_link"}, {"link": "forearm_link"}])
+    r = summarise(log, scenario="s", algorithm="vac", speed=0.3, seed=0,
+                  completion_time_s=None, wall_time_s=1.0)
+    assert r.outcome == "collision" and r.peak_contact_force_n == 55.0
+    assert r.first_contact_t == 0.2 and r.contact_tcp_speed_m_s == 0.2
+    assert r.min_distance_mm == 20.0 and r.tank_energy_j == (0.5, 1.5) and r.stops == 1
+
+
+def test_table_has_every_cell_beside_the_paper() -> None:
+    results = table.run_table(lambda v, a: run("static-metal", a, v)[0])
+    text = table.format_table(results)
+    for (v, a), r in results.items():
+        assert r.algorithm == a and r.speed_m_s == v
+        assert table.PAPER[(v, a)] in text
+        assert table.cell(r) in text
+    # ours: the full QP method is clear at both speeds, as in the paper
+    for v in table.SPEEDS:
+        assert results[(v, "vac+qp+fuzzy")].outcome == "clear"
+    js = table.table_json(results)
+    assert len(js["table"]) == 8
+
+
+def test_cli_json_and_plots(tmp_path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "proxgate.cli", "sim", "--scenario", "hand-touch",
+         "--duration", "1.5", "--json", "--plot", str(tmp_path)],
+        capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert len(lines) == 1  # one JSON object, nothing else on stdout
+    j = json.loads(lines[0])
+    for k in ("outcome", "min_distance_mm", "completion_time_s", "peak_contact_force_n",
+              "contact_tcp_speed_m_s", "tank_energy_j"):
+        assert k in j
+    assert j["sim_time_s"] == pytest.approx(1.5, abs=0.01)
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert len(pngs) == 3 and all(p.startswith("hand-touch_") for p in pngs)
+    assert all((tmp_path / p).stat().st_size > 5000 for p in pngs)
+
+
+def test_cli_rejects_unknown_scenario() -> None:
+    out = subprocess.run([sys.executable, "-m", "proxgate.cli", "sim", "--scenario", "nope"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "scenario" in out.stderr and "static-metal" in out.stderr
