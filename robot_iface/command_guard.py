@@ -225,7 +225,8 @@ class CommandGuard:
 
     @property
     def stats(self) -> dict[str, Any]:
-        """Counts for robot/status: accepted, rejected per reason, clamped, timeouts."""
+        """Counts for robot/status: accepted, rejected per reason, clamped, timeouts; the
+        seq and arrival time of the command in force."""
         return {
             "state": self._state,
             "accepted": self._accepted,
@@ -237,4 +238,7 @@ class CommandGuard:
             "last_seq": self._last_seq,
             "last_mode": self._mode if self._t_valid is not None else None,
             "last_reject": self._last_reject,
+            # robot time at which the command in force arrived (end-to-end latency, the
+            # watchdog's reference)
+            "t_last_valid": self._t_valid,
         }
