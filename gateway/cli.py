@@ -139,7 +139,7 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: Any, pubs: _Publishers,
     end = t_start + args.duration if args.duration is not None else float("inf")
     every = args.status_every
     next_status = now + every if every and every > 0 else float("inf")
-    on_message = gw.on_message
+    on_message = gw.on_message_encoded
     encode = gw.encode
     get_pub = pubs.get
     cache: dict[str, Any] = {}
@@ -159,11 +159,11 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: Any, pubs: _Publishers,
         msgs = io.recv(wait)
         if msgs:
             for m in msgs:
-                for key, payload in on_message(m, clock()):
+                for key, raw in on_message(m, clock()):
                     pub = cache.get(key)
                     if pub is None:
                         pub = cache[key] = get_pub(key)
-                    pub.put(encode(key, payload))
+                    pub.put(raw)
             t_last_rx = msgs[-1].timestamp
             drained = False
         else:

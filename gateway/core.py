@@ -87,7 +87,8 @@ class _Board:
     __slots__ = ("id", "k_prox", "k_health", "k_ack", "cal", "clf", "speed", "health",
                  "last_counter", "tokens", "tok_t", "rate_limit", "burst", "prox_seq",
                  "health_seq", "ack_seq", "frames", "frames_at_stats", "bad", "gaps",
-                 "ind_cache", "ind_base", "rate_hz", "stale_periods", "crc_seed", "learning")
+                 "ind_cache", "ind_base", "ind_k", "rate_hz", "stale_periods", "crc_seed",
+                 "learning")
 
     def __init__(self, cfg: Config, bid: int, p: GatewayParams, t0: float):
         robot = cfg.robot
@@ -126,6 +127,7 @@ class _Board:
         self.gaps = 0
         self.ind_cache: dict[int, float] = {}
         self.ind_base = self.cal.ind_baseline_raw
+        self.ind_k = (self.ind_base + 0.5) ** 2 if self.ind_base is not None else 0.0
         self.learning = not self.cal.ready
 
     def set_rate(self, rate_hz: float, factor: float, max_gap_s: float) -> None:
@@ -149,15 +151,21 @@ class _Board:
         if self.ind_base != cal.ind_baseline_raw:
             self.ind_base = cal.ind_baseline_raw
             self.ind_cache.clear()
+            self.ind_k = (self.ind_base + 0.5) ** 2 if self.ind_base is not None else 0.0
         self.learning = not cal.ready
         self.health.baseline_ready = cal.cap_baseline_ff is not None
 
     def ind_ppm(self, ind_raw: int) -> float:
-        """Inductance shift (ppm) of ``ind_raw`` against the baseline (cached per word)."""
+        """Inductance shift (ppm) of ``ind_raw`` against the baseline."""
+        if _CLOSED_FORMS_OK:
+            x = ind_raw + 0.5
+            return (self.ind_k / (x * x) - 1.0) * 1e6
         c = self.ind_cache
-        if len(c) >= 4096:
-            c.clear()
-        ppm = c[ind_raw] = units.ind_shift_ppm(ind_raw, self.ind_base)
+        ppm = c.get(ind_raw)
+        if ppm is None:
+            if len(c) >= 4096:
+                c.clear()
+            ppm = c[ind_raw] = units.ind_shift_ppm(ind_raw, self.ind_base)
         return ppm
 
 
@@ -210,6 +218,30 @@ def fast_data_fields(aid: int, data: bytes) -> tuple[int, int, int, int] | None:
             (v >> _CNT_SH) & 15)
 
 
+
+
+def _closed_forms() -> tuple[float, float, bool]:
+    """The front ends' raw -> physical conversions in closed form, checked against
+    ``protocol.units`` (the reference): capacitance = K / (raw + 1/2)^2 - T, and
+    inductance proportional to 1 / (raw + 1/2)^2.  If ``units`` ever changes its model
+    the check fails and the gateway calls ``units`` instead (slower, still right)."""
+    r1, r2 = 300_000.5, 900_000.5
+    c1, c2 = units.cap_raw_to_ff(r1 - 0.5), units.cap_raw_to_ff(r2 - 0.5)
+    k = (c1 - c2) / (1.0 / (r1 * r1) - 1.0 / (r2 * r2))
+    tank = k / (r1 * r1) - c1
+    ok = True
+    for r in (1, 1000, 123_457, units.NOMINAL_CAP_RAW, codec.CAP_RAW_MAX):
+        x = r + 0.5
+        ok &= math.isclose(k / (x * x) - tank, units.cap_raw_to_ff(r), rel_tol=1e-11,
+                           abs_tol=1e-6)
+    for r, b in ((1, 2), (units.NOMINAL_IND_RAW, units.NOMINAL_IND_RAW - 17),
+                 (codec.IND_RAW_MAX, 1_000_000)):
+        ppm = ((b + 0.5) ** 2 / (r + 0.5) ** 2 - 1.0) * 1e6
+        ok &= math.isclose(ppm, units.ind_shift_ppm(r, b), rel_tol=1e-9, abs_tol=1e-6)
+    return k, tank, ok
+
+
+_CAP_K, _CAP_T, _CLOSED_FORMS_OK = _closed_forms()
 _CAP_CACHE: dict[int, float] = {}
 _CAP_CACHE_MAX = 1 << 16
 _NO_FLAGS: list[str] = []
@@ -219,6 +251,9 @@ _K_DATA = "data"
 
 
 def _cap_ff(raw: int) -> float:
+    if _CLOSED_FORMS_OK:
+        x = raw + 0.5
+        return _CAP_K / (x * x) - _CAP_T
     c = _CAP_CACHE.get(raw)
     if c is None:
         if len(_CAP_CACHE) >= _CAP_CACHE_MAX:
@@ -257,6 +292,7 @@ class Gateway:
         self._next_stats = None if t0 is None else t0 + p.stats_period_s
         self._t_stats: float | None = t0
         self._t_last = 0.0 if t0 is None else t0
+        self._render = False
 
     # ------------------------------------------------------------------ helpers
 
@@ -302,6 +338,19 @@ class Gateway:
         return []
 
     # ------------------------------------------------------------------ frames
+
+    def on_message_encoded(self, msg: can.Message,
+                           t: float | None = None) -> list[tuple[str, bytes]]:
+        """``on_message`` with every payload rendered as ``encode`` does: what the shell
+        puts on zenoh.  The common data frame skips building the dict."""
+        self._render = True
+        try:
+            out = self.on_message(msg, t)
+        finally:
+            self._render = False
+        if len(out) == 1 and type(out[0][1]) is bytes:
+            return out  # type: ignore[return-value]
+        return [(k, p if type(p) is bytes else self.encode(k, p)) for k, p in out]
 
     def on_message(self, msg: can.Message, t: float | None = None) -> Output:
         """Check and decode one frame; return what to publish.
@@ -391,11 +440,13 @@ class Gateway:
         if flags or not cap_raw or not ind_raw or bd.learning:
             return self._on_data_checked(bd, cap_raw, ind_raw, flags, cnt, t_rx, t)
         # the common case: both words valid, baselines known
-        cap_ff = _CAP_CACHE.get(cap_raw)
-        if cap_ff is None:
+        if _CLOSED_FORMS_OK:
+            x = cap_raw + 0.5
+            cap_ff = _CAP_K / (x * x) - _CAP_T
+            x = ind_raw + 0.5
+            ppm = (bd.ind_k / (x * x) - 1.0) * 1e6
+        else:
             cap_ff = _cap_ff(cap_raw)
-        ppm = bd.ind_cache.get(ind_raw)
-        if ppm is None:
             ppm = bd.ind_ppm(ind_raw)
         return self._measure(bd, cnt, cap_ff, ind_raw, ppm, _NO_FLAGS, None, t_rx, t)
 
@@ -447,8 +498,29 @@ class Gateway:
                 # a new curve moves the distance scale: not a motion of the object
                 bd.speed.shift(dist - cal.distance(shift, prev))
         speed = bd.speed.update(t_rx, dist)
-        return self._publish(bd, cnt, cap_ff, ppm, dist, mat, clf.confirmed, speed,
-                             flag_names, errs, t_rx, t)
+        h = bd.health
+        if errs is not None or h.state != "ok":
+            return self._publish(bd, cnt, cap_ff, ppm, dist, mat, clf.confirmed, speed,
+                                 flag_names, errs, t_rx, t)
+        # the common case, inline (the per-frame budget is a few microseconds)
+        if h.t_last_data is None or t_rx > h.t_last_data:
+            h.t_last_data = t_rx
+        seq = bd.prox_seq
+        bd.prox_seq = seq + 1
+        if self._render and _isfinite(t + t_rx + speed + cap_ff + ppm):
+            # on_message_encoded: the JSON straight from the values (what encode renders)
+            if dist is None:
+                return [(bd.k_prox, _PROX_NULL_T % (seq, t, bd.id, t_rx, cnt, _MAT_B[mat],
+                                                    _BOOL_B[clf.confirmed], speed, cap_ff,
+                                                    ppm))]
+            return [(bd.k_prox, _PROX_D_T % (seq, t, bd.id, t_rx, cnt, dist, _MAT_B[mat],
+                                             _BOOL_B[clf.confirmed], speed, cap_ff, ppm))]
+        return [(bd.k_prox, {
+            "v": 1, "seq": seq, "t_pub": t, "board": bd.id, "t_rx": t_rx, "counter": cnt,
+            "distance_mm": dist, "material": mat, "material_confirmed": clf.confirmed,
+            "approach_speed_mm_s": speed, "cap_ff": cap_ff, "ind_shift_ppm": ppm,
+            "sensor_flags": flag_names, "health": "ok",
+        })]
 
     def _publish(self, bd: _Board, cnt: int, cap_ff: float, ppm: float,
                  dist: float | None, mat: str, confirmed: bool, speed: float,
@@ -673,13 +745,20 @@ class Gateway:
         """JSON bytes of a payload this gateway produced (fast path for proximity)."""
         if key in self._prox_keys:
             return encode_proximity(payload)
-        return topics.dumps(payload)
+        return _dumps(payload)
 
 
 _PROX_T = (b'{"v":1,"seq":%d,"t_pub":%.6f,"board":%d,"t_rx":%.6f,"counter":%d,'
            b'"distance_mm":%s,"material":"%s","material_confirmed":%s,'
            b'"approach_speed_mm_s":%.1f,"cap_ff":%.3f,'
            b'"ind_shift_ppm":%.1f,"sensor_flags":%s,"health":"%s"}')
+# the same with the fields of a frame without sensor flags and with health ok (the
+# common case, rendered by _measure for on_message_encoded)
+_PROX_D_T = (b'{"v":1,"seq":%d,"t_pub":%.6f,"board":%d,"t_rx":%.6f,"counter":%d,'
+             b'"distance_mm":%.2f,"material":"%s","material_confirmed":%s,'
+             b'"approach_speed_mm_s":%.1f,"cap_ff":%.3f,'
+             b'"ind_shift_ppm":%.1f,"sensor_flags":[],"health":"ok"}')
+_PROX_NULL_T = _PROX_D_T.replace(b'"distance_mm":%.2f', b'"distance_mm":null')
 _MAT_B = {"none": b"none", "human": b"human", "metal": b"metal"}
 _HEALTH_B = {s: s.encode() for s in hm.STATES}
 _BOOL_B = {True: b"true", False: b"false"}
@@ -706,7 +785,25 @@ def encode_proximity(p: dict[str, Any]) -> bytes:
                           _BOOL_B[p["material_confirmed"]], s, c, ind, flags,
                           _HEALTH_B[p["health"]])
     except (KeyError, ValueError, TypeError):
+        return _dumps(p)
+
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _dumps(p: dict[str, Any]) -> bytes:
+    """``topics.dumps``; a non-finite float (never expected) becomes null, not a crash."""
+    try:
         return topics.dumps(p)
+    except ValueError:
+        return topics.dumps(_finite(p))
 
 
 def _safe(f: Any, x: Any) -> float | None:

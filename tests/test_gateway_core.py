@@ -115,7 +115,7 @@ def test_core_reports_the_decoded_fields(cap: int, ind: int, flags: int, counter
     out = gw.on_message(msg(aid, data, T0 + 0.01))
     (p,) = by_key(out, "proximity")
     assert p["counter"] == counter
-    assert p["cap_ff"] == units.cap_raw_to_ff(cap)
+    assert p["cap_ff"] == pytest.approx(units.cap_raw_to_ff(cap), rel=1e-10)
     assert p["sensor_flags"] == codec.flag_names(flags)
     assert p["board"] == 5 and p["t_rx"] == T0 + 0.01
 
@@ -482,3 +482,47 @@ def test_warm_up_drift_is_tracked_so_nothing_stays_nothing() -> None:
     assert p["distance_mm"] == pytest.approx(expected, abs=0.5)
     assert expected < 100.0  # the lag reads nearer, the safe side
     assert p["material"] == "human" and p["material_confirmed"]
+
+
+def test_on_message_encoded_renders_exactly_what_encode_renders() -> None:
+    # two identical gateways, the same frames: the shell's path (on_message_encoded) and
+    # the lock-step path (on_message + encode) publish the same bytes
+    import random
+
+    from test_gateway_malformed import random_frame
+
+    rng = random.Random(5)
+    a, sims_a, t = started(boards=(3, 4, 9))
+    b, sims_b, _ = started(boards=(3, 4, 9))
+    frames = []
+    for k in range(3000):
+        tk = t + 0.003 * k
+        bid = (3, 4, 9)[k % 3]
+        if rng.random() < 0.01:  # now and then garbage (faults, then recovery)
+            frames.append(random_frame(rng, tk))
+            continue
+        d = None if k % 500 < 60 else 20.0 + (k % 200)
+        mat = "metal" if bid == 9 else "human"
+        ppm = -3000.0 if (mat == "metal" and d is not None and d < 50) else 50.0
+        flags = codec.FLAG_BITS["ind_watchdog"] if k % 1499 == 0 else 0
+        frames.append(sims_a[bid].data(tk, d, mat, ppm, flags))
+    calls = [0]
+    enc = a.encode
+
+    def counting_encode(k: str, p: dict) -> bytes:
+        calls[0] += 1
+        return enc(k, p)
+
+    a.encode = counting_encode  # type: ignore[method-assign]
+    n_out = 0
+    for m in frames:
+        m2 = can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
+                         data=m.data, is_extended_id=m.is_extended_id,
+                         is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame,
+                         dlc=m.dlc)
+        got = a.on_message_encoded(m, m.timestamp + 1e-4)
+        want = [(k, b.encode(k, p)) for k, p in b.on_message(m2, m.timestamp + 1e-4)]
+        assert got == want
+        n_out += len(got)
+    # most of them took the fast path (rendered without a dict, never through encode)
+    assert n_out > 2000 and calls[0] < n_out / 2

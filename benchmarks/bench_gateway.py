@@ -1,0 +1,487 @@
+#!/usr/bin/env python3
+"""Gateway benchmark: decode-to-publish throughput on one core, and receipt-to-delivery
+latency to a zenoh subscriber in another process.
+
+    .venv/bin/python benchmarks/bench_gateway.py [--frames N] [--repeat R]
+
+Run natively (not in the vcan VM).  It starts ``proxgate router`` on a free port and a
+subscriber process (both pinned to the other core when there is one), pins itself to one
+core, and measures on the same synthetic frames (11 boards, objects of both materials
+moving in and out of range):
+
+- baseline: cantools' ``Database.decode_message`` (decode only, no checks beyond it),
+  beside ``protocol.codec.decode`` and the gateway's own data-frame checks, decode only;
+- the core alone: ``Gateway.on_message`` (checks, calibration, classifier, speed, health,
+  the payload as a dict: the lock-step path);
+- core + JSON: ``Gateway.on_message_encoded``, the payload rendered (the daemon's path);
+- full: core + JSON + zenoh ``put`` on a session connected to the router, with the
+  subscriber counting deliveries (throughput, delivered fraction);
+- latency: frames paced at the real bus load (11 boards x 100 Hz), each stamped at
+  receipt (``t_rx`` = time.time() just before ``on_message``); the subscriber's receive
+  time minus ``t_rx``: p50, p99, max.  Kernel-to-user time of a real socket is not in it.
+
+Prints machine info, the medians of the repeats (and p99 of the per-repeat rates), a
+cProfile breakdown of the full path, and one JSON object as the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import math
+import os
+import platform
+import pstats
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+import can  # noqa: E402
+import cantools  # noqa: E402
+
+from gateway.core import Gateway, fast_data_fields  # noqa: E402
+from protocol import codec, units  # noqa: E402
+from proxgate import config  # noqa: E402
+
+TARGET_FPS = 100_000
+TARGET_P99_US = 500.0
+BUS_LOAD_FPS = 1100.0  # 11 boards x 100 Hz
+
+
+def machine_info() -> dict[str, Any]:
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import zenoh
+
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "platform": platform.platform(), "zenoh": getattr(zenoh, "__version__", "?"),
+            "python_can": can.__version__, "cantools": cantools.__version__}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def make_frames(cfg: config.Config, n: int, t0: float) -> list[can.Message]:
+    """Data frames of every board at 100 Hz each: objects approach and leave, human and
+    metal (inductive shift at close range), some nothing in range."""
+    frames = []
+    boards = cfg.board_ids
+    cal = cfg.boards[0].calibration
+    base_c = units.CAP_PARASITIC_FF
+    l0 = units.IND_L_H * 1e6
+    counters = dict.fromkeys(boards, 0)
+    for i in range(n):
+        b = boards[i % len(boards)]
+        k = i // len(boards)
+        t = t0 + k * 0.01 + (i % len(boards)) * 1e-4
+        phase = (k * 0.004 + b * 0.37) % 2.0
+        d = 10.0 + 230.0 * abs(1.0 - phase)  # 10..240 mm, in and out of range
+        mat = "metal" if b % 3 == 0 else "human"
+        c = base_c
+        ind = l0
+        if d <= cfg.sensors.max_range_mm:
+            c += cal.cap_amplitude_ff[mat] * math.exp(-d / cal.cap_decay_mm)
+            if mat == "metal":
+                ind *= 1.0 - 0.25 * math.exp(-d / 8.0)
+            else:
+                ind *= 1.0 + 5e-4 * math.exp(-d / cal.cap_decay_mm)
+        c += 0.3 * math.sin(i * 1.7)  # deterministic "noise"
+        aid, data = codec.encode_data(b, units.cap_ff_to_raw(c), units.ind_uh_to_raw(ind), 0,
+                                      counters[b])
+        counters[b] = (counters[b] + 1) % 16
+        frames.append(can.Message(timestamp=t, arbitration_id=aid, data=data,
+                                  is_extended_id=False))
+    return frames
+
+
+def heartbeats(cfg: config.Config, t: float) -> list[can.Message]:
+    out = []
+    for b in cfg.board_ids:
+        aid, data = codec.encode_status(b, "operational", "1.0.0", 30.0, 0, 0, rate_hz=100)
+        out.append(can.Message(timestamp=t, arbitration_id=aid, data=data,
+                               is_extended_id=False))
+    return out
+
+
+def fresh_gateway(cfg: config.Config, frames: list[can.Message]) -> Gateway:
+    """A gateway past start-up: heartbeats seen, baselines learned (learning frames are
+    not part of the measurement)."""
+    gw = Gateway(cfg, t0=frames[0].timestamp - 1.0)
+    for m in heartbeats(cfg, frames[0].timestamp - 1.0):
+        gw.on_message(m)
+    learn = make_frames(cfg, 11 * 20, frames[0].timestamp - 0.5)
+    for m in learn:
+        m2 = can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
+                         data=m.data, is_extended_id=False)
+        gw.on_message(m2)
+    return gw
+
+
+def rate(n: int, dt: float) -> float:
+    return n / dt if dt > 0 else float("inf")
+
+
+def p99(xs: list[float]) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(math.ceil(0.99 * len(s))) - 1)]
+
+
+def bench_cantools(frames: list[can.Message], repeat: int) -> list[float]:
+    db = cantools.database.load_file(str(codec.DBC_PATH))
+    # cantools knows the template id of each message: map board ids onto it
+    dec = db.decode_message
+    sub = [(m.arbitration_id & ~0xF, bytes(m.data)) for m in frames]
+    out = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        for fid, data in sub:
+            dec(fid, data)
+        out.append(rate(len(sub), time.perf_counter() - t))
+    return out
+
+
+def bench_decoders(frames: list[can.Message], repeat: int) -> tuple[list[float], list[float]]:
+    """protocol.codec.decode (the general decoder) and the gateway's fast data-frame path
+    (gateway.core.fast_data_fields, the same checks as its inline path), decode only."""
+    sub = [(m.arbitration_id, bytes(m.data)) for m in frames]
+    dec = codec.decode
+    out_codec, out_fast = [], []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        for aid, data in sub:
+            dec(aid, data)
+        out_codec.append(rate(len(sub), time.perf_counter() - t))
+        t = time.perf_counter()
+        for aid, data in sub:
+            fast_data_fields(aid, data)
+        out_fast.append(rate(len(sub), time.perf_counter() - t))
+    return out_codec, out_fast
+
+
+def restamp(frames: list[can.Message], dt0: float) -> None:
+    for m in frames:
+        m.timestamp += dt0
+
+
+def bench_core(cfg: config.Config, frames: list[can.Message], repeat: int,
+               encode: bool) -> list[float]:
+    out = []
+    span = frames[-1].timestamp - frames[0].timestamp + 1.0
+    for r in range(repeat):
+        gw = fresh_gateway(cfg, frames)
+        on = gw.on_message_encoded if encode else gw.on_message
+        t = time.perf_counter()
+        for m in frames:
+            on(m)
+        out.append(rate(len(frames), time.perf_counter() - t))
+        restamp(frames, span)
+        assert gw.counts()["decoded"]["data"] >= len(frames) * 0.99, gw.counts()
+        del r
+    return out
+
+
+class Subscriber:
+    def __init__(self, endpoint: str, cpu: int | None):
+        argv = [sys.executable, str(Path(__file__).resolve()), "--subscriber", endpoint]
+        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=subprocess.PIPE,
+                                  text=True, preexec_fn=_pin(cpu))
+        line = self.p.stdout.readline()
+        if line.strip() != "ready":
+            raise RuntimeError(f"subscriber did not start: {line!r}")
+
+    def ask(self, cmd: str) -> dict[str, Any]:
+        self.p.stdin.write(cmd + "\n")
+        self.p.stdin.flush()
+        return json.loads(self.p.stdout.readline())
+
+    def close(self) -> None:
+        try:
+            self.p.stdin.write("quit\n")
+            self.p.stdin.flush()
+            self.p.wait(10)
+        except Exception:  # noqa: BLE001
+            self.p.kill()
+            self.p.wait(10)
+
+
+def _pin(cpu: int | None) -> Any:
+    if cpu is None or not hasattr(os, "sched_setaffinity"):
+        return None
+    return lambda: os.sched_setaffinity(0, {cpu})
+
+
+def subscriber_main(endpoint: str) -> int:
+    """The subscriber process: counts throughput samples, timestamps latency samples."""
+    from proxgate import bus
+    from proxgate.config import ZenohConfig
+
+    state = {"n": 0, "lat": []}
+
+    def on_thr(_sample: Any) -> None:
+        state["n"] += 1
+
+    def on_lat(sample: Any) -> None:
+        state["lat"].append((time.time(), sample.payload.to_bytes()))
+
+    with bus.open_session(ZenohConfig(router=endpoint)) as s:
+        s1 = s.declare_subscriber("proxgate/bench/proximity/*", on_thr)
+        s2 = s.declare_subscriber("proxgate/benchlat/proximity/*", on_lat)
+        print("ready", flush=True)
+        for line in sys.stdin:
+            cmd = line.strip()
+            if cmd == "count":
+                time.sleep(1.0)  # let the last samples arrive
+                print(json.dumps({"n": state["n"]}), flush=True)
+                state["n"] = 0
+            elif cmd == "latency":
+                time.sleep(1.0)
+                lat = [t - json.loads(raw)["t_rx"] for t, raw in state["lat"]]
+                state["lat"] = []
+                print(json.dumps({"lat": lat}), flush=True)
+            elif cmd == "quit":
+                break
+        s1.undeclare()
+        s2.undeclare()
+    return 0
+
+
+def bench_full(cfg: config.Config, frames: list[can.Message], repeat: int, session: Any,
+               sub: Subscriber) -> tuple[list[float], list[float], int]:
+    import zenoh
+
+    rates = []
+    delivered = []
+    span = frames[-1].timestamp - frames[0].timestamp + 1.0
+    published = 0
+    for _ in range(repeat):
+        gw = fresh_gateway(cfg, frames)
+        pubs: dict[str, Any] = {}
+        for b in cfg.board_ids:
+            k = f"proxgate/{cfg.robot}/proximity/{b}"
+            pubs[k] = session.declare_publisher(
+                k, priority=zenoh.Priority.INTERACTIVE_HIGH,
+                congestion_control=zenoh.CongestionControl.DROP)
+        on = gw.on_message_encoded  # the shell's path (gateway/cli.py)
+        n_pub = 0
+        t = time.perf_counter()
+        for m in frames:
+            for k, raw in on(m):
+                pub = pubs.get(k)
+                if pub is not None:
+                    pub.put(raw)
+                    n_pub += 1
+        rates.append(rate(len(frames), time.perf_counter() - t))
+        got = sub.ask("count")["n"]
+        delivered.append(got / n_pub if n_pub else 0.0)
+        published = n_pub
+        for pub in pubs.values():
+            pub.undeclare()
+        restamp(frames, span)
+    return rates, delivered, published
+
+
+def bench_latency(cfg_lat: config.Config, session: Any, sub: Subscriber,
+                  seconds: float) -> list[float]:
+    import zenoh
+
+    n = int(BUS_LOAD_FPS * seconds)
+    frames = make_frames(cfg_lat, n, time.time())
+    gw = fresh_gateway(cfg_lat, frames)
+    pubs = {}
+    for b in cfg_lat.board_ids:
+        k = f"proxgate/{cfg_lat.robot}/proximity/{b}"
+        pubs[k] = session.declare_publisher(
+            k, priority=zenoh.Priority.INTERACTIVE_HIGH,
+            congestion_control=zenoh.CongestionControl.DROP)
+    time.sleep(0.5)
+    period = 1.0 / BUS_LOAD_FPS
+    start = time.perf_counter()
+    ts = frames[0].timestamp
+    for i, m in enumerate(frames):
+        # sleep, never spin: a spinning loop would take the core from zenoh's own threads
+        # (with --pin process they share it), which is not how the daemon behaves
+        wait = start + i * period - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+        # receipt: the gateway gets the frame now (the frame's simulated time is kept
+        # for the core's timeouts, shifted to the wall clock)
+        m.timestamp = time.time()
+        for k, raw in gw.on_message_encoded(m, m.timestamp):
+            pub = pubs.get(k)
+            if pub is not None:
+                pub.put(raw)
+    del ts
+    lat = sub.ask("latency")["lat"]
+    for pub in pubs.values():
+        pub.undeclare()
+    return lat
+
+
+def profile_full(cfg: config.Config, frames: list[can.Message], session: Any,
+                 sub: Subscriber) -> str:
+    import zenoh
+
+    gw = fresh_gateway(cfg, frames)
+    pubs = {f"proxgate/{cfg.robot}/proximity/{b}": session.declare_publisher(
+        f"proxgate/{cfg.robot}/proximity/{b}", congestion_control=zenoh.CongestionControl.DROP)
+        for b in cfg.board_ids}
+
+    def loop() -> None:
+        on = gw.on_message_encoded
+        for m in frames:
+            for k, raw in on(m):
+                pubs[k].put(raw)
+
+    prof = cProfile.Profile()
+    prof.runcall(loop)
+    sub.ask("count")
+    for pub in pubs.values():
+        pub.undeclare()
+    s = io.StringIO()
+    st = pstats.Stats(prof, stream=s)
+    st.sort_stats("tottime").print_stats(12)
+    return s.getvalue()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=110_000,
+                    help="frames per throughput repeat (default 110000)")
+    ap.add_argument("--repeat", type=int, default=5, help="repeats (default 5)")
+    ap.add_argument("--latency-s", type=float, default=10.0,
+                    help="seconds of paced frames for the latency (default 10)")
+    ap.add_argument("--pin", choices=("process", "thread"), default="process",
+                    help="process: the whole gateway side, zenoh's own threads included, "
+                    "on one core (default); thread: only the Python thread, zenoh's I/O "
+                    "threads free to run on the other core")
+    ap.add_argument("--others", choices=("other-core", "any"), default="other-core",
+                    help="where router and subscriber run: pinned to the other core "
+                    "(default) or wherever the scheduler puts them")
+    ap.add_argument("--subscriber", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.subscriber:
+        return subscriber_main(args.subscriber)
+
+    from proxgate import bus
+    from proxgate.config import ZenohConfig
+
+    info = machine_info()
+    print("machine:", json.dumps(info))
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
+    mine, other = cores[0], (cores[1] if len(cores) > 1 else None)
+    if args.others == "any":
+        other = None
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {mine})
+    print(f"gateway on cpu {mine} (pin: {args.pin}); router and subscriber on cpu {other}")
+    cfg = config.load(overrides={"robot": "bench"})
+    cfg_lat = config.load(overrides={"robot": "benchlat"})
+    frames = make_frames(cfg, args.frames, 1_000_000.0)
+
+    n_ct = min(len(frames), 30_000)
+    ct = bench_cantools(frames[:n_ct], args.repeat)
+    dec_codec, dec_fast = bench_decoders(frames[:n_ct], args.repeat)
+    core = bench_core(cfg, frames, args.repeat, encode=False)
+    core_json = bench_core(cfg, frames, args.repeat, encode=True)
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    router = subprocess.Popen([sys.executable, "-m", "proxgate.cli", "router", "--router", ep,
+                               "--listen", ep], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, preexec_fn=_pin(other), cwd=REPO)
+    sub = None
+    try:
+        for _ in range(200):
+            try:
+                socket.create_connection(("127.0.0.1", port), 0.2).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        sub = Subscriber(ep, other)
+        if args.pin == "thread" and hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, set(cores))  # zenoh's threads inherit this mask
+        with bus.open_session(ZenohConfig(router=ep)) as session:
+            if hasattr(os, "sched_setaffinity"):
+                os.sched_setaffinity(0, {mine})  # this (Python) thread only
+            time.sleep(1.0)
+            full, delivered, published = bench_full(cfg, frames, args.repeat, session, sub)
+            lat = bench_latency(cfg_lat, session, sub, args.latency_s)
+            prof = profile_full(cfg, frames[:50_000], session, sub)
+    finally:
+        if sub is not None:
+            sub.close()
+        router.terminate()
+        router.wait(10)
+
+    def line(name: str, xs: list[float]) -> str:
+        med = statistics.median(xs)
+        return (f"{name:<44} median {med:>10,.0f} frames/s  ({1e6 / med:6.2f} us/frame)"
+                f"  worst-repeat {min(xs):>10,.0f}")
+
+    print(line("cantools decode_message (baseline)", ct))
+    print(line("protocol.codec.decode (decode only)", dec_codec))
+    print(line("gateway data-frame checks (decode only)", dec_fast))
+    print(line("gateway core, dict payloads (on_message)", core))
+    print(line("gateway core + JSON (on_message_encoded)", core_json))
+    print(line("gateway core + JSON + zenoh put (full)", full))
+    lat_us = [x * 1e6 for x in lat]
+    p50 = statistics.median(lat_us) if lat_us else float("nan")
+    p99v = p99(lat_us) if lat_us else float("nan")
+    print(f"delivered to the subscriber (full): median {statistics.median(delivered):.1%} of "
+          f"{published} published per repeat")
+    print(f"receipt-to-delivery latency at {BUS_LOAD_FPS:.0f} frames/s: n={len(lat_us)} "
+          f"p50 {p50:.0f} us, p99 {p99v:.0f} us, max {max(lat_us):.0f} us")
+    print("profile of the full path (50k frames), by own time:")
+    print("\n".join(prof.splitlines()[:30]))
+    full_med = statistics.median(full)
+    result = {
+        "bench": "gateway",
+        "machine": info,
+        "frames_per_repeat": len(frames),
+        "repeats": args.repeat,
+        "pin": args.pin,
+        "others": args.others,
+        "cantools_decode_fps_median": round(statistics.median(ct)),
+        "codec_decode_fps_median": round(statistics.median(dec_codec)),
+        "gateway_decode_fps_median": round(statistics.median(dec_fast)),
+        "core_fps_median": round(statistics.median(core)),
+        "core_json_fps_median": round(statistics.median(core_json)),
+        "full_fps_median": round(full_med),
+        "full_fps_worst": round(min(full)),
+        "full_us_per_frame_median": round(1e6 / full_med, 3),
+        "speedup_full_vs_cantools_decode": round(full_med / statistics.median(ct), 2),
+        "delivered_fraction_median": round(statistics.median(delivered), 4),
+        "latency_load_fps": BUS_LOAD_FPS,
+        "latency_samples": len(lat_us),
+        "latency_p50_us": round(p50, 1),
+        "latency_p99_us": round(p99v, 1),
+        "latency_max_us": round(max(lat_us), 1) if lat_us else None,
+        "target_fps": TARGET_FPS,
+        "target_p99_us": TARGET_P99_US,
+        "meets_fps_target": full_med >= TARGET_FPS,
+        "meets_latency_target": p99v <= TARGET_P99_US,
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
