@@ -1,0 +1,150 @@
+"""``proxgate sim --realtime``: the whole stack as separate processes over the can-hub.
+
+One real-time run (4 s of static-metal, through the ``proxgate sim`` command's own code
+path) shared by the module: the processes start and stop cleanly, the controller runs,
+the arm follows the reference toward the goal as the lock-step run does, every board's
+proximity reaches the subscribers at 100 Hz without gaps, and the metrics are sane.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from collections import defaultdict
+from contextlib import redirect_stdout
+
+import numpy as np
+import pytest
+
+from proxgate.cli import build_parser
+from proxgate.sim import cli as sim_cli
+from proxgate.sim import realtime
+
+DURATION_S = 4.0
+
+
+@pytest.fixture(scope="module")
+def rt():
+    """(exit code, printed JSON, RealtimeRun) of ``proxgate sim --realtime --duration 4
+    --json`` run in this process, with the run kept for inspection."""
+    runs: list[realtime.RealtimeRun] = []
+
+    def keep(cfg, scenario, seed=0, duration_s=None, gui=False, touch_force_n=30.0):
+        run = realtime.realtime_run(cfg, scenario, seed=seed, duration_s=duration_s, gui=gui,
+                                    touch_force_n=touch_force_n)
+        runs.append(run)
+        return run.result, run.log
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(realtime, "run_realtime", keep)
+    try:
+        args = build_parser("sim").parse_args(
+            ["sim", "--realtime", "--scenario", "static-metal", "--duration", str(DURATION_S),
+             "--json"])
+        out = io.StringIO()
+        with redirect_stdout(out):
+            rc = sim_cli.run(args)
+    finally:
+        mp.undo()
+    return rc, json.loads(out.getvalue().strip().splitlines()[-1]), runs[0]
+
+
+def window(run, kind):
+    """Captured items of ``kind`` whose publication falls in the run's window."""
+    return [(t, k, m) for t, k, m in run.capture.items(kind)
+            if isinstance(m.get("t_pub"), float) and run.t0 <= m["t_pub"] <= run.t_end]
+
+
+def test_every_process_ran_as_its_own_process_and_stopped_cleanly(rt) -> None:
+    rc, _, run = rt
+    assert rc == 0
+    stack = run.stack
+    names = [p.name for p in stack.history]
+    assert names == ["router", "can-hub", "robot", "firmware-sim", "gateway", "controller"]
+    pids = {p.popen.pid for p in stack.history}
+    assert len(pids) == 6
+    for p in stack.history:
+        assert p.popen.returncode == 0, (p.name, p.popen.returncode)
+    assert stack.cfg.can.interface == "hub"
+    # the one config every process loaded carries the scenario's trajectory
+    traj = stack.scenario.config["trajectory"]
+    assert stack.cfg.trajectory.waypoints == tuple(tuple(map(float, w))
+                                                   for w in traj["waypoints"])
+    assert stack.cfg.trajectory.max_tcp_speed_m_s == traj["max_tcp_speed_m_s"]
+    assert not stack.workdir.exists()  # a clean run leaves nothing behind
+
+
+def test_the_controller_runs_and_the_arm_moves_toward_the_goal_as_in_lock_step(rt) -> None:
+    _, _, run = rt
+    log = run.log
+    modes = log.mode
+    assert modes.count("run") >= 0.5 * len(modes), f"run in {modes.count('run')}/{len(modes)}"
+    from proxgate.sim.lockstep import run_lockstep
+
+    _, ref = run_lockstep(run.stack.cfg, run.stack.scenario, duration_s=DURATION_S)
+    progress_ref = ref.target_distance_m[0] - ref.target_distance_m[-1]
+    progress = log.target_distance_m[0] - log.target_distance_m[-1]
+    assert progress_ref > 0.1
+    assert progress >= 0.5 * progress_ref, (progress, progress_ref)
+    # same start pose, and the TCP passes where the lock-step TCP passed
+    assert np.allclose(log.tcp_xyz[0], ref.tcp_xyz[0], atol=0.01)
+    path_ref = np.array(ref.tcp_xyz)
+    worst = max(float(np.min(np.linalg.norm(path_ref - np.array(p), axis=1)))
+                for p in log.tcp_xyz)
+    assert worst < 0.05, f"the real-time TCP strays {worst:.3f} m from the lock-step path"
+
+
+def test_boards_are_fresh_at_100_hz_with_no_frame_lost(rt) -> None:
+    _, _, run = rt
+    prox = window(run, "proximity")
+    span = run.t_end - run.t0
+    per: dict[int, list[dict]] = defaultdict(list)
+    for _, _, m in prox:
+        per[m["board"]].append(m)
+    assert sorted(per) == list(run.stack.cfg.board_ids)
+    for b, msgs in per.items():
+        rate = len(msgs) / span
+        assert 90 <= rate <= 110, f"board {b}: {rate:.1f} Hz"
+        counters = [m["counter"] for m in msgs]
+        gaps = sum(((c1 - c0) & 15) - 1 for c0, c1 in zip(counters, counters[1:],
+                                                          strict=False))
+        assert gaps == 0, f"board {b}: {gaps} frames missing"
+        assert all(m["health"] == "ok" for m in msgs)
+        # t_rx is the gateway socket's receive time: before the publication, close to it
+        lat = [m["t_pub"] - m["t_rx"] for m in msgs]
+        assert min(lat) >= 0 and float(np.median(lat)) < 0.005
+    # what the controller saw: every board fresh whenever it ran
+    stat = [m for _, _, m in window(run, "controller/status")]
+    running = [m for m in stat if m["mode"] == "run"]
+    assert running
+    assert all(m["boards_bad"] == [] for m in running)
+    limit = run.stack.cfg.sensors.stale_periods / run.stack.cfg.sensors.rate_hz
+    assert all(m["proximity_age_s"] <= limit + 1e-6 for m in running)
+    assert stat[-1]["malformed"] == {} and stat[-1]["dropped"] == {}
+
+
+def test_metrics_are_sane(rt) -> None:
+    _, out, run = rt
+    cfg = run.stack.cfg
+    log = run.log
+    assert out["scenario"] == "static-metal" and out["algorithm"] == cfg.controller.algorithm
+    assert out["speed_m_s"] == 0.3 and out["seed"] == 0
+    assert out == json.loads(json.dumps(run.result.as_json()))
+    # one row per state/joints tick at 125 Hz (a loaded machine may skip some)
+    assert abs(out["sim_time_s"] - DURATION_S) < 0.05
+    assert 0.8 * DURATION_S * 125 <= len(log.t) <= DURATION_S * 125 + 2
+    assert all(b > a for a, b in zip(log.t, log.t[1:], strict=False))
+    n = len(log.t)
+    for f in ("min_distance_mm", "target_distance_m", "tcp_speed_m_s", "tcp_xyz", "mode",
+              "peak_force_n", "contacts"):
+        assert len(getattr(log, f)) == n, f
+    # the box is seen on the way (lock-step: ~84-115 mm by 4 s) and never touched
+    assert out["outcome"] == "clear" and out["peak_contact_force_n"] == 0.0
+    assert 30.0 < out["min_distance_mm"] < 200.0
+    lo, hi = out["tank_energy_j"]
+    assert cfg.controller.tank_min_j - 1e-9 <= lo <= hi <= cfg.controller.tank_max_j + 1e-9
+    assert max(log.tcp_speed_m_s) < 1.5 * cfg.trajectory.max_tcp_speed_m_s
+    assert all(math.isfinite(v) for v in log.target_distance_m)
+    assert out["completion_time_s"] is None  # 4 s is not enough for the whole sweep
+    assert run.malformed == {}
