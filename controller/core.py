@@ -142,6 +142,8 @@ class ControllerCore:
         self._F = np.zeros(n)                    # eq. 13 force of the latest reading [N]
         self._t_prox = np.full(n, -np.inf)       # min(arrival, t_rx) of the latest frame
         self._t_rx_last = np.full(n, -np.inf)
+        self._t_newest_rx = -math.inf            # newest t_rx of any board, and its arrival
+        self._t_newest_arrival = -math.inf
         self._health = ["unknown"] * n
         self._bad_health = np.ones(n, dtype=bool)
         self._n_bad_health = n                   # boards whose health is not "ok"
@@ -271,6 +273,8 @@ class ControllerCore:
             self._drop(f"proximity/{self.board_ids[i]}")
             return
         self._t_rx_last[i] = t_rx
+        if t_rx > self._t_newest_rx:  # for the command's t_proximity (end-to-end latency)
+            self._t_newest_rx, self._t_newest_arrival = t_rx, float(t)
         if d is None or mat == "none":
             dist, code, app_m = math.inf, NONE, 0.0
         else:
@@ -595,7 +599,11 @@ class ControllerCore:
     def _cmd_payload(self, t: float) -> dict[str, Any]:
         msg = {"v": topics.SCHEMA_VERSION, "seq": self._seq_cmd, "t_pub": t,
                "qd": self.qd_cmd.tolist(), "algorithm": self.algorithm,
-               "mode": self.mode, "reason": self.reason, "t_state": self._t_meas}
+               "mode": self.mode, "reason": self.reason, "t_state": self._t_meas,
+               "t_proximity": None, "t_proximity_arrival": None}
+        if self._t_newest_rx > -math.inf:
+            msg["t_proximity"] = self._t_newest_rx
+            msg["t_proximity_arrival"] = self._t_newest_arrival
         self._seq_cmd += 1
         return msg
 
