@@ -8,7 +8,9 @@ time.  Nothing raises on bad input: every frame is counted as decoded (by kind) 
 dropped (by reason), see ``counts()``.
 
 Payloads are documented in docs/topics.md; ``encode(key, payload)`` renders them as JSON
-(a fast template for the per-frame proximity messages).
+(a fast template for the per-frame proximity messages), and ``on_message_encoded`` returns
+them already rendered, byte for byte the same (the daemon's path, which skips building a
+dict for the common data frame).
 """
 
 from __future__ import annotations
@@ -111,7 +113,7 @@ class _Board:
                                      heartbeat_timeout_s=s.heartbeat_timeout_s,
                                      fault_bad_frames=s.fault_bad_frames,
                                      fault_window_s=s.fault_window_s)
-        self.health.baseline_ready = self.cal.ready
+        self.health.baseline_ready = self.cal.cap_baseline_ff is not None
         self.last_counter: int | None = None
         self.burst = float(p.rate_burst)
         self.tokens = self.burst
