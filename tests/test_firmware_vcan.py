@@ -115,8 +115,10 @@ def test_firmware_sim_on_vcan0():
                + sum(1 for a in acks if a.board == b))
         assert got == sent[b], (b, got, sent[b], err)
         # rates only loosely (the VM is ~17x slower and the host may be busy): a quarter
-        # of 100 Hz (board 1 runs at 50 Hz after the command), heartbeats at 2 Hz
-        assert len(data[b]) + bad[(codec.DATA_BASE + b, "crc")] >= 25 * DURATION_S, (b, err)
+        # of each board's rate (board 1 runs at 50 Hz after the command), heartbeats at 2 Hz
+        nominal_hz = 50.0 if b == 1 else 100.0
+        assert len(data[b]) + bad[(codec.DATA_BASE + b, "crc")] >= nominal_hz / 4 * DURATION_S, \
+            (b, err)
         assert len(status[b]) >= DURATION_S, (b, err)
     assert [s.state for s in status[9]].count("boot") == 2
     assert [(a.board, a.command, a.result, a.value, a.token) for a in acks] == [
