@@ -13,7 +13,8 @@ interface ``socketcan`` this module opens its own raw AF_CAN socket:
 Every other interface (``virtual`` in tests, vendor adapters) goes through python-can.
 Both expose the same small API: ``recv(timeout) -> list[can.Message]`` (waits up to
 ``timeout`` for the first frame, then drains what is already queued), ``send(msg)``,
-``kernel_drops``, ``close()``.
+``discard_pending()`` (drops what queued up before the caller was ready, e.g. while
+waiting for the zenoh router), ``kernel_drops``, ``close()``.
 """
 
 from __future__ import annotations
@@ -104,7 +105,9 @@ class SocketCanIO:
     def __init__(self, channel: str, ids: Iterable[int], receive_buffer_bytes: int,
                  error_frames: bool = True):
         self.channel = channel
-        self.kernel_drops = 0
+        self.kernel_drops = 0  # since discard_pending (the socket counts from its opening)
+        self._drops_offset = 0
+        self._rebase = False
         self.sock = s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
         try:
             try:
@@ -160,10 +163,27 @@ class SocketCanIO:
             msg, drops = parse_frame(buf, anc, ch)
             if msg.timestamp == 0.0:  # no SO_TIMESTAMPNS (never seen): stamp it here
                 msg.timestamp = time.time()
+            if self._rebase:
+                # the first frame into the emptied queue carries every earlier drop (the
+                # kernel sends the count only when it is not zero)
+                self._drops_offset = drops if drops is not None else 0
+                self._rebase = False
             if drops is not None:
-                self.kernel_drops = drops
+                self.kernel_drops = drops - self._drops_offset
             out.append(msg)
         return out
+
+    def discard_pending(self) -> int:
+        """Drop every frame queued so far (and the drops counted so far); how many."""
+        n = 0
+        while True:
+            got = self.recv(0.0)
+            if not got:
+                break
+            n += len(got)
+        self._rebase = True
+        self.kernel_drops = 0
+        return n
 
     def send(self, msg: can.Message) -> None:
         try:
@@ -211,6 +231,12 @@ class PythonCanIO:
 
     def send(self, msg: can.Message) -> None:
         self.bus.send(msg)
+
+    def discard_pending(self) -> int:
+        n = 0
+        while self.bus.recv(timeout=0) is not None:
+            n += 1
+        return n
 
     def close(self) -> None:
         self.bus.shutdown()

@@ -16,11 +16,14 @@ from typing import Any
 
 import zenoh
 
-from gateway.canio import open_can
+from gateway.canio import PythonCanIO, SocketCanIO, open_can
 from gateway.core import Gateway
 from protocol import codec
 from proxgate import bus, sdnotify, topics
 from proxgate.common import StopFlag, add_config_args, load_config
+from proxgate.config import Config
+
+CanIO = SocketCanIO | PythonCanIO
 
 #: The loop runs the core's timeouts (and answers commands, SIGTERM) this often: a fine
 #: enough grain for the 30 ms stale timeout, and cheap.
@@ -100,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         io.close()
 
 
-def _serve(args: argparse.Namespace, cfg: Any, io: Any, robot: str) -> int:
+def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str) -> int:
     print(f"proxgate gateway: CAN {io.describe()}; connecting to zenoh {cfg.zenoh.router}",
           file=sys.stderr, flush=True)
     with bus.open_session(cfg.zenoh) as session:  # blocks until the router answers
@@ -114,6 +117,11 @@ def _serve(args: argparse.Namespace, cfg: Any, io: Any, robot: str) -> int:
 
         sub = session.declare_subscriber(topics.gateway_command(robot, "*"), on_request)
         pubs = _Publishers(session, robot)
+        # frames that queued while the router was awaited are old: not published as new
+        stale = io.discard_pending()
+        if stale:
+            print(f"proxgate gateway: discarded {stale} frames received before zenoh was up",
+                  file=sys.stderr, flush=True)
         t_start = time.time()
         gw = Gateway(cfg, t0=t_start)
         sdnotify.ready(f"CAN {io.describe()}, zenoh {cfg.zenoh.router}")
@@ -130,7 +138,7 @@ def _serve(args: argparse.Namespace, cfg: Any, io: Any, robot: str) -> int:
     return 0
 
 
-def _loop(args: argparse.Namespace, gw: Gateway, io: Any, pubs: _Publishers,
+def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: _Publishers,
           requests: queue.SimpleQueue, stop: StopFlag, t_start: float) -> None:
     wd = sdnotify.watchdog_period()
     clock = time.time

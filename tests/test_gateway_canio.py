@@ -76,6 +76,9 @@ def test_python_can_interface_batches_and_sends() -> None:
             peer.send(can.Message(arbitration_id=0x100 + i, data=bytes(8), is_extended_id=False))
         got = io.recv(0.5)
         assert [m.arbitration_id for m in got] == [0x100 + i for i in range(5)]
+        peer.send(can.Message(arbitration_id=0x1, data=bytes(8), is_extended_id=False))
+        time.sleep(0.05)
+        assert io.discard_pending() == 1 and io.recv(0.0) == []
         io.send(can.Message(arbitration_id=0x603, data=bytes(8), is_extended_id=False))
         assert peer.recv(1.0).arbitration_id == 0x603
     finally:
@@ -147,6 +150,13 @@ def test_socketcan_counts_kernel_drops() -> None:
         assert 0 < len(got) < n + 1
         assert io.kernel_drops > 0
         assert len(got) + io.kernel_drops == n + 1
+        # discard_pending forgets what queued before (the daemon does it once zenoh is up)
+        for _ in range(n):
+            peer.send(can.Message(arbitration_id=0x105, data=bytes(8), is_extended_id=False))
+        time.sleep(0.2)
+        assert io.discard_pending() > 0 and io.kernel_drops == 0
+        peer.send(can.Message(arbitration_id=0x105, data=bytes(8), is_extended_id=False))
+        assert len(drain(io)) == 1 and io.kernel_drops == 0
     finally:
         peer.shutdown()
         io.close()
