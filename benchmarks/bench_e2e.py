@@ -7,11 +7,13 @@ The whole stack runs in real time as separate processes (``proxgate.sim.realtime
 router, can-hub, robot, firmware-sim, gateway, controller); every stamp is on the one
 host clock, so each hop is a difference of message timestamps:
 
-    board send -> gateway socket   the can-hub (measured apart: a sender stamps each frame's
-                                   data, the receiver's kernel stamps its arrival; baseline
-                                   in the same run: one AF_UNIX datagram between two
-                                   connected sockets, without the hub)
-    frame t_rx -> proximity t_pub  the gateway: decode, calibration, health, publication
+    board send -> gateway socket   the can-hub's forwarding (measured apart: a sender stamps
+                                   each frame's data, the receiver's own kernel stamps its
+                                   arrival, ``timestamps="local"``; baseline in the same run:
+                                   one AF_UNIX datagram between two connected sockets)
+    frame t_rx -> proximity t_pub  the frame's bus time (the hub's receive stamp, as vcan's)
+                                   to its publication: the hub's forwarding and the gateway
+                                   (decode, calibration, health, publication)
     proximity t_pub -> controller  zenoh through the router (the command's
                                    ``t_proximity_arrival`` minus that proximity's t_pub)
     controller receipt -> cmd t_pub  waiting for the next control tick, and the tick
@@ -99,7 +101,7 @@ def bench_hub(n: int, period: float = 0.001) -> dict:
         canhub.wait_for_hub("bench", Path(d) / "bench", timeout=10)
         kw = {"channel": "bench", "directory": str(Path(d) / "bench")}
         tx = can.Bus(interface="hub", **kw)
-        rx = can.Bus(interface="hub", **kw)
+        rx = can.Bus(interface="hub", timestamps="local", **kw)  # its own receipt
         lat: list[float] = []
 
         def reader() -> None:

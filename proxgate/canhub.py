@@ -24,9 +24,12 @@ client: the hub never blocks; a client that does not read loses frames, counted 
 in the hub's stats (as SO_RXQ_OVFL counts them on SocketCAN).
 
 Frames (little endian, 16 bytes + data): kind ``F``, flags (extended, remote, error, FD,
-BRS, ESI, echo), dlc, pad, timestamp (double: the hub's receive time), arbitration id
-(uint32), data.  The receiving client stamps ``Message.timestamp`` with its own socket's
-kernel receive time (SO_TIMESTAMPNS), as SocketCAN does; the wire stamp is the fallback.
+BRS, ESI, echo), dlc, pad, timestamp (double), arbitration id (uint32), data.  The hub
+sets the timestamp to the kernel's receive time of the datagram at the hub (SO_TIMESTAMPNS:
+the moment the sender sent it, even when the hub is late to read it); it is the frame's
+time on the bus, and the receivers' ``Message.timestamp`` (as on vcan, which delivers
+while sending).  ``HubBus(timestamps="local")`` stamps with the receiving socket's own
+kernel receive time instead (after the hub's forwarding).
 A malformed datagram is counted (by reason, and per client) and dropped, never forwarded.
 
 Control datagrams: HELLO/WELCOME/REFUSE/READY (registration: a bus's constructor returns
@@ -253,6 +256,15 @@ def _set_buffers(s: socket.socket, nbytes: int) -> tuple[int, int]:
 
 def _unix_dgram() -> socket.socket:
     return socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+
+
+def _kernel_stamp(ancdata: list) -> float | None:
+    """The SO_TIMESTAMPNS receive time in a recvmsg's ancillary data, if there."""
+    for level, typ, data in ancdata:
+        if level == socket.SOL_SOCKET and typ == SO_TIMESTAMPNS and len(data) >= 16:
+            sec, nsec = TIMESPEC.unpack_from(data)
+            return sec + nsec * 1e-9
+    return None
 
 
 def _wait(sock: socket.socket, events: int, timeout: float) -> None:
@@ -488,6 +500,7 @@ class Hub:
             # the client's receive queue is charged to this socket: its SO_SNDBUF is the
             # client's receive buffer
             sndbuf, _ = _set_buffers(s, max(MIN_BUFFER_BYTES, min(rcvbuf, MAX_BUFFER_BYTES)))
+            s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
             s.connect(addr)
             s.setblocking(False)
             cid = self._next_cid
@@ -524,10 +537,10 @@ class Hub:
         self._active = [x for x in self._clients.values() if x.active]
 
     def _on_client(self, c: _Client) -> None:
-        recv = c.sock.recv
+        recvmsg = c.sock.recvmsg
         for _ in range(256):  # then the others get their turn
             try:
-                buf = recv(RECV_SIZE)
+                buf, anc, _, _ = recvmsg(RECV_SIZE, ANC_SIZE)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
@@ -542,7 +555,10 @@ class Hub:
                 if not c.active:
                     self._activate(c)
                 c.rx += 1
-                self._forward(c, buf)
+                # the bus time: when the sender's datagram reached this socket (the
+                # kernel's stamp, not delayed by this process being late to read it)
+                t_bus = _kernel_stamp(anc)
+                self._forward(c, buf, t_bus if t_bus is not None else time.time())
             elif kind == K_FILTERS:
                 fl = decode_filters(buf)
                 if fl is None:
@@ -562,9 +578,9 @@ class Hub:
             else:
                 self._count_malformed("kind", c)
 
-    def _forward(self, src: _Client, buf: bytes) -> None:
+    def _forward(self, src: _Client, buf: bytes, t_bus: float) -> None:
         b = bytearray(buf)
-        TS.pack_into(b, TS_OFFSET, time.time())
+        TS.pack_into(b, TS_OFFSET, t_bus)
         flags = b[1]
         can_id = FRAME.unpack_from(b)[4]
         key = f"{can_id:x}x" if flags & F_EXT else f"{can_id:x}"
@@ -680,15 +696,19 @@ class HubBus(can.BusABC):
     start-up; ``directory``: the channel's directory (default ``base_dir()/channel``);
     ``receive_buffer_bytes``: how many bytes of frames may wait for this bus to read them
     (the hub's SO_SNDBUF for this client; each frame takes about 768 bytes of kernel
-    memory) and this bus's own SO_SNDBUF; ``bitrate`` and other python-can options are
-    accepted and ignored (the hub has no bitrate).
+    memory) and this bus's own SO_SNDBUF; ``timestamps``: ``"bus"`` (default) stamps each
+    received frame with the time it reached the hub (the kernel's receive stamp at the
+    hub: when it was sent, whatever the hub's own delay; as vcan, which delivers while
+    sending), ``"local"`` with this socket's kernel receive time (after the hub's
+    forwarding); ``bitrate`` and other python-can options are accepted and ignored (the
+    hub has no bitrate).
     """
 
     def __init__(self, channel: Any = None, can_filters: Any = None,
                  receive_own_messages: bool = False, connect_timeout: float = 5.0,
                  directory: str | None = None,
                  receive_buffer_bytes: int = DEFAULT_BUFFER_BYTES,
-                 name: str | None = None, **kwargs: Any):
+                 name: str | None = None, timestamps: str = "bus", **kwargs: Any):
         if channel is None:
             raise can.CanInitializationError("interface hub: a channel name is required")
         try:
@@ -698,6 +718,10 @@ class HubBus(can.BusABC):
             raise can.CanInitializationError(str(e)) from None
         self.channel_info = f"can-hub {self.channel_name}"
         self._own = bool(receive_own_messages)
+        if timestamps not in ("bus", "local"):
+            raise can.CanInitializationError(
+                f"interface hub: timestamps: expected 'bus' or 'local', got {timestamps!r}")
+        self._local_ts = timestamps == "local"
         self._buffer = max(MIN_BUFFER_BYTES, min(int(receive_buffer_bytes), MAX_BUFFER_BYTES))
         self._name = (name or os.path.basename(sys.argv[0] or "python"))[:64]
         self._lock = threading.RLock()
@@ -731,7 +755,8 @@ class HubBus(can.BusABC):
             try:
                 s.bind("")
                 self.sndbuf, self.rcvbuf = _set_buffers(s, self._buffer)
-                s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                if self._local_ts:
+                    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
                 s.settimeout(max(0.01, min(1.0, deadline - time.monotonic())))
                 s.sendto(hello, self._path)
                 while True:
@@ -844,12 +869,8 @@ class HubBus(can.BusABC):
         if mflags & socket.MSG_TRUNC or frame_error(buf) is not None:
             self.malformed += 1
             return None
-        ts = None
-        for level, typ, data in ancdata:
-            if level == socket.SOL_SOCKET and typ == SO_TIMESTAMPNS:
-                sec, nsec = TIMESPEC.unpack_from(data)
-                ts = sec + nsec * 1e-9
-        return decode_frame(buf, ts, self.channel_name)
+        return decode_frame(buf, _kernel_stamp(ancdata) if self._local_ts else None,
+                            self.channel_name)
 
     def _ping(self, sock: socket.socket) -> None:
         try:

@@ -178,6 +178,43 @@ def test_no_loss_in_20k_frames_per_second_bursts_with_an_enlarged_buffer(
         big.shutdown()
 
 
+def test_frames_carry_their_bus_time_even_when_the_hub_is_late(
+        hub_process: subprocess.Popen) -> None:
+    """The hub stamps each frame with the kernel's receive time at the hub (when it was
+    sent), so a hub that is late to forward (here: stopped for 0.15 s) delays frames but
+    does not bunch their stamps; ``timestamps="local"`` shows the delay instead."""
+    sender = bus(name="sender")
+    on_bus = Reader(bus(name="bus"))
+    local = Reader(bus(name="local", timestamps="local"))
+    on_bus.start()
+    local.start()
+    try:
+        sent = []
+        t0 = time.perf_counter()
+        for i in range(300):  # 1 kHz
+            if i == 100:
+                hub_process.send_signal(signal.SIGSTOP)
+                threading.Timer(0.15, hub_process.send_signal, (signal.SIGCONT,)).start()
+            t = time.time()
+            sender.send(can.Message(arbitration_id=0x100, is_extended_id=False,
+                                    data=struct.pack("<d", t)))
+            sent.append(t)
+            lag = t0 + (i + 1) * 0.001 - time.perf_counter()
+            if lag > 0:
+                time.sleep(lag)
+        got_bus, got_local = on_bus.finish(), local.finish()
+        assert len(got_bus) == len(got_local) == 300
+        d_bus = [m.timestamp - struct.unpack("<d", m.data)[0] for m in got_bus]
+        d_local = [m.timestamp - struct.unpack("<d", m.data)[0] for m in got_local]
+        assert min(d_bus) >= 0 and max(d_bus) < 0.005
+        assert max(d_local) > 0.1  # forwarded only once the hub ran again
+        assert all(b >= a for a, b in zip(d_bus, d_local, strict=True))
+    finally:
+        hub_process.send_signal(signal.SIGCONT)
+        for b in (sender, on_bus.bus, local.bus):
+            b.shutdown()
+
+
 def test_a_client_that_does_not_read_loses_frames_counted_exactly(hub: Hub) -> None:
     sender = bus(name="sender")
     small = bus(name="small", receive_buffer_bytes=16 << 10)  # ~40 frames of kernel memory
@@ -228,7 +265,7 @@ def test_flags_round_trip_and_receipt_timestamps(hub: Hub) -> None:
                 assert getattr(r, f) == getattr(m, f), (f, m, r)
             assert bytes(r.data) == bytes(m.data)
             assert r.is_rx and r.channel == "t"
-            # stamped at receipt by the kernel, between the send and the recv() return
+            # stamped by the kernel at the hub's receipt: between the send and recv()
             assert t_send <= r.timestamp <= t_recv
             assert own.recv(2.0) is not None
         own.send(msgs[0])

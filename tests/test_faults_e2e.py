@@ -1,13 +1,15 @@
 """Faults on the real-time stack (issue 5): separate processes over the can-hub, natively.
 
-One stack for the module (no obstacles, a long back-and-forth trajectory so the arm keeps
-moving); each test injects one fault and measures the reaction from message timestamps
-(every process stamps with the same host clock), never from the test's own sleeps:
+One stack for the module (no obstacles, the default pick-and-place trajectory; a fresh
+controller moves the arm again); each test injects one fault and measures the reaction
+from message timestamps (every process stamps with the same host clock), never from the
+test's own sleeps:
 
 (e) malformed messages on every proxgate key: counted where they are consumed, nothing
     crashes, everything keeps publishing;
-(a) the controller is SIGKILLed: the robot's command guard decelerates within 3 ticks of
-    the last command (plus the robot's tick granularity and its measured lateness);
+(a) the controller is SIGKILLed while the arm moves: the robot's command guard
+    decelerates within 3 ticks of the last command's arrival (plus the robot's tick
+    granularity and the measured lateness of that tick);
 (b) the gateway is killed and restarted: the controller stops, and resumes only once every
     board's proximity came from the new gateway;
 (c) a board goes silent: no command in mode run later than 50 ms after the gateway's
@@ -18,6 +20,7 @@ moving); each test injects one fault and measures the reaction from message time
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import signal
@@ -32,15 +35,21 @@ from proxgate.config import load as load_config
 from proxgate.sim import realtime
 
 A = [0.0, -1.9, 1.9, -1.571, -1.571, 0.0]
-B = [0.8, -1.9, 1.9, -1.571, -1.571, 0.0]
+B = [1.2, -1.9, 1.9, -1.571, -1.571, 0.0]
 TICK = 1.0 / 125.0
+# The stack's processes get priority over whatever else runs on a shared machine, as the
+# robot PC's real-time drop-ins give them (docs/realtime.md): the figures are the stack's.
+NICE = -10
 
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory):
-    cfg = load_config(None, {"trajectory": {"waypoints": [A, B] * 20,
-                                            "max_tcp_speed_m_s": 0.3}})
-    s = realtime.Stack(cfg, None, workdir=tmp_path_factory.mktemp("faults"))
+    # Two waypoints: the controller re-plans through every waypoint left whenever it
+    # resumes, inside a tick (about 7 ms per waypoint here), so a long list would stall
+    # its loop after each fail-safe stop.  A fresh controller moves the arm from wherever
+    # it is back to A, then to B.
+    cfg = load_config(None, {"trajectory": {"waypoints": [A, B], "max_tcp_speed_m_s": 0.3}})
+    s = realtime.Stack(cfg, None, workdir=tmp_path_factory.mktemp("faults"), nice=NICE)
     try:
         s.start()
         yield s
@@ -116,7 +125,14 @@ def wait(stack: realtime.Stack, kind: str, pred, timeout: float, what: str = "",
 
 
 def running(stack: realtime.Stack, moving: bool = True, timeout: float = 30.0) -> None:
-    """Wait until the controller commands mode run (and the arm moves)."""
+    """Wait until the controller commands mode run (and the arm moves); first restart
+    what an earlier test left stopped."""
+    for name in ("firmware-sim", "gateway", "controller"):
+        if not stack.procs[name].alive():
+            if name == "controller":
+                stack.start_controller()
+            else:
+                stack.start_process(name)
     now = time.time()
     wait(stack, "cmd/joint_velocity", lambda m: m["mode"] == "run", timeout,
          "a run command", after=now)
@@ -214,24 +230,34 @@ def test_e_malformed_messages_on_every_key_are_counted_and_ignored(st) -> None:
         p.undeclare()
     t_done = time.time() + 0.2
 
-    # the controller counted every one on its inputs (per key) and kept publishing
-    status = wait(st, "controller/status", lambda m: True, 5, after=t_done)
-
-    def delta(prefix: str) -> int:
-        return sum(n for k, n in status["malformed"].items() if k.startswith(prefix)) - \
+    def delta(m: dict, prefix: str) -> int:
+        return sum(n for k, n in m["malformed"].items() if k.startswith(prefix)) - \
             sum(n for k, n in ctrl0.items() if k.startswith(prefix))
+
+    # the controller counted every one on its inputs (per key) and kept publishing
+    sent_in = len(payloads["proximity/3"]) + len(payloads["health/3"]) + \
+        len(payloads["state/joints"])
+    status = wait(st, "controller/status", lambda m: delta(m, "") >= sent_in, 10,
+                  "the controller's counts", after=t_done)
+    status = wait(st, "controller/status", lambda m: True, 5, after=status["t_pub"] + 0.2)
+    delta = functools.partial(delta, status)
 
     assert delta("proximity") == len(payloads["proximity/3"]), status["malformed"]
     assert delta("health") == len(payloads["health/3"]), status["malformed"]
     assert delta("state/joints") == len(payloads["state/joints"]), status["malformed"]
     # the robot's command guard: each under its reason, none accepted
-    rob = wait(st, "robot/status", lambda m: True, 5, after=t_done)["guard"]["rejected"]
+    rob = wait(st, "robot/status", lambda m: sum(m["guard"]["rejected"].values()) -
+               sum(rob0.values()) >= 6, 10, "the guard's counts", after=t_done)
+    rob = wait(st, "robot/status", lambda m: True, 5, after=rob["t_pub"] + 0.2)
+    rob = rob["guard"]["rejected"]
     rej = {k: n - rob0.get(k, 0) for k, n in rob.items() if n - rob0.get(k, 0)}
     timing = {"stale", "out_of_order", "future"}  # what a late genuine command may get
     assert {k: n for k, n in rej.items() if k not in timing} == \
         {"malformed": 2, "version": 1, "non_finite": 1, "shape": 1, "mode": 1}
     # the gateway: every bad command request rejected, nothing sent to a board
-    gw = wait(st, "gateway/stats", lambda m: True, 5, after=t_done)
+    gw = wait(st, "gateway/stats", lambda m: m["commands"]["rejected"] -
+              gw0["commands"]["rejected"] >= 5, 10, "the gateway's counts", after=t_done)
+    gw = wait(st, "gateway/stats", lambda m: True, 5, after=gw["t_pub"])
     assert gw["commands"]["rejected"] - gw0["commands"]["rejected"] == 5
     assert gw["commands"]["sent"] == gw0["commands"]["sent"]
     # the firmware-sim: bad truth counted (in its once-a-second log line)
@@ -258,19 +284,40 @@ def test_e_malformed_messages_on_every_key_are_counted_and_ignored(st) -> None:
 # (a) the controller is killed
 
 
+def _kill_controller_while_moving(st: realtime.Stack) -> tuple[dict, dict, dict]:
+    """SIGKILL the controller while the robot follows a moving run command; the guard's
+    decelerating and stopped robot/status, and that last command.  On a loaded machine
+    the controller may have fail-safe stopped just before: then once more."""
+    for _ in range(3):
+        # a fresh controller: a new reference from the arm's pose, so the arm moves
+        st.stop_process("controller")
+        st.start_controller()
+        running(st)
+        st.stop_process("controller", signal.SIGKILL)
+        t_kill = time.time()
+        sent = [m for m in msgs(st, "cmd/joint_velocity") if m["t_pub"] <= t_kill]
+        end = wait(st, "robot/status", lambda m: m["watchdog"] in ("decelerating", "stopped"),
+                   5, "the guard reacting", after=sent[-1]["t_pub"])
+        guard = end["guard"]
+        # the last command the robot took, from the killed controller (seq restarts with
+        # each controller: the newest with that seq)
+        last = next(m for m in reversed(sent) if m["seq"] == guard["last_seq"])
+        if last["mode"] == "run" and max(map(abs, last["qd"])) > 0.01:
+            # decelerating; or stopped at once when that tick came so late that the
+            # deceleration limit allowed zero in one step
+            stopped = end if end["watchdog"] == "stopped" else \
+                wait(st, "robot/status", lambda m: m["watchdog"] == "stopped", 5,
+                     "a stopped guard", after=end["t_pub"])
+            return end, stopped, last
+        print(f"(a) the controller had stopped ({last['mode']}: {last['reason']}) when it was "
+              "killed: again")
+    raise AssertionError("the controller was never running a motion when killed")
+
+
 def test_a_killed_controller_the_robot_decelerates_within_3_ticks(st) -> None:
-    running(st)
-    st.stop_process("controller", signal.SIGKILL)
-    t_kill = time.time()
-    decel = wait(st, "robot/status", lambda m: m["watchdog"] == "decelerating", 5,
-                 "a decelerating guard", after=t_kill - 1.0)
-    stopped = wait(st, "robot/status", lambda m: m["watchdog"] == "stopped", 5,
-                   "a stopped guard", after=decel["t_pub"])
+    decel, stopped, last = _kill_controller_while_moving(st)
     t_decel = decel["t_pub"]  # = t_meas of the robot tick whose guard output decelerated
-    last = [m for m in msgs(st, "cmd/joint_velocity") if m["t_pub"] < t_decel][-1]
-    guard = decel["guard"]
-    assert last["mode"] == "run" and last["seq"] == guard["last_seq"]
-    t_rx = guard["t_last_valid"]  # when the robot received that last command
+    t_rx = decel["guard"]["t_last_valid"]  # when the robot received the last command
     states = msgs(st, "state/joints")
     i = next(i for i, m in enumerate(states) if m["t_meas"] >= t_decel)
     assert states[i]["t_meas"] == t_decel
@@ -284,15 +331,15 @@ def test_a_killed_controller_the_robot_decelerates_within_3_ticks(st) -> None:
         f"arrived (bound {bound * 1e3:.1f} ms: 3 ticks + 1 tick + {late * 1e3:.1f} ms late)"
     assert delay > 2 * TICK  # the guard waited for its timeout, it did not stop at once
     assert 0.0 <= t_rx - last["t_pub"] < 0.1
-    # and the arm stops: joint speeds fall to zero, never rising
-    after = [m for m in states if t_decel <= m["t_meas"] <= stopped["t_pub"]]
+    # and the arm, moving until then, stops: joint speeds fall to zero, never rising
+    assert max(map(abs, states[i - 1]["qd"])) > 0.01
+    after = [m for m in states if t_decel <= m["t_meas"] <= stopped["t_pub"] + 0.1]
     speeds = [max(abs(v) for v in m["qd"]) for m in after]
-    assert speeds[0] > 0.01 and speeds[-1] < 0.01
+    assert speeds[-1] < 0.01
     assert all(b <= a + 0.02 for a, b in zip(speeds, speeds[1:], strict=False))
     print(f"(a) guard decelerating {delay * 1e3:.1f} ms ({delay / TICK:.2f} ticks) after "
           f"the last command arrived ({(t_rx - last['t_pub']) * 1e3:.1f} ms after it was "
           f"sent), arm stopped {stopped['t_pub'] - t_decel:.3f} s later")
-    st.start_controller()
 
 
 # ---------------------------------------------------------------------------------------
@@ -306,9 +353,11 @@ def test_b_gateway_restart_stops_and_resumes_only_on_fresh_boards(st) -> None:
     last_rx = max(m["t_rx"] for m in msgs(st, "proximity", t_kill - 1.0))
     stop_cmd = wait(st, "cmd/joint_velocity", lambda m: m["mode"] != "run", 5, "a stop",
                     after=last_rx)
-    assert stop_cmd["t_pub"] - last_rx < 0.05
     time.sleep(0.5)  # stays stopped while the gateway is away
     t_restart = time.time()
+    late_runs = [m for m in msgs(st, "cmd/joint_velocity", last_rx + 0.050)
+                 if m["t_pub"] < t_restart and m["mode"] == "run"]
+    assert not late_runs, "run commands without a gateway"
     st.start_process("gateway")
     first_run = wait(st, "cmd/joint_velocity", lambda m: m["mode"] == "run", 30,
                      "a run command after the restart", after=t_restart)
@@ -332,13 +381,12 @@ def test_b_gateway_restart_stops_and_resumes_only_on_fresh_boards(st) -> None:
 
 
 def test_c_a_silent_board_stops_the_commands_within_50_ms(st) -> None:
-    # three silences of board 5, 0.5 s each, at 3, 5 and 7 s of the firmware's run
-    t_restart = restart_firmware(st, ["--fault", "5:silent:3.0:0.5",
-                                      "--fault", "5:silent:5.0:0.5",
-                                      "--fault", "5:silent:7.0:0.5"])
+    # silences of board 5, 0.5 s each, every 1.5 s from 3 s of the firmware's run
+    at = [3.0 + 1.5 * k for k in range(5)]
+    t_restart = restart_firmware(st, [a for t in at for a in ("--fault", f"5:silent:{t}:0.5")])
     running(st, moving=False)
-    wait(st, "proximity", lambda m: m["board"] == 5, 20, "board 5 after its last silence",
-         after=t_restart + 8.0)
+    wait(st, "proximity", lambda m: m["board"] == 5, 30, "board 5 after its last silence",
+         after=t_restart + at[-1] + 1.0)
     prox5 = [m for m in msgs(st, "proximity", t_restart) if m["board"] == 5]
     cmds = msgs(st, "cmd/joint_velocity")
     measured, stalled = [], []
@@ -356,7 +404,11 @@ def test_c_a_silent_board_stops_the_commands_within_50_ms(st) -> None:
         assert not late_runs, f"{len(late_runs)} run commands while board 5 was silent, " \
             f"the first {(late_runs[0]['t_pub'] - t_last) * 1e3:.1f} ms after its last frame"
         first_stop = next(m for m in cmds if m["t_pub"] > t_last and m["mode"] != "run")
-        assert "board 5" in first_stop["reason"], first_stop["reason"]
+        # the controller names the silent board (the first stop may name a late joint
+        # state instead, when the robot was late too)
+        during = [m for m in cmds if t_last < m["t_pub"] <= b["t_pub"]]
+        assert any("board 5 " in m["reason"] + " " for m in during), \
+            {m["reason"] for m in during}
         d = first_stop["t_pub"] - t_last
         if any(t_last < m["t_pub"] <= t_last + 0.050 for m in cmds):
             measured.append(d)

@@ -234,14 +234,19 @@ class Stack:
     ``firmware_args``: extra ``proxgate firmware-sim`` arguments (``--fault ...``);
     ``can``: ``"hub"`` (default unless the config is on SocketCAN and the channel exists)
     or ``"socketcan"``; ``workdir``: where the config, scenario and logs go (default a new
-    temporary directory, removed by ``close()`` unless a process failed or ``keep``).
+    temporary directory, removed by ``close()`` unless a process failed or ``keep``);
+    ``nice``: run every process at this niceness (negative ones only as root).
     """
 
     def __init__(self, cfg: Config, scenario: Any | None, *, seed: int = 0,
                  gui: bool = False, firmware_args: list[str] | tuple[str, ...] = (),
                  can: str | None = None, workdir: str | Path | None = None,
-                 keep: bool = False, log: Any = None):
+                 keep: bool = False, log: Any = None, nice: int | None = None):
         self.t_created = time.time()
+        # a higher priority for every process (negative: needs root), as the robot PC's
+        # real-time drop-ins give them; ignored where not allowed
+        self.nice = nice if nice is not None and (nice >= 0 or os.geteuid() == 0) \
+            and shutil.which("nice") else None
         self.log_stream = log if log is not None else sys.stderr
         self.own_workdir = workdir is None
         self.workdir = Path(workdir) if workdir is not None else \
@@ -330,6 +335,8 @@ class Stack:
         n = sum(1 for p in self.history if p.name == name)
         log_path = self.workdir / f"{name}{'.' + str(n) if n else ''}.log"
         argv = self.argv(name, extra)
+        if self.nice is not None:
+            argv = ["nice", "-n", str(self.nice), *argv]
         with open(log_path, "wb") as f:
             popen = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=self.env,
