@@ -1,7 +1,7 @@
 """End-to-end latency: a CAN frame's receipt to the command that used it (issue 5).
 
     .venv/bin/python benchmarks/bench_e2e.py [--seconds 15] [--scenario static-metal]
-        [--hub-frames 3000]
+        [--hub-frames 3000] [--nice N]
 
 The whole stack runs in real time as separate processes (``proxgate.sim.realtime``:
 router, can-hub, robot, firmware-sim, gateway, controller); every stamp is on the one
@@ -152,8 +152,8 @@ def bench_hub(n: int, period: float = 0.001) -> dict:
 # The stack
 
 
-def bench_stack(cfg, scenario, seconds: float) -> dict:
-    stack = realtime.Stack(cfg, scenario)
+def bench_stack(cfg, scenario, seconds: float, nice: int | None = None) -> dict:
+    stack = realtime.Stack(cfg, scenario, nice=nice)
     try:
         stack.start()
         t0 = time.time()
@@ -218,6 +218,9 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=15.0)
     ap.add_argument("--scenario", default="static-metal")
     ap.add_argument("--hub-frames", type=int, default=3000)
+    ap.add_argument("--nice", type=int, default=None,
+                    help="niceness of the stack's processes (negative: root only), as the "
+                    "robot PC's real-time drop-ins; default: normal priority")
     args = ap.parse_args()
     info = machine_info()
     print("machine:", json.dumps(info), flush=True)
@@ -229,7 +232,8 @@ def main() -> int:
           f"{hub['hub_vs_direct_p50']}x)", flush=True)
     scenario = load_scenario(args.scenario)
     cfg = scenario_config(scenario, None, {})
-    st = bench_stack(cfg, scenario, args.seconds)
+    st = bench_stack(cfg, scenario, args.seconds, args.nice)
+    st["nice"] = args.nice
     print(f"whole stack, {st['seconds']} s of {args.scenario}: {st['frames']} frames, "
           f"{st['commands']} commands (mode run {st['run_fraction']:.0%})")
     for name, h in st["hops"].items():

@@ -1,7 +1,7 @@
 """Whole-stack simulation: lock-step speed and the real-time controller's tick jitter (issue 4).
 
     .venv/bin/python benchmarks/bench_sim.py [--scenario static-metal] [--lockstep-s 6]
-        [--repeats 3] [--realtime-s 15] [--no-realtime]
+        [--repeats 3] [--realtime-s 15] [--no-realtime] [--nice N]
 
 - lock-step: ``run_lockstep`` on a 6 s scenario, ``--repeats`` times: simulated seconds
   per wall second (median over the runs) and the wall time of each control tick (p50,
@@ -137,9 +137,9 @@ def bench_lockstep(cfg, scenario, duration: float, repeats: int) -> dict:
     }
 
 
-def bench_realtime(cfg, scenario, seconds: float) -> dict:
+def bench_realtime(cfg, scenario, seconds: float, nice: int | None = None) -> dict:
     period = 1.0 / cfg.controller.rate_hz
-    stack = realtime.Stack(cfg, scenario)
+    stack = realtime.Stack(cfg, scenario, nice=nice)
     try:
         stack.start()
         cap = stack.capture
@@ -190,6 +190,9 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--realtime-s", type=float, default=15.0)
     ap.add_argument("--no-realtime", action="store_true")
+    ap.add_argument("--nice", type=int, default=None,
+                    help="niceness of the stack's processes (negative: root only), as the "
+                    "robot PC's real-time drop-ins; default: normal priority")
     args = ap.parse_args()
     info = machine_info()
     print("machine:", json.dumps(info), flush=True)
@@ -207,10 +210,11 @@ def main() -> int:
           f"{ls['tick_vs_physics_p50']}x)", flush=True)
     rt = None
     if not args.no_realtime:
-        rt = bench_realtime(cfg, scenario, args.realtime_s)
+        rt = bench_realtime(cfg, scenario, args.realtime_s, args.nice)
+        rt["nice"] = args.nice
         j, b = rt["controller_jitter_ms"], rt["bare_loop_jitter_ms"]
-        print(f"real time, whole stack as processes, {rt['seconds']} s at {rt['rate_hz']} Hz:",
-              flush=True)
+        print(f"real time, whole stack as processes, {rt['seconds']} s at {rt['rate_hz']} Hz"
+              f"{'' if args.nice is None else f', nice {args.nice}'}:", flush=True)
         print(f"  controller tick jitter  p50 {j['p50']} ms  p99 {j['p99']} ms  max {j['max']} "
               f"ms ({rt['ticks']} ticks, {rt['missed_deadlines']} missed deadlines)")
         print(f"  bare 125 Hz loop beside it  p50 {b['p50']} ms  p99 {b['p99']} ms "
