@@ -177,3 +177,29 @@ def test_metrics_are_sane(rt) -> None:
     assert all(math.isfinite(v) for v in log.target_distance_m)
     assert out["completion_time_s"] is None  # 4 s is not enough for the whole sweep
     assert run.malformed == {}
+
+
+def test_the_run_config_is_the_merged_config_validated(tmp_path) -> None:
+    """What every process of a run loads: base config + scenario + command line, checked."""
+    import yaml
+
+    from proxgate.config import ConfigError
+    from robot_iface.world import load_scenario, scenario_config
+
+    sc = load_scenario("static-metal")
+    cfg = scenario_config(sc, None, {"trajectory": {"max_tcp_speed_m_s": 1.0},
+                                     "controller": {"algorithm": "vac+fuzzy"}})
+    out = realtime.write_config(cfg, tmp_path / "run.yaml",
+                                {"zenoh": {"router": "tcp/127.0.0.1:1234"}})
+    assert out.trajectory == cfg.trajectory and out.trajectory.max_tcp_speed_m_s == 1.0
+    assert out.controller.algorithm == "vac+fuzzy" and out.controller == cfg.controller
+    assert out.zenoh.router == "tcp/127.0.0.1:1234" and out.path == str(tmp_path / "run.yaml")
+    assert [b.id for b in out.boards] == [b.id for b in cfg.boards]
+    assert np.allclose([b.normal for b in out.boards], [b.normal for b in cfg.boards])
+    with pytest.raises(ConfigError, match=r"bad\.yaml: controller\.rate_hz"):
+        realtime.write_config(cfg, tmp_path / "bad.yaml", {"controller": {"rate_hz": 5000}})
+    # the robot's copy of the scenario: the same obstacles, no config of its own
+    path = realtime.scenario_file(sc, tmp_path / "scenario.yaml")
+    data = yaml.safe_load(path.read_text())
+    assert "config" not in data and data["obstacles"] == yaml.safe_load(
+        open(sc.path).read())["obstacles"]

@@ -265,6 +265,9 @@ class Stack:
             if cfg.can.interface == "socketcan" and can == "hub":
                 self._say(f"no SocketCAN interface {cfg.can.channel} on this host: "
                           "the processes meet on a can-hub instead")
+            elif cfg.can.interface not in ("socketcan", "hub"):
+                self._say(f"CAN interface {cfg.can.interface} cannot join separate "
+                          "processes here: they meet on a can-hub instead")
         if can not in ("hub", "socketcan"):
             raise cfgmod.ConfigError("--can", "can.interface", "hub or socketcan for a "
                                      "real-time run (separate processes)", can)
@@ -286,11 +289,16 @@ class Stack:
             self.channel = cfg.can.channel if cfg.can.interface == "socketcan" else "vcan0"
             can_over = {"interface": "socketcan", "channel": self.channel}
         self.config_path = self.workdir / "config.yaml"
-        self.cfg = write_config(cfg, self.config_path, {
-            "zenoh": {"router": self.endpoint, "listen": []}, "can": can_over})
-        self.scenario = scenario
-        self.scenario_path = (scenario_file(scenario, self.workdir / "scenario.yaml")
-                              if scenario is not None else None)
+        try:
+            self.cfg = write_config(cfg, self.config_path, {
+                "zenoh": {"router": self.endpoint, "listen": []}, "can": can_over})
+            self.scenario = scenario
+            self.scenario_path = (scenario_file(scenario, self.workdir / "scenario.yaml")
+                                  if scenario is not None else None)
+        except BaseException:
+            if self.own_workdir:
+                shutil.rmtree(self.workdir, ignore_errors=True)
+            raise
         self.procs: dict[str, Proc] = {}
         self.history: list[Proc] = []
         self.session: Any = None
