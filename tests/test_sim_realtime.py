@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import re
 from collections import defaultdict
 from contextlib import redirect_stdout
@@ -203,3 +204,34 @@ def test_the_run_config_is_the_merged_config_validated(tmp_path) -> None:
     data = yaml.safe_load(path.read_text())
     assert "config" not in data and data["obstacles"] == yaml.safe_load(
         open(sc.path).read())["obstacles"]
+
+
+def test_on_socketcan_the_processes_use_vcan0_and_no_hub(tmp_path) -> None:
+    """The layout a host with vcan gets (``--can socketcan:vcan0``); not started here (no
+    CAN in this kernel; the SocketCAN path itself is covered by the vcan HIL tests)."""
+    from proxgate.config import load
+
+    stack = realtime.Stack(load(None, {"can": {"interface": "socketcan", "channel": "vcan0"}}),
+                           None, can="socketcan", workdir=tmp_path)
+    try:
+        assert stack.can_kind == "socketcan" and stack.hub_dir is None
+        assert (stack.cfg.can.interface, stack.cfg.can.channel) == ("socketcan", "vcan0")
+        # not pointed at a hub of its own
+        assert stack.env.get("PROXGATE_CANHUB_DIR") == os.environ.get("PROXGATE_CANHUB_DIR")
+        for name in ("firmware-sim", "gateway"):
+            argv = stack.argv(name)
+            assert argv[argv.index("--can") + 1] == "socketcan:vcan0"
+        assert "--scenario" not in stack.argv("robot")
+    finally:
+        stack.close()
+    # without vcan0 on the host, a socketcan config falls back to a private hub channel
+    msgs = io.StringIO()
+    fallback = realtime.Stack(load(None, {"can": {"interface": "socketcan",
+                                                  "channel": "nosuchcan0"}}),
+                              None, workdir=tmp_path / "fb", log=msgs)
+    try:
+        assert fallback.can_kind == "hub" and fallback.cfg.can.interface == "hub"
+        assert "no SocketCAN interface nosuchcan0" in msgs.getvalue()
+        assert fallback.env["PROXGATE_CANHUB_DIR"] == str(tmp_path / "fb" / "hubs")
+    finally:
+        fallback.close()
