@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import struct
 import threading
 import time
 from collections import defaultdict
@@ -99,6 +100,10 @@ TIMELINE: dict[str, Any] = {
 FAULT_WINDOWS = {4: (4.0, 14.0), 5: (4.0, 6.0), 6: (4.0, 6.0), 7: (5.0, 6.5), 8: (5.0, 5.6),
                  9: (4.0, 6.0), 10: (4.0, 6.0)}
 RECOVER_S = FAULT_WINDOW_S + 0.5  # a fault is held for fault_window_s after its last sign
+# The test's time base is the first frame on the bus, a little after the simulator's t = 0
+# (its first loop turn; in a loaded VM tens of ms): frames this close to a change of truth
+# or a fault's start are not judged.
+EDGE_S = 0.3
 
 
 def truth(board: int, t: float) -> tuple[float | None, str]:
@@ -145,26 +150,52 @@ def tolerance_mm(d_reported: float) -> float:
 
 
 class BusObserver:
-    """Every frame on vcan0, read with python-can's own SocketCAN bus."""
+    """Every frame on vcan0, from a raw socket of its own (not the gateway's code): a
+    large forced receive buffer, kernel timestamps, and the kernel's drop count for this
+    socket, which must stay 0 for the comparisons to hold."""
+
+    FRAME = struct.Struct("=IB3x8s")
 
     def __init__(self, channel: str):
-        self.bus = can.Bus(interface="socketcan", channel=channel)
-        self.bus.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
+        s = self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, 33, 64 << 20)  # SO_RCVBUFFORCE (root)
+        except OSError:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 << 20)
+        s.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
+        s.setsockopt(socket.SOL_SOCKET, 40, 1)  # SO_RXQ_OVFL
+        s.bind((channel,))
+        s.settimeout(0.2)
         self.frames: list[can.Message] = []
+        self.drops = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            m = self.bus.recv(timeout=0.2)
-            if m is not None:
-                self.frames.append(m)
+            try:
+                buf, anc, _, _ = self.sock.recvmsg(16, 256)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            can_id, dlc, data = self.FRAME.unpack(buf)
+            ts = 0.0
+            for level, typ, cdata in anc:
+                if level == socket.SOL_SOCKET and typ == 35:
+                    sec, nsec = struct.unpack("@qq", cdata[:16])
+                    ts = sec + nsec * 1e-9
+                elif level == socket.SOL_SOCKET and typ == 40:
+                    self.drops = struct.unpack("=I", cdata[:4])[0]
+            self.frames.append(can.Message(
+                timestamp=ts, arbitration_id=can_id & 0x1FFFFFFF,
+                is_extended_id=bool(can_id & 0x80000000), data=data[:min(dlc, 8)]))
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(10)
-        self.bus.shutdown()
+        self.sock.close()
 
 
 @dataclass
@@ -250,6 +281,7 @@ def run(vcan0: str, module_procs: ProcessManager, zenoh_router: Router,
     with open(module_procs.log_dir / "bus.log", "w") as f:
         for m in obs.frames:
             f.write(f"{m.timestamp:.6f} {m.arbitration_id:03x} {bytes(m.data).hex()}\n")
+    assert obs.drops == 0, f"the test's own bus reader lost {obs.drops} frames"
     return Run(t0, items, obs.frames, gw_rc, fw_rc,
                {"gateway": gw.log(), "firmware-sim": fw.log()})
 
@@ -318,7 +350,7 @@ def windows(board: int) -> list[tuple[float, float]]:
     """Time windows (s of the timeline) where the board's truth must be reported."""
     if board in FAULT_WINDOWS:
         a, b = FAULT_WINDOWS[board]
-        return [(2.6, a), (b + RECOVER_S, DURATION_S - 0.3)]
+        return [(2.6, a - EDGE_S), (b + RECOVER_S, DURATION_S - 0.3)]
     return [(2.6, DURATION_S - 0.3)]
 
 
@@ -331,7 +363,7 @@ def test_distance_and_material_match_the_ground_truth(run: Run, board: int) -> N
     for a, b in windows(board):
         for p in run.prox(board):
             t = run.rel(p["t_rx"])
-            if not a <= t <= b or any(0.0 <= t - k < settle for k in keypoints):
+            if not a <= t <= b or any(-EDGE_S < t - k < settle for k in keypoints):
                 continue
             exp = expected(*truth(board, t))
             if exp is None:
