@@ -8,8 +8,9 @@ test's own sleeps:
 (e) malformed messages on every proxgate key: counted where they are consumed, nothing
     crashes, everything keeps publishing;
 (a) the controller is SIGKILLed while the arm moves: the robot's command guard
-    decelerates within 3 ticks of the last command's arrival (plus the robot's tick
-    granularity and the measured lateness of that tick);
+    (``command_timeout_ticks`` 3) decelerates at its first tick past 2.5 ticks after the
+    last command's arrival, so within 3.5 ticks of it, plus the measured lateness of that
+    robot tick;
 (b) the gateway is killed and restarted: the controller stops, and resumes only once every
     board's proximity came from the new gateway;
 (c) a board goes silent: no command in mode run later than 50 ms after the gateway's
@@ -40,6 +41,8 @@ TICK = 1.0 / 125.0
 # The stack's processes get priority over whatever else runs on a shared machine, as the
 # robot PC's real-time drop-ins give them (docs/realtime.md): the figures are the stack's.
 NICE = -10
+# A robot tick's physics step and publication, between its guard decision and t_meas.
+STEP_S = 0.002
 
 
 @pytest.fixture(scope="module")
@@ -301,7 +304,8 @@ def _kill_controller_while_moving(st: realtime.Stack) -> tuple[dict, dict, dict]
         guard = end["guard"]
         # the last command the robot took, from the killed controller (seq restarts with
         # each controller: the newest with that seq)
-        last = next(m for m in reversed(sent) if m["seq"] == guard["last_seq"])
+        last = next((m for m in reversed(sent) if m["seq"] == guard["last_seq"]), None)
+        assert last is not None, f"the robot's last command {guard} was never sent"
         if last["mode"] == "run" and max(map(abs, last["qd"])) > 0.01:
             # decelerating; or stopped at once when that tick came so late that the
             # deceleration limit allowed zero in one step
@@ -318,18 +322,23 @@ def test_a_killed_controller_the_robot_decelerates_within_3_ticks(st) -> None:
     decel, stopped, last = _kill_controller_while_moving(st)
     t_decel = decel["t_pub"]  # = t_meas of the robot tick whose guard output decelerated
     t_rx = decel["guard"]["t_last_valid"]  # when the robot received the last command
+    # that tick's joint state (published just before the status; may arrive after it)
+    wait(st, "state/joints", lambda m: m["t_meas"] >= t_decel, 5, after=t_decel - 1.0)
     states = msgs(st, "state/joints")
     i = next(i for i, m in enumerate(states) if m["t_meas"] >= t_decel)
     assert states[i]["t_meas"] == t_decel
-    # 3 ticks without a command (the figure), plus: the guard decides once per robot tick
-    # (one tick of granularity) and that tick may run late (its gap to the previous
-    # state beyond one period, measured)
+    # The figure: robot_iface.command_timeout_ticks = 3.  The guard decelerates at the
+    # first robot tick more than 2.5 ticks after the last command's arrival (half a tick
+    # of slack for jitter), and the arrival falls anywhere within a tick, so that is 2.5
+    # to 3.5 ticks after it; plus how late that tick ran (its gap to the previous state
+    # beyond one period, measured) and the step it then computed before stamping t_meas.
     late = max(0.0, states[i]["t_meas"] - states[i - 1]["t_meas"] - TICK)
     delay = t_decel - t_rx
-    bound = 3 * TICK + TICK + late
+    bound = 3.5 * TICK + late + STEP_S
     assert delay <= bound, f"decelerating {delay * 1e3:.1f} ms after the last command " \
-        f"arrived (bound {bound * 1e3:.1f} ms: 3 ticks + 1 tick + {late * 1e3:.1f} ms late)"
-    assert delay > 2 * TICK  # the guard waited for its timeout, it did not stop at once
+        f"arrived (bound {bound * 1e3:.1f} ms: 3 ticks + 0.5 tick + {late * 1e3:.1f} ms " \
+        f"late + {STEP_S * 1e3:.0f} ms step)"
+    assert delay > 2.5 * TICK  # the guard waited for its timeout, it did not stop at once
     assert 0.0 <= t_rx - last["t_pub"] < 0.1
     # and the arm, moving until then, stops: joint speeds fall to zero, never rising
     assert max(map(abs, states[i - 1]["qd"])) > 0.01
