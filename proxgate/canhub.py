@@ -316,7 +316,8 @@ class Hub:
     """The hub of one channel: ``open()``, then ``serve(stop)`` (or ``start()`` a thread).
 
     ``directory``: the channel's directory (default ``base_dir()/channel``);
-    ``buffer_bytes``: SO_SNDBUF/SO_RCVBUF asked for on every socket.
+    ``buffer_bytes``: SO_SNDBUF/SO_RCVBUF of the hub's own socket (each client's socket
+    gets the receive buffer that client asked for).
     """
 
     def __init__(self, channel: str, directory: str | Path | None = None,
@@ -980,8 +981,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the channel's directory, overriding <dir>/NAME (clients need the "
                    "same: HubBus(directory=...))")
     p.add_argument("--buffer-bytes", metavar="N", type=int, default=None,
-                   help="SO_SNDBUF/SO_RCVBUF of every socket (default "
-                   "can.receive_buffer_bytes, 4 MiB)")
+                   help="SO_SNDBUF/SO_RCVBUF of the hub's own socket (registrations, "
+                   "queries; default can.receive_buffer_bytes, 4 MiB); what may wait for "
+                   "each client is that client's receive_buffer_bytes (a HubBus option, "
+                   "default 4 MiB)")
     p.add_argument("--status-every", metavar="S", type=float, default=10.0,
                    help="print a one-line summary to stderr every S seconds (0: never; "
                    "default 10)")
