@@ -70,13 +70,16 @@ def stack(tmp_path_factory: pytest.TempPathFactory):
 
 @pytest.fixture
 def st(stack: realtime.Stack, request: pytest.FixtureRequest):
-    """The module's stack, checked alive before and after the test; logs on failure."""
+    """The module's stack, checked alive before and after the test; on failure its logs and
+    how loaded the machine was meanwhile."""
     stack.check_alive()
+    cpu0 = realtime.cpu_times()
     yield stack
     rep = getattr(request.node, "rep_call", None)
     if rep is not None and rep.failed:
         stack.failed = True
         print(stack.logs(6000))
+        print(f"during the test: {realtime.machine_load(cpu0, realtime.cpu_times())}")
     stack.check_alive()
 
 

@@ -131,6 +131,33 @@ def socketcan_available(channel: str) -> bool:
     return Path("/sys/class/net", channel).exists()
 
 
+def cpu_times() -> dict[str, float]:
+    """This machine's CPU time so far, in seconds summed over its cores (``/proc/stat``):
+    busy, idle, and steal (taken by the hypervisor for other guests), for reports of how
+    loaded the machine was during a run; empty where there is no ``/proc/stat``."""
+    try:
+        f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return {}
+    hz = os.sysconf("SC_CLK_TCK")
+    idle = f[3] + f[4]
+    steal = f[7] if len(f) > 7 else 0
+    return {"busy": (sum(f[:8]) - idle - steal) / hz, "idle": idle / hz, "steal": steal / hz}
+
+
+def machine_load(before: dict[str, float], after: dict[str, float]) -> str:
+    """``loadavg 3.1, cores busy 1.7 of 2, steal 0.2`` over a span between two
+    ``cpu_times()``."""
+    if not before or not after:
+        return f"loadavg {os.getloadavg()[0]:.1f}"
+    d = {k: after[k] - before[k] for k in before}
+    span = sum(d.values()) / (os.cpu_count() or 1)
+    if span <= 0:
+        return f"loadavg {os.getloadavg()[0]:.1f}"
+    return (f"loadavg {os.getloadavg()[0]:.1f}, cores busy {d['busy'] / span:.2f} of "
+            f"{os.cpu_count()}, stolen by the hypervisor {d['steal'] / span:.2f}")
+
+
 # ---------------------------------------------------------------------------------------
 # Capture: every sample on proxgate/<robot>/**
 
@@ -668,6 +695,7 @@ class RealtimeRun:
     capture: Capture | None     # closed; items() still readable
     stack: Stack
     malformed: dict[str, int]   # messages the runner could not use, per key
+    load: str = ""              # how loaded the machine was meanwhile (machine_load)
 
 
 def run_stack(stack: Stack, duration_s: float, touch_force_n: float = TOUCH_FORCE_N,
@@ -682,6 +710,7 @@ def run_stack(stack: Stack, duration_s: float, touch_force_n: float = TOUCH_FORC
     t0 = float(first[0][2].get("t_pub", first[0][0]))
     ticks = TickLogger(stack.cfg, t0)
     wall0 = time.perf_counter()
+    cpu0 = cpu_times()
     completion: float | None = None
     deadline = t0 + duration_s
     while True:
@@ -706,7 +735,8 @@ def run_stack(stack: Stack, duration_s: float, touch_force_n: float = TOUCH_FORC
                        speed=stack.cfg.trajectory.max_tcp_speed_m_s, seed=stack.seed,
                        completion_time_s=completion,
                        wall_time_s=time.perf_counter() - wall0, touch_force_n=touch_force_n)
-    return RealtimeRun(result, log, t0, t_end, cap, stack, dict(ticks.malformed))
+    return RealtimeRun(result, log, t0, t_end, cap, stack, dict(ticks.malformed),
+                       machine_load(cpu0, cpu_times()))
 
 
 def _trim(log: RunLog, t_max: float) -> RunLog:
