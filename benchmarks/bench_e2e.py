@@ -157,8 +157,10 @@ def bench_stack(cfg, scenario, seconds: float, nice: int | None = None) -> dict:
     try:
         stack.start()
         t0 = time.time()
+        m0 = realtime.cpu_times()
         time.sleep(seconds)
         t1 = time.time()
+        load = realtime.machine_load(m0, realtime.cpu_times())
         stack.check_alive()
     finally:
         stack.close()
@@ -199,7 +201,8 @@ def bench_stack(cfg, scenario, seconds: float, nice: int | None = None) -> dict:
             to_robot.append(g["t_last_valid"] - seq_pub[g["last_seq"]])
     modes = [m.get("mode") for m in cmds]
     return {
-        "seconds": round(t1 - t0, 2), "frames": len(prox), "commands": len(cmds),
+        "seconds": round(t1 - t0, 2), "machine_load": load,
+        "frames": len(prox), "commands": len(cmds),
         "run_fraction": round(modes.count("run") / max(1, len(modes)), 3),
         "hops": {
             "frame_rx_to_proximity_pub": ms(gateway),
@@ -235,7 +238,8 @@ def main() -> int:
     st = bench_stack(cfg, scenario, args.seconds, args.nice)
     st["nice"] = args.nice
     print(f"whole stack, {st['seconds']} s of {args.scenario}: {st['frames']} frames, "
-          f"{st['commands']} commands (mode run {st['run_fraction']:.0%})")
+          f"{st['commands']} commands (mode run {st['run_fraction']:.0%}); machine: "
+          f"{st['machine_load']}")
     for name, h in st["hops"].items():
         print(f"  {name:<32} p50 {h.get('p50_ms')} ms  p99 {h.get('p99_ms')} ms  "
               f"(n {h['n']})")

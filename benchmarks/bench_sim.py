@@ -148,8 +148,10 @@ def bench_realtime(cfg, scenario, seconds: float, nice: int | None = None) -> di
                                  str(int(seconds / period))], stdout=subprocess.PIPE,
                                 text=True)
         t0 = time.time()
+        m0 = realtime.cpu_times()
         out, _ = bare.communicate(timeout=seconds + 60)
         t1 = time.time()
+        load = realtime.machine_load(m0, realtime.cpu_times())
         cpu1 = {p.name: cpu_seconds(p.popen.pid) for p in stack.history}
         stack.check_alive()
     finally:
@@ -180,6 +182,7 @@ def bench_realtime(cfg, scenario, seconds: float, nice: int | None = None) -> di
         "run_fraction": round(modes.count("run") / max(1, len(modes)), 3),
         "status_window_jitter_p99_us": loop1.get("jitter_p99_us"),
         "cpu_cores_per_process": cpu,
+        "machine_load": load,
     }
 
 
@@ -226,6 +229,7 @@ def main() -> int:
               f"mode run {rt['run_fraction']:.0%}")
         print("  CPU (cores) per process: " + ", ".join(
             f"{n} {c}" for n, c in rt["cpu_cores_per_process"].items()), flush=True)
+        print(f"  machine meanwhile: {rt['machine_load']}", flush=True)
     print(json.dumps({"benchmark": "bench_sim", "machine": info, "lockstep": ls,
                       "realtime": rt}))
     return 0
