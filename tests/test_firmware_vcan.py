@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import socket
+import statistics
 import subprocess
 import sys
 import time
@@ -99,6 +100,7 @@ def test_firmware_sim_on_vcan0():
     # only board 5's data frames fail, and only with a CRC error (its bad-crc fault)
     assert set(bad) == {(codec.DATA_BASE + 5, "crc")}, bad
     assert set(data) == set(BOARDS) and set(status) == set(BOARDS)
+    peers_median = statistics.median(len(data[b]) for b in BOARDS if b not in (1, 5, 9))
     for b in BOARDS:
         cs = [f.counter for f in data[b]]
         if b == 9:  # rebooted: counting restarts at 0 once
@@ -114,11 +116,14 @@ def test_firmware_sim_on_vcan0():
         got = (len(data[b]) + len(status[b]) + bad[(codec.DATA_BASE + b, "crc")]
                + sum(1 for a in acks if a.board == b))
         assert got == sent[b], (b, got, sent[b], err)
-        # rates only loosely (the VM is ~17x slower and the host may be busy): a quarter
-        # of each board's rate (board 1 runs at 50 Hz after the command), heartbeats at 2 Hz
+        # rates only loosely (the VM is ~17x slower and the host may be busy; board 1 runs
+        # at 50 Hz after the command, board 9 is silent while it reboots), heartbeats at 2 Hz
+        # (TCG: NOTES.md section 1): an absolute floor of a tenth of each board's rate, and
+        # each board at least half as fast as the others, scaled by its rate
         nominal_hz = 50.0 if b == 1 else 100.0
-        assert len(data[b]) + bad[(codec.DATA_BASE + b, "crc")] >= nominal_hz / 4 * DURATION_S, \
-            (b, err)
+        n = len(data[b]) + bad[(codec.DATA_BASE + b, "crc")]
+        assert n >= nominal_hz / 10 * DURATION_S, (b, n, err)
+        assert n >= 0.5 * peers_median * nominal_hz / 100.0, (b, n, peers_median, err)
         assert len(status[b]) >= DURATION_S, (b, err)
     assert [s.state for s in status[9]].count("boot") == 2
     assert [(a.board, a.command, a.result, a.value, a.token) for a in acks] == [

@@ -20,9 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "CAN frames -> gateway -> controller -> robot.\n\n"
         "Lock-step (default): one deterministic simulated clock, as fast as the machine "
         "allows; the same seed gives the same result.\n"
-        "--realtime: every component on the wall clock, in its own thread, over zenoh "
-        "(a router in-process) and python-can's virtual bus; with --can socketcan:vcan0, "
-        "separate processes over vcan.\n\n"
+        "--realtime: every component its own process on the wall clock, over zenoh and "
+        "the can-hub (or SocketCAN with --can socketcan:vcan0); docs/realtime.md.\n\n"
         "Reports: outcome (clear, touch or collision), minimum sensor distance, time to "
         "complete the trajectory, peak contact force, TCP speed at the first contact and "
         "the tank energy's range.")
@@ -57,8 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "distance and distance to target) and 15 (velocity at contact) to DIR")
     p.add_argument("--gui", action="store_true", help="open pybullet's window")
     p.add_argument("--realtime", action="store_true",
-                   help="run on the wall clock, each component its own thread (or process "
-                   "with --can socketcan:...)")
+                   help="run on the wall clock, each component its own process (router, "
+                   "can-hub or vcan0, robot, firmware-sim, gateway, controller)")
 
 
 def _overrides(args: argparse.Namespace) -> dict:
