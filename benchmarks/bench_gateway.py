@@ -66,11 +66,18 @@ def machine_info() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    import zenoh
+    from importlib.metadata import version
 
+    try:
+        load = [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:
+        load = []
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "platform": platform.platform(), "zenoh": getattr(zenoh, "__version__", "?"),
-            "python_can": can.__version__, "cantools": cantools.__version__}
+            "platform": platform.platform(), "zenoh": version("eclipse-zenoh"),
+            "python_can": can.__version__, "cantools": cantools.__version__,
+            # other work on the machine while it ran (1, 5, 15 min): the figures scale
+            # with it, the ratios much less
+            "loadavg": load}
 
 
 def free_port() -> int:
@@ -385,6 +392,9 @@ def main() -> int:
 
     info = machine_info()
     print("machine:", json.dumps(info))
+    if info["loadavg"] and info["loadavg"][0] > 0.5 * (os.cpu_count() or 1):
+        print(f"WARNING: load average {info['loadavg'][0]} before the run: other work "
+              "competes for the cores, expect slower and noisier figures")
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
     mine, other = cores[0], (cores[1] if len(cores) > 1 else None)
     if args.others == "any":
