@@ -20,6 +20,7 @@ import sys
 import time
 
 import cantools
+from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
 from firmware_sim.board import Firmware
 from protocol import codec
@@ -45,13 +46,7 @@ def bench_interleaved(fns: dict[str, object], rounds: int, batch: int = 500
 
 
 def machine() -> dict[str, object]:
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")),
-                       cpu)
-    except OSError:
-        pass
+    cpu = cpu_model(platform.processor())
     return {"python": sys.version.split()[0], "platform": platform.platform(), "cpu": cpu,
             "cpus": os.cpu_count(), "loadavg": os.getloadavg()[0]}
 

@@ -39,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import pinocchio as pin  # noqa: E402
 import piqp  # noqa: E402
+from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
 from controller import fuzzy as F  # noqa: E402
 from controller import qp as qpmod  # noqa: E402
@@ -51,14 +52,7 @@ Q0 = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
 
 
 def machine_info() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return {"python": platform.python_version(), "platform": platform.platform(),
             "cpu": cpu, "cpus": os.cpu_count(), "loadavg": list(os.getloadavg()),
             "numpy": np.__version__, "pinocchio": pin.__version__,

@@ -47,6 +47,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import can  # noqa: E402
+from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
 from proxgate import canhub  # noqa: E402
 from proxgate.sim import realtime  # noqa: E402
@@ -54,14 +55,7 @@ from robot_iface.world import load_scenario, scenario_config  # noqa: E402
 
 
 def machine_info() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return {"python": platform.python_version(), "platform": platform.platform(),
             "cpu": cpu, "cpus": os.cpu_count(),
             "loadavg": [round(x, 2) for x in os.getloadavg()]}

@@ -47,6 +47,7 @@ sys.path.insert(0, str(REPO))
 
 import can  # noqa: E402
 import cantools  # noqa: E402
+from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
 from gateway.core import Gateway, fast_data_fields  # noqa: E402
 from protocol import codec, units  # noqa: E402
@@ -58,14 +59,7 @@ BUS_LOAD_FPS = 1100.0  # 11 boards x 100 Hz
 
 
 def machine_info() -> dict[str, Any]:
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model(platform.processor())
     from importlib.metadata import version
 
     try:

@@ -35,6 +35,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import can  # noqa: E402
+from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 from mcap.writer import Writer  # noqa: E402
 
 from proxgate import mcap_io, topics  # noqa: E402
@@ -45,14 +46,7 @@ T0 = 1_800_000_000.0
 
 
 def machine_info() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return {"python": platform.python_version(), "platform": platform.platform(),
             "cpu": cpu, "cpus": os.cpu_count()}
 

@@ -22,6 +22,7 @@ import sys
 import time
 
 import pybullet as pb
+from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
 from proxgate import config, topics
 from robot_iface.command_guard import CommandGuard
@@ -47,13 +48,7 @@ def timed(fn, n: int, warm: int = 20) -> dict[str, float]:
 
 
 def machine() -> dict[str, object]:
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")),
-                       cpu)
-    except OSError:
-        pass
+    cpu = cpu_model(platform.processor())
     return {"python": sys.version.split()[0], "platform": platform.platform(), "cpu": cpu,
             "cpus": os.cpu_count(), "loadavg": os.getloadavg()[0],
             "pybullet": pb.getAPIVersion()}

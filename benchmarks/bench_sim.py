@@ -41,6 +41,8 @@ from proxgate.sim.cli import _import_pybullet_quietly  # noqa: E402
 
 _import_pybullet_quietly()
 
+from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
+
 from proxgate.sim import realtime  # noqa: E402
 from proxgate.sim.lockstep import Hooks, run_lockstep  # noqa: E402
 from robot_iface.pybullet_arm import SimArm  # noqa: E402
@@ -61,14 +63,7 @@ print(json.dumps(late))
 
 
 def machine_info() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return {"python": platform.python_version(), "platform": platform.platform(),
             "cpu": cpu, "cpus": os.cpu_count(), "loadavg": [round(x, 2) for x in
                                                            os.getloadavg()]}
