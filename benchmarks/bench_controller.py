@@ -104,7 +104,7 @@ def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) 
     kin_update = kin.update
     kin.update = timed("kinematics", kin_update)  # type: ignore[method-assign]
     if core.qp is not None:
-        core.qp.solve = timed("qp", core.qp.solve)  # type: ignore[method-assign]
+        core.qp.solve_rows = timed("qp", core.qp.solve_rows)  # type: ignore[method-assign]
     if core.fuzzy is not None:
         core.fuzzy.ratio = timed("fuzzy", core.fuzzy.ratio)  # type: ignore[method-assign]
     period = 1.0 / cfg.controller.rate_hz
@@ -373,11 +373,15 @@ def main() -> int:
                "tick_cpu_p99_us": full_cpu["p99_us"],
                "tick_cpu_p99_ok": full_cpu["p99_us"] <= 500.0,
                "fuzzy_speedup": fz_res["speedup_p50"], "fuzzy_target": 200.0,
-               "fuzzy_ok": fz_res["speedup_p50"] >= 200.0}
+               "fuzzy_ok": fz_res["speedup_p50"] >= 200.0,
+               # machine-independent: the tick in units of the bare piqp solve it contains
+               "tick_p50_over_piqp_p50": round(
+                   full["p50_us"] / qp_res["piqp_update_solve"]["p50_us"], 2)}
     print(f"targets: tick p99 {full['p99_us']} us <= 500 us: {verdict['tick_p99_ok']} "
           f"(CPU time p99 {full_cpu['p99_us']} us: {verdict['tick_cpu_p99_ok']}; load average "
           f"{info['loadavg'][0]:.1f} on {info['cpus']} CPUs); "
-          f"fuzzy {fz_res['speedup_p50']}x >= 200x: {verdict['fuzzy_ok']}")
+          f"fuzzy {fz_res['speedup_p50']}x >= 200x: {verdict['fuzzy_ok']}; tick p50 = "
+          f"{verdict['tick_p50_over_piqp_p50']}x piqp's update+solve alone (same run)")
     print(json.dumps({"benchmark": "controller", "machine": info, "kinematics": kin_res,
                       "qp": qp_res, "fuzzy": fz_res, "tick": ticks, "verdict": verdict}))
     return 0

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from controller import kernels as K
 from controller import qp as qpmod
 from controller.fuzzy import DISTANCE_MM, FuzzyDamping
 from controller.kinematics import Kinematics
@@ -61,8 +62,6 @@ REST_POSITION_M = 1e-4
 REST_SPEED_M_S = 1e-3
 # Fraction of the TCP acceleration limit (Table I) the reference trajectory may use.
 REF_TCP_ACCEL_FRACTION = 0.5
-_NO_ROWS_G = np.zeros((0, 6))
-_NO_ROWS_H = np.zeros(0)
 _VLIM_TCP = [f"vlim_tcp:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
 _VLIM_POINT = [f"vlim_point:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
 # Status fields of the admittance and the tank before the first running tick.
@@ -104,6 +103,7 @@ class ControllerCore:
         self.use_fuzzy = "+fuzzy" in alg
         self.use_vlim = alg.endswith("+vlim")
         self.kin = kin if kin is not None else Kinematics(cfg)
+        K.warm_up()
         c = cfg.controller
         self.period = 1.0 / c.rate_hz
         self.board_ids: tuple[int, ...] = tuple(self.kin.board_ids)
@@ -190,9 +190,12 @@ class ControllerCore:
         # upper-arm board does not drag the TCP off its path).  Stored negated: the
         # avoidance direction is -n_i.
         self._neg_coupling = -self._tcp_coupling()
-        self._Jrow = self._J[3:3 + n].reshape(n, 1, 6)   # view: the sensor rows
-        self._tmp = np.zeros((n, 3))
-        self._act = np.zeros(n, dtype=bool)
+        self._N = np.zeros((n, 3))
+        self._lb, self._ub, self._qd_new = np.zeros(6), np.zeros(6), np.zeros(6)
+        self._P, self._c = np.zeros((6, 6)), np.zeros(6)
+        self._a_joint = np.full(6, float(self.a_joint))
+        self._obs_idx = np.zeros(n, dtype=np.int64)
+        self._lim_args = self.limits.kernel_args()
         self._bid_str = [str(b) for b in self.board_ids]
         self._obs_names = [f"obstacle:{b}" for b in self.board_ids]
         self._status_extra: dict[str, Any] = dict(_NO_RUN_STATUS)
@@ -410,126 +413,92 @@ class ControllerCore:
 
     def _run(self, dt: float) -> dict[str, Any]:
         assert self._q is not None and self.traj is not None
-        kin, n = self.kin, self.n
+        kin = self.kin
         q = self._q
         ref = self.traj.sample(self.tau)
         kin.update(q)
-        x_tcp = kin.tcp_position()
-        J_tcp = kin.tcp_jacobian()
-        P = kin.sensor_positions()
-        N = kin.sensor_normals()
-        Js = kin.sensor_jacobians()
+        p_all, r_all, J_all = kin.arrays()
+        x_tcp, J_tcp = p_all[0], J_all[0]
+        P, Js = p_all[1:], J_all[1:]
+        N = self._N
+        N[:] = r_all[1:, :, 2]  # outward normals: the frames' z axes
 
-        # Obstacles: eq. 13 per board (computed as each reading arrived).
-        dist, F = self._dist, self._F
+        # Obstacles: eq. 13 per board (computed as each reading arrived), the forces on
+        # the stacked admittance, the nearest obstacle.
         force = self._force
-        force[:3] = (self._neg_coupling * F) @ N        # sum_i c_i F_i u_i, u_i = -n_i
-        force[3:] = F
-        i_min = int(dist.argmin())
-        d_min = float(dist[i_min])
-        if not d_min < self.d_lim:
-            i_min, d_min = -1, math.inf
+        i_min, d_min, f_peak, robot_speed = K.obstacle_forces(
+            self._neg_coupling, self._F, N, self._dist, self.d_lim, J_tcp, self._qd_meas,
+            force)
 
         # Damping ratio (Fig. 8) and stiffness schedule (Sec. III-D).
         if self.fuzzy is not None:
-            v_tcp = J_tcp @ self._qd_meas
-            robot_speed = math.sqrt(float(v_tcp @ v_tcp))
             d_mm = DISTANCE_MM[1] if i_min < 0 else 1000.0 * d_min
             o_mm_s = 0.0 if i_min < 0 else 1000.0 * float(self._app[i_min])
             alpha = self.fuzzy.ratio(d_mm, robot_speed, o_mm_s)
         else:
             alpha = self.alpha0
-        f3 = force[:3]
-        f_peak = max(math.sqrt(float(f3 @ f3)), float(F.max()))
         k_des = stiffness_schedule(d_min, f_peak, self.k0, self.d_des, self.d_lim)
         vs = self.vac.step(force, k_des, alpha, dt)
         self._last_vac = vs
         if not vs.passive:
             self.passivity_violations += 1
-        z, zd = self.vac.z, self.vac.zd
-        z3, zd3 = z[3:], zd[3:]
 
-        # A board's 1-D admittance takes part while it pushes or is not yet at rest; at
-        # rest its row is dropped and its (negligible) state cleared.
-        act = np.greater(F, 0.0, out=self._act)
-        act |= np.abs(z3) > REST_POSITION_M
-        act |= np.abs(zd3) > REST_SPEED_M_S
-        z3 *= act
-        zd3 *= act
-
-        # Stacked tasks (eq. 14): TCP, sensor points along u_i = -n_i, posture.
+        # Stacked tasks (eq. 14): TCP, sensor points along u_i = -n_i, posture; a board's
+        # 1-D admittance at rest is cleared and its row weighs 0 (kernels.stack_tasks).
         Jst, x, w = self._J, self._x, self._w
-        k = TASK_GAIN_1_S
-        Jst[:3] = J_tcp
-        xt = x[:3]
-        np.subtract(ref.points[0], x_tcp, out=xt)
-        xt += z[:3]
-        xt *= k
-        xt += zd[:3]
-        xt += ref.points_vel[0]
-        np.matmul(N[:, None, :], Js, out=self._Jrow)    # n_i^T J_i ...
-        self._Jrow *= -1.0                               # ... u_i^T J_i
-        # u_i^T p_ref' + y' + k (y - u_i^T (p - p_ref)) = y' + k y - n_i^T (p_ref' + k (p_ref - p))
-        tmp = np.subtract(ref.points[1:], P, out=self._tmp)
-        tmp *= k
-        tmp += ref.points_vel[1:]
-        tmp *= N
-        xs = x[3:3 + n]
-        np.multiply(z3, k, out=xs)
-        xs += zd3
-        xs -= tmp.sum(axis=1)
-        np.multiply(act, W_SENSOR, out=w[3:3 + n])
-        xp = x[3 + n:]
-        np.subtract(ref.q, q, out=xp)
-        xp *= k
-        xp += ref.qd
-
-        lb, ub = qpmod.joint_limit_bounds(q, self.q_lower, self.q_upper, self.qd_max,
-                                          self.a_joint, dt)
+        K.stack_tasks(TASK_GAIN_1_S, W_SENSOR, REST_POSITION_M, REST_SPEED_M_S, self._F,
+                      self.vac.z, self.vac.zd, J_tcp, x_tcp, P, N, Js, ref.points,
+                      ref.points_vel, q, ref.q, ref.qd, Jst, x, w)
+        lb, ub = self._lb, self._ub
+        K.joint_limit_bounds_into(q, self.q_lower, self.q_upper, self.qd_max, self._a_joint,
+                                  True, dt, lb, ub)
         info: dict[str, Any]
+        qd = self._qd_new
         if self.qp is None:
-            qd = qpmod.damped_least_squares(Jst, x, w, self.mu)
-            qd = qpmod.scale_into_bounds(qd, self._neg_qd_max, self.qd_max)
-            np.minimum(np.maximum(qd, lb, out=qd), ub, out=qd)   # eq. 15 per joint
-            info = {"qp_status": "dls", "qp_ok": True, "qp_relaxed": False,
-                    "qp_iterations": 0, "qp_active": []}
             v_allowed = None
+            ok = K.dls_solve(Jst, x, w, self.mu, self._P, self._c, qd)
+            info = {"qp_status": "dls" if ok else "dls_failed", "qp_ok": ok,
+                    "qp_relaxed": False, "qp_iterations": 0, "qp_active": []}
+            if not ok:
+                self._stop(dt)
+                self.reason = "dls failed"
+                self._status_extra = self._run_status(ref, x_tcp, v_allowed)
+                return info
+            qd[:] = qpmod.scale_into_bounds(qd, self._neg_qd_max, self.qd_max)
+            np.minimum(np.maximum(qd, lb, out=qd), ub, out=qd)   # eq. 15 per joint
         else:
-            G, h, names, v_allowed, n_obs = self._constraints(N, Js, J_tcp, i_min, d_min, dt)
-            res = self.qp.solve(Jst, x, w, lb, ub, G, h)
+            m, n_obs, v_allowed = self._constraints(Js, J_tcp, i_min, d_min, dt)
+            res = self.qp.solve_rows(Jst, x, w, lb, ub, m)
             relaxed = False
             if not res.ok and res.status == "primal_infeasible" and n_obs:
                 # Eq. 19 below the stop distance demands a retreat that the speed limits
                 # (eqs. 15-17) may not allow.  Relaxed to "no approach" (h >= 0), qd = 0
                 # is feasible, and the admittance still pushes the point away.
-                h = h.copy()
+                h = self.qp.rows[1]
                 np.maximum(h[:n_obs], 0.0, out=h[:n_obs])
-                res = self.qp.solve(Jst, x, w, lb, ub, G, h)
+                res = self.qp.solve_rows(Jst, x, w, lb, ub, m)
                 relaxed = True
             info = {"qp_status": res.status, "qp_ok": res.ok, "qp_relaxed": relaxed,
                     "qp_iterations": res.iterations,
-                    "qp_active": [names[i] for i in res.active]
+                    "qp_active": [self._row_name(i, n_obs) for i in res.active]
                     + [f"joint:{j}" for j in res.active_bounds]}
             if not res.ok:
                 self._stop(dt)
                 self.reason = f"qp {res.status}"
                 self._status_extra = self._run_status(ref, x_tcp, v_allowed)
                 return info
-            qd = res.qd
+            qd[:] = res.qd
 
         # Eq. 18, then the TCP's Cartesian acceleration (Table I) on the same segment.
-        qd = qpmod.acceleration_limit(self.qd_cmd, qd, self.a_joint, dt)
-        dqd = qd - self.qd_cmd
-        dv_tcp = J_tcp @ dqd
-        dv = math.sqrt(float(dv_tcp @ dv_tcp))
-        if dv > self.a_cart * dt:
-            dqd *= self.a_cart * dt / dv
-            qd = self.qd_cmd + dqd
-        if not math.isfinite(float(qd @ qd)):
+        qd_prev = self.qd_cmd
+        out = np.empty(6)
+        K.acceleration_limit_into(qd_prev, qd, self._a_joint, dt, out)
+        K.cartesian_accel_limit(qd_prev, out, J_tcp, self.a_cart * dt)
+        if not math.isfinite(float(out @ out)):
             self._stop(dt)
             self.reason = "non-finite command"
             return info
-        self.qd_cmd = qd
+        self.qd_cmd = out
         self.mode = "run"
         self.reason = ""
         self.tau = min(self.tau + dt, self.traj.duration)
@@ -539,29 +508,26 @@ class ControllerCore:
         self._status_extra = self._run_status(ref, x_tcp, v_allowed)
         return info
 
-    def _constraints(self, N: np.ndarray, Js: np.ndarray, J_tcp: np.ndarray, i_min: int,
-                     d_min: float, dt: float
-                     ) -> tuple[np.ndarray, np.ndarray, list[str], float | None, int]:
-        """G qd <= h: eq. 19 per sensor seeing an obstacle (first), eqs. 16-17 with +vlim.
+    def _row_name(self, i: int, n_obs: int) -> str:
+        """The name of G row ``i`` of the last ``_constraints``."""
+        if i < n_obs:
+            return self._obs_names[int(self._obs_idx[i])]
+        r = i - n_obs
+        return (_VLIM_TCP if r < qpmod.CARTESIAN_ROWS else _VLIM_POINT)[
+            r % qpmod.CARTESIAN_ROWS]
 
-        Returns G, h, the rows' names, the eq. 17 speed in force and the eq. 19 row count.
+    def _constraints(self, Js: np.ndarray, J_tcp: np.ndarray, i_min: int, d_min: float,
+                     dt: float) -> tuple[int, int, float | None]:
+        """G qd <= h into the QP's row buffers: eq. 19 per sensor seeing an obstacle
+        (first), eqs. 16-17 with +vlim on the TCP and on the sensor nearest to the obstacle.
+
+        Returns the row count, the eq. 19 row count and the eq. 17 speed in force.
         """
-        Gs, hs = [], []
-        names: list[str] = []
-        seen = self._seen
-        m = int(seen.sum())
-        if m == self.n:
-            G, h = qpmod.obstacle_rows_batch(N, Js, self._dist_mm, self._metal, self.qd_cmd,
-                                             dt, self.limits)
-            names += self._obs_names
-        elif m:
-            idx = np.flatnonzero(seen)
-            G, h = qpmod.obstacle_rows_batch(N[idx], Js[idx], self._dist_mm[idx],
-                                             self._metal[idx], self.qd_cmd, dt, self.limits)
-            names += [self._obs_names[i] for i in idx.tolist()]
-        if m:
-            Gs.append(G)
-            hs.append(h)
+        assert self.qp is not None
+        G, h = self.qp.rows
+        m = n_obs = K.obstacle_rows_into(
+            self._N, Js, self._dist_mm, self._metal, self._seen, self.qd_cmd, dt,
+            *self._lim_args, G, h, self._obs_idx)
         v_allowed = None
         if self.use_vlim and i_min >= 0:
             v = qpmod.cartesian_speed_limit(1000.0 * d_min,
@@ -570,16 +536,10 @@ class ControllerCore:
                 # Eq. 16 on the TCP (the paper's J) and on the sensor point nearest to the
                 # obstacle: the part of the arm next to the person moves slowly too.
                 v_allowed = v
-                for Jp, label in ((J_tcp, _VLIM_TCP), (Js[i_min], _VLIM_POINT)):
-                    G, h = qpmod.cartesian_velocity_rows(Jp, v)
-                    Gs.append(G)
-                    hs.append(h)
-                    names += label
-        if not Gs:
-            return _NO_ROWS_G, _NO_ROWS_H, names, v_allowed, 0
-        if len(Gs) == 1:
-            return Gs[0], hs[0], names, v_allowed, m
-        return np.concatenate(Gs), np.concatenate(hs), names, v_allowed, m
+                m = K.cartesian_rows_into(J_tcp, v, qpmod.FACES, qpmod.FACE_BOUNDS, G, h, m)
+                m = K.cartesian_rows_into(Js[i_min], v, qpmod.FACES, qpmod.FACE_BOUNDS, G, h,
+                                          m)
+        return m, n_obs, v_allowed
 
     # -- payloads ------------------------------------------------------------------
 

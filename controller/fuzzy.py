@@ -29,6 +29,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from controller import kernels as K
+
 # Universes (inputs are clipped to them, as scikit-fuzzy's clip_to_bounds does).
 DISTANCE_MM = (0.0, 200.0)
 ROBOT_SPEED_M_S = (0.0, 1.2)
@@ -88,16 +90,6 @@ def trapezoid(x: np.ndarray | float, abcd: Sequence[float]) -> np.ndarray:
     return mu
 
 
-def _trap(x: float, a: float, b: float, c: float, d: float) -> float:
-    if x < a or x > d:
-        return 0.0
-    if x < b:
-        return (x - a) / (b - a)
-    if x <= c:
-        return 1.0
-    return (d - x) / (d - c)
-
-
 class FuzzyDamping:
     """Mamdani fuzzy damping ratio (Fig. 8); ``ratio()`` is the per-tick call."""
 
@@ -127,7 +119,15 @@ class FuzzyDamping:
         self._cat = (np.array(dscore)[:, None, None] + np.array(rscore)[None, :, None]
                      + np.array(oscore)[None, None, :])
         self._centers = centers.tolist()
+        self._centers_a = np.array(centers, dtype=float)
         self._half = float(half)
+        self._dist_t = np.array(self._dist, dtype=float)
+        self._robot_t = np.array(self._robot, dtype=float)
+        self._obst_t = np.array(self._obst, dtype=float)
+        self._dscore_a = np.array(dscore, dtype=np.int64)
+        self._rscore_a = np.array(rscore, dtype=np.int64)
+        self._oscore_a = np.array(oscore, dtype=np.int64)
+        self._act = np.zeros(len(OUTPUT_TERMS))
 
     def activations(self, distance_mm: float, robot_speed_m_s: float,
                     obstacle_speed_mm_s: float) -> np.ndarray:
@@ -140,24 +140,10 @@ class FuzzyDamping:
         r = min(max(float(robot_speed_m_s), ROBOT_SPEED_M_S[0]), ROBOT_SPEED_M_S[1])
         o = min(max(float(obstacle_speed_mm_s), OBSTACLE_SPEED_MM_S[0]),
                 OBSTACLE_SPEED_MM_S[1])
-        mo = [(self._oscore[k], m) for k, t in enumerate(self._obst)
-              if (m := _trap(o, *t)) > 0.0]
-        mr = [(self._rscore[j], m) for j, t in enumerate(self._robot)
-              if (m := _trap(r, *t)) > 0.0]
-        act = [0.0] * len(OUTPUT_TERMS)
-        for i, t in enumerate(self._dist):
-            di = _trap(d, *t)
-            if di <= 0.0:
-                continue
-            ds = self._dscore[i]
-            for rs, rj in mr:
-                drj = di if di < rj else rj
-                base = ds + rs
-                for os_, ok in mo:
-                    s = drj if drj < ok else ok
-                    if s > act[base + os_]:
-                        act[base + os_] = s
-        return act
+        act = self._act
+        K.fuzzy_firing(d, r, o, self._dist_t, self._robot_t, self._obst_t, self._dscore_a,
+                       self._rscore_a, self._oscore_a, act)
+        return act.tolist()
 
     def ratio(self, distance_mm: float, robot_speed_m_s: float,
               obstacle_speed_mm_s: float) -> float:
@@ -170,43 +156,14 @@ class FuzzyDamping:
         if not (math.isfinite(distance_mm) and math.isfinite(robot_speed_m_s)
                 and math.isfinite(obstacle_speed_mm_s)):
             raise ValueError("fuzzy inputs must be finite")
-        act = self._firing(distance_mm, robot_speed_m_s, obstacle_speed_mm_s)
-        # Exact centroid of the aggregate max_j min(act_j, tri_j(x)).  Neighbouring
-        # triangles overlap pairwise, so between the peaks c_j and c_j+1 (x = c_j + u h)
-        # the aggregate is max(min(a, 1 - u), min(b, u)), a = act_j, b = act_j+1: the
-        # falling part of term j up to the crossing u*, the rising part of term j+1 after.
-        h = self._half
-        area = moment = 0.0
-        b = act[0]
-        for j in range(len(act) - 1):
-            a, b = b, act[j + 1]
-            if a <= 0.0 and b <= 0.0:
-                continue
-            if a <= b:
-                us = a if a <= 0.5 else 0.5
-            else:
-                us = 1.0 - b if b <= 0.5 else 0.5
-            # left part: min(a, 1 - u) on [0, us]
-            if us <= 1.0 - a:
-                i0 = a * us
-                i1 = 0.5 * a * us * us
-            else:
-                u0 = 1.0 - a
-                i0 = a * u0 + 0.5 * (a * a - (1.0 - us) ** 2)
-                i1 = (0.5 * a * u0 * u0 + 0.5 * (us * us - u0 * u0)
-                      - (us ** 3 - u0 ** 3) / 3.0)
-            # right part: min(b, u) on [us, 1]
-            if us >= b:
-                i0 += b * (1.0 - us)
-                i1 += 0.5 * b * (1.0 - us * us)
-            else:
-                i0 += 0.5 * (b * b - us * us) + b * (1.0 - b)
-                i1 += (b ** 3 - us ** 3) / 3.0 + 0.5 * b * (1.0 - b * b)
-            area += i0
-            moment += self._centers[j] * i0 + h * i1
-        if area <= 0.0:  # cannot happen: every input's terms sum to 1
-            return 0.5 * (ALPHA[0] + ALPHA[1])
-        return moment / area
+        self._firing(distance_mm, robot_speed_m_s, obstacle_speed_mm_s)
+        # Exact centroid of the aggregate max_j min(act_j, tri_j(x)) (kernels.fuzzy_centroid).
+        # Neighbouring triangles overlap pairwise, so between the peaks c_j and c_j+1
+        # (x = c_j + u h) the aggregate is max(min(a, 1 - u), min(b, u)), a = act_j,
+        # b = act_j+1: the falling part of term j up to the crossing u*, the rising part of
+        # term j+1 after; each part integrates in closed form.
+        return K.fuzzy_centroid(self._act, self._centers_a, self._half,
+                                0.5 * (ALPHA[0] + ALPHA[1]))
 
     def ratios(self, distance_mm: np.ndarray, robot_speed_m_s: np.ndarray,
                obstacle_speed_mm_s: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from controller import kernels as K
 from proxgate.config import Config, ConfigError
 
 URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur10_robot.urdf"
@@ -96,24 +97,18 @@ class Kinematics:
         fids = (self._tcp_fid, *sensor_fids)
         joints = sorted({model.frames[f].parentJoint for f in fids})
         self._joints = tuple(joints)
-        self._row_group = np.array([joints.index(model.frames[f].parentJoint) for f in fids])
-        self._p_loc_h = np.zeros((len(fids), 4, 1))
-        self._p_loc_h[:, 3, 0] = 1.0
+        self._row_group = np.array([joints.index(model.frames[f].parentJoint) for f in fids],
+                                   dtype=np.int64)
+        self._p_loc = np.zeros((len(fids), 3))
         self._r_loc = np.zeros((len(fids), 3, 3))
-        self._mask = np.zeros((len(fids), 1, model.nv))
+        self._mask = np.zeros((len(fids), model.nv))  # 1: the joint moves this frame
         for row, fid in enumerate(fids):
             fr = model.frames[fid]
-            self._p_loc_h[row, :3, 0] = fr.placement.translation
+            self._p_loc[row] = fr.placement.translation
             self._r_loc[row] = fr.placement.rotation
             for j in model.supports[fr.parentJoint]:
                 if j > 0:
-                    self._mask[row, 0, model.joints[j].idx_v] = 1.0
-        # (p x a)_k = eps_kij p_i a_j; stored as [i, k, j] so that p @ (E @ a) is p x a.
-        eps = np.zeros((3, 3, 3))
-        for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-            eps[i, j, k], eps[i, k, j] = 1.0, -1.0
-        self._eps = np.ascontiguousarray(eps.transpose(1, 0, 2)).reshape(9, 3)
-
+                    self._mask[row, model.joints[j].idx_v] = 1.0
         self._q = np.zeros(6)
         self._h = np.zeros((len(joints), 4, 4))
         self._p = np.zeros((len(fids), 3))     # world positions
@@ -136,16 +131,17 @@ class Kinematics:
         h = self._h
         for g, j in enumerate(self._joints):
             h[g] = omi[j].homogeneous
-        hr = h[self._row_group]
-        self._p[:] = (hr @ self._p_loc_h)[:, :3, 0]
-        np.matmul(hr[:, :3, :3], self._r_loc, out=self._r)
-        jw = data.J  # (6, nv): spatial velocity of each joint at the world origin
-        # v_point = v_origin + w x p  =>  J_p = J_lin - p x J_ang, column by column
-        cross = (self._p @ (self._eps @ jw[3:]).reshape(3, 18)).reshape(-1, 3, 6)
-        np.subtract(jw[:3], cross, out=self._J)
-        self._J *= self._mask
+        K.points_and_jacobians(h, self._row_group, self._p_loc, self._r_loc, data.J,
+                               self._mask, self._p, self._r, self._J)
         self._q[:] = q
         self._valid = True
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(positions (P, 3), orientations (P, 3, 3), Jacobians (P, 3, 6)) of the TCP (row
+        0) and the sensors (rows 1..): the arrays themselves, not copies, overwritten by
+        the next ``update`` (the control tick's path; the accessors below copy)."""
+        self._check()
+        return self._p, self._r, self._J
 
     def _check(self) -> None:
         if not self._valid:

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import piqp
 
+from controller import kernels as K
+
 # Inactive padding rows: 0 <= PAD_BOUND.  Finite: piqp handles a change between an infinite
 # and a finite bound on update badly; and a slack of the same order as the real rows' keeps
 # the interior point iterations few (1e6 here cost 4 more iterations than 1).
@@ -67,7 +69,8 @@ class SafetyQP:
         self._hu = np.full(max_rows, PAD_BOUND)
         self._xl = np.full(n, -1.0)
         self._xu = np.full(n, 1.0)
-        self._eye_mu = np.eye(n) * self.mu
+        self._row_active = np.zeros(max_rows, dtype=bool)
+        self._bound_active = np.zeros(n, dtype=bool)
         self._m = max_rows  # rows filled by the last solve (all padded rows re-zeroed first)
         s = piqp.DenseSolver()
         s.settings.verbose = False
@@ -88,15 +91,12 @@ class SafetyQP:
               G: np.ndarray | None = None, h: np.ndarray | None = None) -> QPResult:
         """min 1/2 sum_k w_k (xdot_k - J_k qd)^2 + mu/2 |qd|^2 (eq. 14)
         s.t. G qd <= h (eqs. 16-17, 19) and qd_lb <= qd <= qd_ub (eq. 15)."""
-        # Called every tick: numpy calls on tiny arrays cost ~1-2 us each here, so the
-        # checks run on Python lists where that is cheaper.
-        self.solves += 1
         n = self.n
-        J = np.asarray(J, dtype=float)
-        xdot = np.asarray(xdot, dtype=float)
-        w = np.asarray(weights, dtype=float)
-        lb = np.asarray(qd_lb, dtype=float)
-        ub = np.asarray(qd_ub, dtype=float)
+        J = _f64(J)
+        xdot = _f64(xdot)
+        w = _f64(weights)
+        lb = _f64(qd_lb)
+        ub = _f64(qd_ub)
         if G is None or h is None:
             G, h = self._G[:0], self._hu[:0]
         G = np.asarray(G, dtype=float)
@@ -105,62 +105,73 @@ class SafetyQP:
         k = xdot.shape[0] if xdot.ndim == 1 else -1
         if J.shape != (k, n) or w.shape != (k,) or lb.shape != (n,) or ub.shape != (n,) \
                 or G.shape != (m, n):
+            self.solves += 1
             return self._fail("bad_input")
         if m > self.max_rows:
+            self.solves += 1
             return self._fail("too_many_rows")
-        lbl, ubl, wl = lb.tolist(), ub.tolist(), w.tolist()
-        if any(x < 0.0 for x in wl):
-            return self._fail("bad_input")
-
-        jw = J.T * w
-        P = jw @ J
-        P += self._eye_mu
-        c = jw @ xdot
-        c *= -1.0
-        # a sum is finite iff every term is
-        if not math.isfinite(float(np.concatenate((P.ravel(), c, G.ravel(), h, lb, ub)).sum())):
-            return self._fail("bad_input")
-        if any(lo > hi for lo, hi in zip(lbl, ubl, strict=True)):
-            return self._fail("primal_infeasible")
         self._G[:m] = G
         self._hu[:m] = h
-        if self._m > m:
-            self._G[m:self._m] = 0.0
-            self._hu[m:self._m] = PAD_BOUND
+        return self.solve_rows(J, xdot, w, lb, ub, m)
+
+    @property
+    def rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The row buffers (G (max_rows, n), h (max_rows,)) that ``solve_rows`` reads."""
+        return self._G, self._hu
+
+    def solve_rows(self, J: np.ndarray, xdot: np.ndarray, w: np.ndarray, lb: np.ndarray,
+                   ub: np.ndarray, m: int) -> QPResult:
+        """``solve`` with the first ``m`` rows already written into ``rows`` (the
+        controller's per-tick path: no copies).  J, xdot, w, lb, ub: C-contiguous float64
+        of the shapes ``solve`` checks."""
+        self.solves += 1
+        G, hu = self._G, self._hu
+        if self._m > m:  # rows used last time and not now: inactive padding again
+            G[m:self._m] = 0.0
+            hu[m:self._m] = PAD_BOUND
         self._m = m
+        code = K.qp_prepare(J, xdot, w, self.mu, lb, ub, G, hu, m, self._P, self._c)
+        if code:
+            return self._fail("bad_input" if code == 1 else "primal_infeasible")
         s = self._solver
         # P is symmetric: its transpose is the F-ordered view piqp wants, without a copy.
-        s.update(P=P.T, c=c, G=self._G, h_u=self._hu, x_l=lb, x_u=ub)
+        s.update(P=self._P.T, c=self._c, G=G, h_u=hu, x_l=lb, x_u=ub)
         st = s.solve()
         it = int(s.result.info.iter)
         if st != piqp.PIQP_SOLVED:
             return self._fail(_STATUS.get(st, str(st)), it)
         # The interior point answer may sit a hair outside the box: the box is exact.
-        qd = np.minimum(np.maximum(s.result.x, lb), ub)
-        qdl = qd.tolist()
-        if not math.isfinite(sum(qdl)):
+        qd = np.empty(self.n)
+        viol = K.qp_check(s.result.x, lb, ub, G, hu, m, ACTIVE_TOL, qd, self._row_active,
+                          self._bound_active)
+        if not math.isfinite(viol):
             return self._fail("numerics", it)
-        viol = 0.0
-        active: list[int] = []
-        if m:
-            for i, (sl, hi) in enumerate(zip((h - G @ qd).tolist(), h.tolist(), strict=True)):
-                scale = 1.0 + abs(hi)
-                if sl <= ACTIVE_TOL * scale:
-                    active.append(i)
-                    viol = max(viol, -sl / scale)
-            if viol > FEAS_TOL:
-                return self._fail("constraint_violation", it, viol)
-        at_bound = [j for j in range(n)
-                    if qdl[j] - lbl[j] <= ACTIVE_TOL or ubl[j] - qdl[j] <= ACTIVE_TOL]
-        return QPResult(qd, True, "solved", active, it, at_bound, viol)
+        if viol > FEAS_TOL:
+            return self._fail("constraint_violation", it, viol)
+        active = np.flatnonzero(self._row_active[:m]).tolist() if m else []
+        return QPResult(qd, True, "solved", active, it,
+                        np.flatnonzero(self._bound_active).tolist(), viol)
 
 
 def damped_least_squares(J: np.ndarray, xdot: np.ndarray, weights: np.ndarray,
                          mu: float) -> np.ndarray:
-    """Unconstrained eq. 14: qd = (J^T W J + mu I)^-1 J^T W xdot (variants vac, vac+fuzzy)."""
-    J = np.asarray(J, dtype=float)
-    jw = J.T * np.asarray(weights, dtype=float)
-    return np.linalg.solve(jw @ J + mu * np.eye(J.shape[1]), jw @ np.asarray(xdot, float))
+    """Unconstrained eq. 14: qd = (J^T W J + mu I)^-1 J^T W xdot (variants vac, vac+fuzzy).
+
+    Solved by Cholesky (mu > 0 makes the matrix positive definite); raises
+    ``ValueError`` on negative weights, non-finite data or a singular system.
+    """
+    J = _f64(J)
+    n = J.shape[1]
+    out = np.zeros(n)
+    if not K.dls_solve(J, _f64(xdot), _f64(weights), float(mu), np.empty((n, n)),
+                       np.empty(n), out):
+        raise ValueError("damped_least_squares: bad weights or data, or singular")
+    return out
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (no copy when it is one already)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def scale_into_bounds(qd: np.ndarray, qd_lb: np.ndarray, qd_ub: np.ndarray) -> np.ndarray:
@@ -192,32 +203,16 @@ def joint_limit_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
     a dt below the last, so it can be followed).  Eq. 15 alone lets a joint reach its
     limit at full speed.  Always lb <= 0 <= ub, so qd = 0 satisfies them.
     """
-    # Six joints: plain floats beat a dozen numpy calls on 6-vectors (called every tick).
-    ql = np.asarray(q, dtype=float).tolist()
-    lo_l = np.asarray(q_lower, dtype=float).tolist()
-    hi_l = np.asarray(q_upper, dtype=float).tolist()
-    vm = np.asarray(qd_max, dtype=float).tolist()
-    n = len(ql)
+    q = _f64(q).reshape(-1)
+    n = q.shape[0]
     if a_max is None:
-        al = None
-    elif isinstance(a_max, (int, float)):
-        al = [float(a_max)] * n
+        al, use = np.zeros(n), False
     else:
-        al = np.asarray(a_max, dtype=float).reshape(-1).tolist()
-        al = al * n if len(al) == 1 else al
-    lb = [0.0] * n
-    ub = [0.0] * n
-    for j in range(n):
-        qj, lo, hi, v = ql[j], lo_l[j], hi_l[j], abs(vm[j])
-        lbj = 0.0 if qj <= lo else -v
-        ubj = 0.0 if qj >= hi else v
-        if al is not None:
-            a = al[j]
-            half = 0.5 * a * dt
-            ubj = min(ubj, max(math.sqrt(2.0 * a * max(hi - qj, 0.0)) - half, 0.0))
-            lbj = max(lbj, min(half - math.sqrt(2.0 * a * max(qj - lo, 0.0)), 0.0))
-        lb[j], ub[j] = lbj, ubj
-    return np.array(lb), np.array(ub)
+        al, use = np.broadcast_to(np.asarray(a_max, dtype=float).reshape(-1), (n,)).copy(), True
+    lb, ub = np.empty(n), np.empty(n)
+    K.joint_limit_bounds_into(q, _f64(q_lower).reshape(-1), _f64(q_upper).reshape(-1),
+                              _f64(qd_max).reshape(-1), al, use, float(dt), lb, ub)
+    return lb, ub
 
 
 # ---------------------------------------------------------------------------
@@ -230,11 +225,11 @@ def joint_limit_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
 # direction (c chosen so that the cube and octahedron faces are equally far: c = o / sqrt 3).
 _C = 1.0 / math.sqrt(1.0 + (math.sqrt(3.0) - 1.0) ** 2)
 _O = math.sqrt(3.0) * _C
-_FACES = np.array(
+FACES = np.array(
     [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
     + [[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], dtype=float)
-_FACE_B = np.array([_C] * 6 + [_O] * 8)
-CARTESIAN_ROWS = len(_FACES)
+FACE_BOUNDS = np.array([_C] * 6 + [_O] * 8)
+CARTESIAN_ROWS = len(FACES)
 CARTESIAN_INRADIUS = _C
 
 
@@ -246,8 +241,10 @@ def cartesian_velocity_rows(J_tcp: np.ndarray, v_allowed: float
     """
     if not math.isfinite(v_allowed):
         return np.zeros((0, np.shape(J_tcp)[1])), np.zeros(0)
-    v = max(float(v_allowed), 0.0)
-    return _FACES @ np.asarray(J_tcp, dtype=float), _FACE_B * v
+    Jp = _f64(J_tcp)
+    G, h = np.empty((CARTESIAN_ROWS, Jp.shape[1])), np.empty(CARTESIAN_ROWS)
+    K.cartesian_rows_into(Jp, max(float(v_allowed), 0.0), FACES, FACE_BOUNDS, G, h, 0)
+    return G, h
 
 
 @dataclass(frozen=True)
@@ -270,6 +267,12 @@ class SafetyLimits:
     sphere_speed_threshold_m_s: float = 0.05
     # Cartesian acceleration bound used to shift the sphere (speed change per tick)
     max_acceleration_m_s2: float = 5.0
+
+    def kernel_args(self) -> tuple[float, ...]:
+        """The eq. 19 parameters in ``kernels.obstacle_rows_into``'s order."""
+        return (self.approach_max_m_s, self.retreat_max_m_s, self.influence_mm,
+                self.human_stop_mm, self.metal_stop_mm, self.sphere_speed_threshold_m_s,
+                self.max_acceleration_m_s2)
 
     @classmethod
     def from_config(cls, ctrl: object) -> SafetyLimits:
@@ -370,26 +373,13 @@ def obstacle_rows_batch(N: np.ndarray, Js: np.ndarray, d_mm: np.ndarray,
 
     N (k, 3) normals, Js (k, 3, 6) point Jacobians, d_mm (k,) distances, metal (k,) bool.
     """
-    N = np.asarray(N, dtype=float)
-    Js = np.asarray(Js, dtype=float)
-    G = np.einsum("ki,kij->kj", N, Js)
-    v = Js @ np.asarray(qd_now, dtype=float)                     # (k, 3) point velocities
-    nv = np.einsum("ki,ki->k", N, v).tolist()
-    v2 = np.einsum("ki,ki->k", v, v).tolist()
-    dl = np.asarray(d_mm, dtype=float).tolist()
-    ml = np.asarray(metal, dtype=bool).tolist()
-    # the same laws as the scalar functions above, on floats (11 sensors, every tick)
-    vmax, vret, infl = lim.approach_max_m_s, lim.retreat_max_m_s, lim.influence_mm
-    thr, dv = lim.sphere_speed_threshold_m_s, lim.max_acceleration_m_s2 * dt
-    h = []
-    for i in range(len(dl)):
-        ds = lim.metal_stop_mm if ml[i] else lim.human_stop_mm
-        v_a = min(max(vmax * (dl[i] - ds) / (infl - ds), -vret), vmax)   # obstacle_speed_limit
-        speed = math.sqrt(v2[i])
-        nr = max(0.0, 1.0 - dv / speed) * nv[i] if speed > thr else 0.0  # n . sphere_center
-        x_a = v_a if nr <= 0.0 else max(v_a - nr, 0.0)                   # relative_allowed_speed
-        h.append(x_a + nr)
-    return G, np.array(h)
+    N, Js = _f64(N), _f64(Js)
+    k = N.shape[0]
+    G, h = np.empty((k, Js.shape[2])), np.empty(k)
+    K.obstacle_rows_into(N, Js, _f64(d_mm), np.ascontiguousarray(metal, dtype=bool),
+                         np.ones(k, dtype=bool), _f64(qd_now), float(dt), *lim.kernel_args(),
+                         G, h, np.empty(k, dtype=np.int64))
+    return G, h
 
 
 # ---------------------------------------------------------------------------
@@ -402,22 +392,12 @@ def acceleration_limit(qd_prev: np.ndarray, qd: np.ndarray, a_max_joint: np.ndar
 
     The direction of the change is kept; the result lies on the segment from qd_prev to qd.
     """
-    pl = np.asarray(qd_prev, dtype=float).tolist()
-    wl = np.asarray(qd, dtype=float).tolist()
-    if isinstance(a_max_joint, (int, float)):
-        al = [float(a_max_joint)] * len(pl)
-    else:
-        al = np.asarray(a_max_joint, dtype=float).reshape(-1).tolist()
-        al = al * len(pl) if len(al) == 1 else al
-    s = 1.0
-    for pj, wj, aj in zip(pl, wl, al, strict=True):
-        d = abs(wj - pj)
-        lim = abs(aj) * dt
-        if d > lim:
-            s = min(s, lim / d)
-    if s >= 1.0:
-        return np.array(wl)
-    return np.array([pj + s * (wj - pj) for pj, wj in zip(pl, wl, strict=True)])
+    qd_prev, qd = _f64(qd_prev).reshape(-1), _f64(qd).reshape(-1)
+    n = qd.shape[0]
+    a = np.broadcast_to(np.asarray(a_max_joint, dtype=float).reshape(-1), (n,)).copy()
+    out = np.empty(n)
+    K.acceleration_limit_into(qd_prev, qd, a, float(dt), out)
+    return out
 
 
 def controlled_stop(qd_prev: np.ndarray, a_max_joint: np.ndarray | float,

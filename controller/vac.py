@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller import kernels as K
 from controller.tank import EnergyTank, TankStep
 
 # Material codes used in the vectorised laws.
@@ -155,7 +156,6 @@ class VariableAdmittance:
         self._pending_port = 0.0   # port energy over the last tick [J]
         self._pending_dt = 0.0
         self._w_prev: float | None = None
-        self._zm = np.zeros(n)
 
     def energy(self) -> float:
         """Eq. 4 at the current state and stiffness."""
@@ -181,19 +181,21 @@ class VariableAdmittance:
             raise ValueError(f"k_desired must be positive and finite, got {k_desired!r}")
         if not (math.isfinite(alpha) and alpha >= 0.0):
             raise ValueError(f"alpha must be finite and >= 0, got {alpha!r}")
-        f = force if isinstance(force, np.ndarray) else np.asarray(force, float)
-        if f.shape != (self.n,) or not math.isfinite(float(f.sum())):
+        f = np.ascontiguousarray(force, dtype=np.float64)
+        if f.shape != (self.n,):
             raise ValueError(f"force must be {self.n} finite numbers")
-        z, zd, zm = self.z, self.zd, self._zm
+        z, zd = self.z, self.zd
+        zz, vv, fsum = K.admittance_norms(z, zd, f)
+        if not math.isfinite(fsum):
+            raise ValueError(f"force must be {self.n} finite numbers")
         # 1. tank: store last tick's dissipation, pay for the new stiffness (eqs. 8-10).
-        zz = float(z @ z)
         ts = self.tank.step(self.k, k_desired, zz, self._pending_diss)
         m = self.m
         k = self.k = ts.k
         self.alpha = alpha = float(alpha)
         d = self.d = alpha * math.sqrt(m * k)
         # 2. monitor at this boundary (eqs. 4, 11, 12).
-        v = 0.5 * k * zz + 0.5 * m * float(zd @ zd)
+        v = 0.5 * k * zz + 0.5 * m * vv
         t = self.tank.energy
         w = v + t
         pdt = self._pending_dt
@@ -206,18 +208,7 @@ class VariableAdmittance:
             diss_p = self._pending_diss / pdt
             passive = dw <= port + 1e-9 * (1.0 + abs(w) + abs(port))
         self._w_prev = w
-        # 3. eq. 2, implicit midpoint over dt (closed form, component-wise):
-        #    zd' = (F - K z + (M/dt - D/2 - K dt/4) zd) / (M/dt + D/2 + K dt/4)
-        a = m / dt + 0.5 * d + 0.25 * k * dt
-        b = m / dt - 0.5 * d - 0.25 * k * dt
-        zd_new = f - k * z
-        zd_new += b * zd
-        zd_new *= 1.0 / a
-        np.add(zd, zd_new, out=zm)
-        zm *= 0.5
-        z += dt * zm
-        zd[:] = zd_new
-        self._pending_port = dt * float(zm @ f)
-        self._pending_diss = dt * d * float(zm @ zm)
+        # 3. eq. 2, implicit midpoint over dt (kernels.admittance_integrate).
+        self._pending_port, self._pending_diss = K.admittance_integrate(z, zd, f, m, k, d, dt)
         self._pending_dt = dt
         return VacStep(k, k_desired, d, alpha, ts, v, t, w, dw, port_p, diss_p, passive)
