@@ -15,10 +15,18 @@ moving in and out of range):
   the payload as a dict: the lock-step path);
 - core + JSON: ``Gateway.on_message_encoded``, the payload rendered (the daemon's path);
 - full: core + JSON + zenoh ``put`` on a session connected to the router, with the
-  subscriber counting deliveries (throughput, delivered fraction);
+  subscriber counting deliveries (throughput in wall-clock time and in this thread's CPU
+  time, delivered fraction);
+- the same-run zenoh baseline: ``json.dumps`` of a 9-field message + ``put`` and nothing
+  else (NOTES.md section 2 measured 178,000 msgs/s for it), on the same publishers,
+  router and subscriber.  The issue's 100,000 frames/s is 0.56 of NOTES' figure; the
+  full path's fraction of today's baseline says whether the gateway or the machine of
+  the moment is the limit;
 - latency: frames paced at the real bus load (11 boards x 100 Hz), each stamped at
   receipt (``t_rx`` = time.time() just before ``on_message``); the subscriber's receive
-  time minus ``t_rx``: p50, p99, max.  Kernel-to-user time of a real socket is not in it.
+  time minus ``t_rx``: p50, p99, max; and the same for a bare put carrying its ``t_rx``
+  on the same route (what zenoh and the machine cost without the gateway).  Kernel-to-
+  user time of a real socket is not in it.
 
 Prints machine info, the medians of the repeats (and p99 of the per-repeat rates), a
 cProfile breakdown of the full path, and one JSON object as the last line.
@@ -55,6 +63,7 @@ from proxgate import config  # noqa: E402
 
 TARGET_FPS = 100_000
 TARGET_P99_US = 500.0
+NOTES_JSON_PUT_FPS = 178_000  # NOTES.md section 2: json.dumps + zenoh put, all delivered
 BUS_LOAD_FPS = 1100.0  # 11 boards x 100 Hz
 
 
@@ -264,24 +273,28 @@ def subscriber_main(endpoint: str) -> int:
     return 0
 
 
-def bench_full(cfg: config.Config, frames: list[can.Message], repeat: int, session: Any,
-               sub: Subscriber) -> tuple[list[float], list[float], int]:
+def _publishers(session: Any, robot: str, boards: list[int] | tuple[int, ...]) -> dict:
+    """The gateway daemon's proximity publishers (gateway/cli.py's settings)."""
     import zenoh
 
-    rates = []
-    delivered = []
+    return {f"proxgate/{robot}/proximity/{b}": session.declare_publisher(
+        f"proxgate/{robot}/proximity/{b}", priority=zenoh.Priority.INTERACTIVE_HIGH,
+        congestion_control=zenoh.CongestionControl.DROP) for b in boards}
+
+
+def bench_full(cfg: config.Config, frames: list[can.Message], repeat: int, session: Any,
+               sub: Subscriber) -> tuple[list[float], list[float], list[float], int]:
+    """Core + JSON + put: (wall-clock rates, rates in this thread's CPU time, delivered
+    fractions, messages published per repeat)."""
+    rates, cpu_rates, delivered = [], [], []
     span = frames[-1].timestamp - frames[0].timestamp + 1.0
     published = 0
     for _ in range(repeat):
         gw = fresh_gateway(cfg, frames)
-        pubs: dict[str, Any] = {}
-        for b in cfg.board_ids:
-            k = f"proxgate/{cfg.robot}/proximity/{b}"
-            pubs[k] = session.declare_publisher(
-                k, priority=zenoh.Priority.INTERACTIVE_HIGH,
-                congestion_control=zenoh.CongestionControl.DROP)
+        pubs = _publishers(session, cfg.robot, cfg.board_ids)
         on = gw.on_message_encoded  # the shell's path (gateway/cli.py)
         n_pub = 0
+        c = time.thread_time()
         t = time.perf_counter()
         for m in frames:
             for k, raw in on(m):
@@ -290,38 +303,64 @@ def bench_full(cfg: config.Config, frames: list[can.Message], repeat: int, sessi
                     pub.put(raw)
                     n_pub += 1
         rates.append(rate(len(frames), time.perf_counter() - t))
+        cpu_rates.append(rate(len(frames), time.thread_time() - c))
         got = sub.ask("count")["n"]
         delivered.append(got / n_pub if n_pub else 0.0)
         published = n_pub
         for pub in pubs.values():
             pub.undeclare()
         restamp(frames, span)
-    return rates, delivered, published
+    return rates, cpu_rates, delivered, published
 
 
-def bench_latency(cfg_lat: config.Config, session: Any, sub: Subscriber,
-                  seconds: float) -> list[float]:
-    import zenoh
+def bench_json_put(cfg: config.Config, n: int, repeat: int, session: Any,
+                   sub: Subscriber) -> tuple[list[float], list[float], list[float]]:
+    """The same-run baseline of NOTES.md section 2: json.dumps of a 9-field message and a
+    zenoh put, nothing else, on the same publishers, router and subscriber.  (wall-clock
+    rates, CPU-time rates, delivered fractions)."""
+    rates, cpu_rates, delivered = [], [], []
+    dumps = json.dumps
+    for _ in range(repeat):
+        pubs = list(_publishers(session, cfg.robot, cfg.board_ids).values())
+        nb = len(pubs)
+        c = time.thread_time()
+        t = time.perf_counter()
+        for i in range(n):
+            pubs[i % nb].put(dumps({"v": 1, "seq": i, "t_pub": 1.0e9, "board": i % nb,
+                                    "t_rx": 1.0e9, "distance_mm": 123.4, "material": "human",
+                                    "approach_speed_mm_s": 12.5, "health": "ok"}))
+        rates.append(rate(n, time.perf_counter() - t))
+        cpu_rates.append(rate(n, time.thread_time() - c))
+        delivered.append(sub.ask("count")["n"] / n)
+        for pub in pubs:
+            pub.undeclare()
+    return rates, cpu_rates, delivered
 
-    n = int(BUS_LOAD_FPS * seconds)
-    frames = make_frames(cfg_lat, n, time.time())
-    gw = fresh_gateway(cfg_lat, frames)
-    pubs = {}
-    for b in cfg_lat.board_ids:
-        k = f"proxgate/{cfg_lat.robot}/proximity/{b}"
-        pubs[k] = session.declare_publisher(
-            k, priority=zenoh.Priority.INTERACTIVE_HIGH,
-            congestion_control=zenoh.CongestionControl.DROP)
-    time.sleep(0.5)
+
+def _paced(n: int, fn: Any) -> None:
     period = 1.0 / BUS_LOAD_FPS
     start = time.perf_counter()
-    ts = frames[0].timestamp
-    for i, m in enumerate(frames):
+    for i in range(n):
         # sleep, never spin: a spinning loop would take the core from zenoh's own threads
         # (with --pin process they share it), which is not how the daemon behaves
         wait = start + i * period - time.perf_counter()
         if wait > 0:
             time.sleep(wait)
+        fn(i)
+
+
+def bench_latency(cfg_lat: config.Config, session: Any, sub: Subscriber,
+                  seconds: float) -> tuple[list[float], list[float]]:
+    """Receipt-to-delivery at the bus's rate: (the gateway's path, the same-run baseline:
+    a bare put of a message carrying its t_rx on the same publishers and route)."""
+    n = int(BUS_LOAD_FPS * seconds)
+    frames = make_frames(cfg_lat, n, time.time())
+    gw = fresh_gateway(cfg_lat, frames)
+    pubs = _publishers(session, cfg_lat.robot, cfg_lat.board_ids)
+    time.sleep(0.5)
+
+    def gateway_frame(i: int) -> None:
+        m = frames[i]
         # receipt: the gateway gets the frame now (the frame's simulated time is kept
         # for the core's timeouts, shifted to the wall clock)
         m.timestamp = time.time()
@@ -329,21 +368,25 @@ def bench_latency(cfg_lat: config.Config, session: Any, sub: Subscriber,
             pub = pubs.get(k)
             if pub is not None:
                 pub.put(raw)
-    del ts
+
+    plist = list(pubs.values())
+
+    def bare(i: int) -> None:
+        plist[i % len(plist)].put(b'{"t_rx": %r}' % time.time())
+
+    _paced(n, gateway_frame)
     lat = sub.ask("latency")["lat"]
+    _paced(n, bare)
+    lat_bare = sub.ask("latency")["lat"]
     for pub in pubs.values():
         pub.undeclare()
-    return lat
+    return lat, lat_bare
 
 
 def profile_full(cfg: config.Config, frames: list[can.Message], session: Any,
                  sub: Subscriber) -> str:
-    import zenoh
-
     gw = fresh_gateway(cfg, frames)
-    pubs = {f"proxgate/{cfg.robot}/proximity/{b}": session.declare_publisher(
-        f"proxgate/{cfg.robot}/proximity/{b}", congestion_control=zenoh.CongestionControl.DROP)
-        for b in cfg.board_ids}
+    pubs = _publishers(session, cfg.robot, cfg.board_ids)
 
     def loop() -> None:
         on = gw.on_message_encoded
@@ -369,10 +412,11 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5, help="repeats (default 5)")
     ap.add_argument("--latency-s", type=float, default=10.0,
                     help="seconds of paced frames for the latency (default 10)")
-    ap.add_argument("--pin", choices=("process", "thread"), default="process",
-                    help="process: the whole gateway side, zenoh's own threads included, "
-                    "on one core (default); thread: only the Python thread, zenoh's I/O "
-                    "threads free to run on the other core")
+    ap.add_argument("--pin", choices=("process", "thread"), default="thread",
+                    help="thread (default): the gateway's decode-to-publish loop (its one "
+                    "Python thread) on one core, zenoh's I/O threads free, as in the "
+                    "daemon and in NOTES.md's json+put figure; process: zenoh's threads "
+                    "on that core too")
     ap.add_argument("--others", choices=("other-core", "any"), default="other-core",
                     help="where router and subscriber run: pinned to the other core "
                     "(default) or wherever the scheduler puts them")
@@ -426,8 +470,11 @@ def main() -> int:
             if hasattr(os, "sched_setaffinity"):
                 os.sched_setaffinity(0, {mine})  # this (Python) thread only
             time.sleep(1.0)
-            full, delivered, published = bench_full(cfg, frames, args.repeat, session, sub)
-            lat = bench_latency(cfg_lat, session, sub, args.latency_s)
+            full, full_cpu, delivered, published = bench_full(cfg, frames, args.repeat,
+                                                              session, sub)
+            base, base_cpu, base_deliv = bench_json_put(cfg, len(frames), args.repeat,
+                                                        session, sub)
+            lat, lat_bare = bench_latency(cfg_lat, session, sub, args.latency_s)
             prof = profile_full(cfg, frames[:50_000], session, sub)
     finally:
         if sub is not None:
@@ -446,16 +493,37 @@ def main() -> int:
     print(line("gateway core, dict payloads (on_message)", core))
     print(line("gateway core + JSON (on_message_encoded)", core_json))
     print(line("gateway core + JSON + zenoh put (full)", full))
+    print(line("  the same, this thread's CPU time", full_cpu))
+    print(line("json.dumps + zenoh put alone (baseline)", base))
+    print(line("  the same, this thread's CPU time", base_cpu))
     lat_us = [x * 1e6 for x in lat]
+    bare_us = [x * 1e6 for x in lat_bare]
     p50 = statistics.median(lat_us) if lat_us else float("nan")
     p99v = p99(lat_us) if lat_us else float("nan")
-    print(f"delivered to the subscriber (full): median {statistics.median(delivered):.1%} of "
-          f"{published} published per repeat")
+    b50 = statistics.median(bare_us) if bare_us else float("nan")
+    b99 = p99(bare_us) if bare_us else float("nan")
+    print(f"delivered to the subscriber: full median {statistics.median(delivered):.1%} of "
+          f"{published} published per repeat; baseline {statistics.median(base_deliv):.1%}")
     print(f"receipt-to-delivery latency at {BUS_LOAD_FPS:.0f} frames/s: n={len(lat_us)} "
-          f"p50 {p50:.0f} us, p99 {p99v:.0f} us, max {max(lat_us):.0f} us")
+          f"p50 {p50:.0f} us, p99 {p99v:.0f} us, max {max(lat_us):.0f} us; a bare put on the "
+          f"same route (baseline): p50 {b50:.0f} us, p99 {b99:.0f} us")
     print("profile of the full path (50k frames), by own time:")
     print("\n".join(prof.splitlines()[:30]))
     full_med = statistics.median(full)
+    cpu_med = statistics.median(full_cpu)
+    base_med = statistics.median(base)
+    ratio = full_med / base_med
+    # NOTES.md's figure for the baseline is 178,000 msgs/s; the target, 100,000 frames/s,
+    # is 0.56 of it: the same fraction of today's baseline is the target at today's speed
+    rel_target = TARGET_FPS / NOTES_JSON_PUT_FPS
+    scaled_target = rel_target * base_med
+    print(f"targets: decode-to-publish {full_med:,.0f} frames/s wall-clock "
+          f"(>= {TARGET_FPS:,}: {full_med >= TARGET_FPS}), {cpu_med:,.0f} frames/s of this "
+          f"core's CPU time (>= {TARGET_FPS:,}: {cpu_med >= TARGET_FPS}); "
+          f"{ratio:.2f} of the baseline in the same run (target {rel_target:.2f} = "
+          f"{TARGET_FPS:,} / NOTES' {NOTES_JSON_PUT_FPS:,}: {ratio >= rel_target}); "
+          f"latency p99 {p99v:.0f} us (<= {TARGET_P99_US:.0f}: {p99v <= TARGET_P99_US}), "
+          f"{p99v - b99:+.0f} us over the bare put's p99")
     result = {
         "bench": "gateway",
         "machine": info,
@@ -470,7 +538,12 @@ def main() -> int:
         "core_json_fps_median": round(statistics.median(core_json)),
         "full_fps_median": round(full_med),
         "full_fps_worst": round(min(full)),
+        "full_cpu_fps_median": round(cpu_med),
         "full_us_per_frame_median": round(1e6 / full_med, 3),
+        "json_put_fps_median": round(base_med),
+        "json_put_cpu_fps_median": round(statistics.median(base_cpu)),
+        "full_over_json_put": round(ratio, 3),
+        "scaled_target_fps": round(scaled_target),
         "speedup_full_vs_cantools_decode": round(full_med / statistics.median(ct), 2),
         "delivered_fraction_median": round(statistics.median(delivered), 4),
         "latency_load_fps": BUS_LOAD_FPS,
@@ -478,9 +551,13 @@ def main() -> int:
         "latency_p50_us": round(p50, 1),
         "latency_p99_us": round(p99v, 1),
         "latency_max_us": round(max(lat_us), 1) if lat_us else None,
+        "bare_put_latency_p50_us": round(b50, 1),
+        "bare_put_latency_p99_us": round(b99, 1),
         "target_fps": TARGET_FPS,
         "target_p99_us": TARGET_P99_US,
         "meets_fps_target": full_med >= TARGET_FPS,
+        "meets_fps_target_cpu_time": cpu_med >= TARGET_FPS,
+        "meets_fps_target_vs_baseline": ratio >= rel_target,
         "meets_latency_target": p99v <= TARGET_P99_US,
     }
     print(json.dumps(result))
