@@ -10,7 +10,6 @@ accessors return copies, so a caller may keep them across ticks.
 
 from __future__ import annotations
 
-import importlib.metadata
 import math
 from pathlib import Path
 
@@ -19,21 +18,9 @@ import pinocchio as pin
 
 from controller import kernels as K
 from proxgate.config import Config, ConfigError
+from proxgate.robot_model import ur10_urdf_path
 
-URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur10_robot.urdf"
 SENSOR_FRAME_PREFIX = "proxgate_board_"
-
-
-def ur10_urdf_path() -> Path:
-    """Path of example-robot-data's UR10 URDF in this environment."""
-    try:
-        dist = importlib.metadata.distribution("example-robot-data")
-    except importlib.metadata.PackageNotFoundError as e:
-        raise FileNotFoundError("the example-robot-data package is not installed") from e
-    p = Path(str(dist.locate_file(URDF_RELPATH)))
-    if not p.is_file():
-        raise FileNotFoundError(f"UR10 URDF not found at {p}")
-    return p
 
 
 def _frame_rotation(normal: np.ndarray) -> np.ndarray:

@@ -21,7 +21,6 @@ the centre of mass; the URDF link frame is ``getLinkState[4:6]``, used here.
 
 from __future__ import annotations
 
-import importlib.metadata
 import os
 import re
 import tempfile
@@ -34,11 +33,10 @@ import numpy as np
 import pybullet as pb
 
 from proxgate.config import Config, ConfigError
+from proxgate.robot_model import ur10_urdf_path
 from robot_iface import sensing
 from robot_iface.world import ApproachTrack, Obstacle, Scenario, quat_from_rpy, waypoint_pose
 
-URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur10_robot.urdf"
-SHARE_RELPATH = "cmeel.prefix/share"
 ROBOT_GROUP = 0x1
 OBSTACLE_GROUP = 0x2
 COLOURS = {"metal": (0.6, 0.62, 0.66, 1.0), "human": (0.9, 0.7, 0.55, 1.0),
@@ -46,18 +44,6 @@ COLOURS = {"metal": (0.6, 0.62, 0.66, 1.0), "human": (0.9, 0.7, 0.55, 1.0),
 GRAVITY = -9.81
 # how far past an approaching obstacle's stop distance its gap is searched for
 GAP_SEARCH_MARGIN_M = 0.02
-
-
-def ur10_urdf_path() -> Path:
-    """example-robot-data's UR10 URDF (its meshes use ``package://`` paths)."""
-    try:
-        dist = importlib.metadata.distribution("example-robot-data")
-    except importlib.metadata.PackageNotFoundError as e:
-        raise FileNotFoundError("the example-robot-data package is not installed") from e
-    p = Path(str(dist.locate_file(URDF_RELPATH)))
-    if not p.is_file():
-        raise FileNotFoundError(f"UR10 URDF not found at {p}")
-    return p
 
 
 def resolved_urdf_text(urdf: Path, visuals: bool = True) -> str:

@@ -235,16 +235,26 @@ class Router:
         self.endpoint = f"tcp/127.0.0.1:{port}"
 
 
-@pytest.fixture(scope="module")
-def zenoh_router(module_procs: ProcessManager) -> Router:
-    """``proxgate router`` on a free port of 127.0.0.1, for one test module."""
+def start_router(pm: ProcessManager) -> Router:
+    """``proxgate router`` on a free port of 127.0.0.1, started by ``pm``, listening."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    proc = module_procs.start("router", proxgate_argv("router", "--router", ep, "--listen",
-                                                      ep))
+    proc = pm.start("router", proxgate_argv("router", "--router", ep, "--listen", ep))
     proc.wait_for(r"listening on", timeout=30 * SLOWDOWN)
     wait_port(port, timeout=10 * SLOWDOWN)
     return Router(proc, port)
+
+
+@pytest.fixture(scope="module")
+def zenoh_router(module_procs: ProcessManager) -> Router:
+    """``proxgate router`` on a free port of 127.0.0.1, for one test module."""
+    return start_router(module_procs)
+
+
+@pytest.fixture
+def router(procs: ProcessManager) -> str:
+    """``proxgate router`` on a free port of 127.0.0.1 for one test: its endpoint."""
+    return start_router(procs).endpoint
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import socket
 import subprocess
 import sys
 import threading
@@ -14,7 +13,7 @@ import time
 
 import pytest
 import zenoh
-from conftest import SLOWDOWN, free_port
+from conftest import free_port
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rich.console import Console
@@ -249,28 +248,6 @@ def test_property_never_crashes_and_every_sample_is_accounted_for(samples):
 
 # ---------------------------------------------------------------------------
 # one real run
-
-
-@pytest.fixture
-def router():
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "proxgate.cli", "router", "--router", ep],
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 15 * SLOWDOWN
-    while True:
-        with socket.socket() as sk:
-            if sk.connect_ex(("127.0.0.1", port)) == 0:
-                break
-        assert proc.poll() is None and time.monotonic() < deadline, "router did not start"
-        time.sleep(0.05)
-    yield ep
-    proc.terminate()
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 
 def test_monitor_once_json_against_a_router(router):

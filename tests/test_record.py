@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -302,28 +301,6 @@ def test_property_everything_written_is_read_back_in_order(tmp_path_factory, msg
 
 # ---------------------------------------------------------------------------
 # the real process
-
-
-@pytest.fixture
-def router(tmp_path):
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "proxgate.cli", "router", "--router", ep],
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 15 * SLOWDOWN
-    while True:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                break
-        assert proc.poll() is None and time.monotonic() < deadline, "router did not start"
-        time.sleep(0.05)
-    yield ep
-    proc.terminate()
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 
 def wait_alive(session: zenoh.Session, process: str, timeout: float = 20.0) -> None:
