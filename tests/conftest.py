@@ -228,6 +228,38 @@ def module_procs(request: pytest.FixtureRequest) -> Iterator[ProcessManager]:
         _finish(pm, _failed_in(request, request.node.nodeid))
 
 
+class FirmwareThread:
+    """A ``firmware_sim.board.Firmware`` on a python-can ``virtual`` bus, stepped every
+    millisecond in a thread (start it with ``.thread.start()``, stop with ``close()``)."""
+
+    def __init__(self, fw: Any, channel: str):
+        import can
+
+        self.fw = fw
+        self.channel = channel
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.stop = threading.Event()
+        self.start_mono: float | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        start = self.start_mono = time.monotonic()
+        while not self.stop.is_set():
+            t = time.monotonic() - start
+            out = []
+            while (m := self.bus.recv(0)) is not None:
+                out += self.fw.receive(m, t)
+            out += self.fw.step(t)
+            for m in out:
+                self.bus.send(m)
+            time.sleep(0.001)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+        self.bus.shutdown()
+
+
 class Router:
     def __init__(self, proc: Proc, port: int):
         self.proc = proc

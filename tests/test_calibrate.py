@@ -15,11 +15,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import can
 import numpy as np
 import pytest
 import yaml
-from conftest import SLOWDOWN, ProcessManager, Router, proxgate_argv
+from conftest import SLOWDOWN, FirmwareThread, ProcessManager, Router, proxgate_argv
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -538,38 +537,17 @@ def test_sigterm_while_waiting_ends_cleanly(zenoh_router: Router, procs: Process
     assert conf.read_text() == cfgmod.DEFAULT_CONFIG.read_text()
 
 
-class FirmwareThread:
-    """The firmware core on a python-can virtual bus in a thread (the board's truth is
-    whatever ``truth`` holds)."""
+class BoardThread(FirmwareThread):
+    """One simulated board on a python-can virtual bus in a thread; its truth is whatever
+    ``truth`` holds."""
 
     def __init__(self, cfg: cfgmod.Config, channel: str, seed: int):
-        self.fw = Firmware(cfg, seed=seed, boards=[BOARD])
+        super().__init__(Firmware(cfg, seed=seed, boards=[BOARD]), channel)
         self.truth: tuple[float | None, str] = (None, "none")
         self.fw.boards[BOARD].truth_source = lambda t: self.truth
-        self.channel = channel
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        start = time.monotonic()
-        while not self.stop.is_set():
-            t = time.monotonic() - start
-            out = []
-            while (m := self.bus.recv(0)) is not None:
-                out += self.fw.receive(m, t)
-            out += self.fw.step(t)
-            for m in out:
-                self.bus.send(m)
-            time.sleep(0.001)
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        self.bus.shutdown()
 
 
-def _serve_gateway(router: Router, conf: Path, fwt: FirmwareThread, operator: Any) -> None:
+def _serve_gateway(router: Router, conf: Path, fwt: BoardThread, operator: Any) -> None:
     """The gateway shell in this (main) thread, for as long as ``operator`` runs in
     another: its end stops the shell with SIGTERM, as systemd would."""
     from gateway import cli as gwcli
@@ -639,7 +617,7 @@ def test_cli_end_to_end_over_zenoh(zenoh_router: Router, procs: ProcessManager,
     conf = tmp_path / "robot.yaml"
     original = cfgmod.DEFAULT_CONFIG.read_text()
     conf.write_text(original)
-    fwt = FirmwareThread(true_config(), f"calibrate-{zenoh_router.port}", seed=11)
+    fwt = BoardThread(true_config(), f"calibrate-{zenoh_router.port}", seed=11)
     proc = procs.start("calibrate", proxgate_argv(
         "calibrate", "--config", str(conf), "--router", zenoh_router.endpoint,
         "--board", str(BOARD), "--sweep", "human:20,60,120,180", "--sweep", "metal:20,80,160",
@@ -734,7 +712,7 @@ def test_cli_interactive_repeats_a_step_and_asks_before_writing(zenoh_router: Ro
     conf = tmp_path / "robot.yaml"
     original = cfgmod.DEFAULT_CONFIG.read_text()
     conf.write_text(original)
-    fwt = FirmwareThread(true_config(), f"calibrate-i-{zenoh_router.port}", seed=12)
+    fwt = BoardThread(true_config(), f"calibrate-i-{zenoh_router.port}", seed=12)
     log_path = tmp_path / "calibrate.log"
     settle, hold = 0.3, 1.0
     with open(log_path, "wb") as logf:

@@ -18,9 +18,8 @@ import threading
 import time
 from pathlib import Path
 
-import can
 import pytest
-from conftest import SLOWDOWN, Collector, ProcessManager, Router, proxgate_argv
+from conftest import SLOWDOWN, Collector, FirmwareThread, ProcessManager, Router, proxgate_argv
 
 from firmware_sim.board import Firmware
 from firmware_sim.faults import Fault
@@ -90,38 +89,11 @@ def test_systemd_ready_watchdog_stopping_and_sigterm(procs: ProcessManager,
         ns.close()
 
 
-class FirmwareThread:
-    """The firmware simulator's board core on a python-can virtual bus, in a thread."""
-
-    def __init__(self, channel: str, boards: list[int], faults: list[Fault]):
-        self.fw = Firmware(CFG, seed=3, boards=boards, faults=faults)
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.stop = threading.Event()
-        self.start_mono: float | None = None
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        start = self.start_mono = time.monotonic()
-        while not self.stop.is_set():
-            t = time.monotonic() - start
-            out = []
-            while (m := self.bus.recv(0)) is not None:
-                out += self.fw.receive(m, t)
-            out += self.fw.step(t)
-            for m in out:
-                self.bus.send(m)
-            time.sleep(0.001)
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        self.bus.shutdown()
-
-
 def test_shell_over_virtual_bus_with_the_firmware_core(zenoh_router: Router,
                                                        zenoh_session) -> None:
     channel = f"gw-shell-{zenoh_router.port}"
-    fwt = FirmwareThread(channel, [3, 4], [Fault(4, "silent", 1.5, None)])
+    fwt = FirmwareThread(Firmware(CFG, seed=3, boards=[3, 4],
+                                  faults=[Fault(4, "silent", 1.5, None)]), channel)
     fwt.fw.boards[3].truth_source = lambda t: (None, "none") if t < 1.0 else (100.0, "human")
     col = Collector(zenoh_session, f"proxgate/{ROBOT}/**")
     args = argparse.Namespace(config=None, router=zenoh_router.endpoint,
