@@ -17,14 +17,26 @@ IEEE results of the same operations, deterministic run to run.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
+import numba
 import numpy as np
-from numba import njit
+
+
+def njit(fn: Callable[..., Any]) -> Any:
+    """``numba.njit(cache=True)``, or without the on-disk cache where numba finds no
+    writable place for it (a read-only install without ``NUMBA_CACHE_DIR``): compiled
+    at first use then, never an import error."""
+    try:
+        return numba.njit(cache=True)(fn)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return numba.njit(fn)
 
 # --------------------------------------------------------------------------- eq. 15
 
 
-@njit(cache=True)
+@njit
 def joint_limit_bounds_into(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
                             qd_max: np.ndarray, a_max: np.ndarray, use_accel: bool,
                             dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
@@ -46,7 +58,7 @@ def joint_limit_bounds_into(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndar
 # --------------------------------------------------------------------------- eq. 18
 
 
-@njit(cache=True)
+@njit
 def acceleration_limit_into(qd_prev: np.ndarray, qd: np.ndarray, a_max: np.ndarray,
                             dt: float, out: np.ndarray) -> float:
     """Eq. 18: ``out`` = qd_prev + s (qd - qd_prev), the largest s <= 1 with every
@@ -62,7 +74,7 @@ def acceleration_limit_into(qd_prev: np.ndarray, qd: np.ndarray, a_max: np.ndarr
     return s
 
 
-@njit(cache=True)
+@njit
 def cartesian_accel_limit(qd_prev: np.ndarray, qd: np.ndarray, J: np.ndarray,
                           dv_max: float) -> None:
     """Shrink ``qd`` toward ``qd_prev`` in place so that |J (qd - qd_prev)| <= dv_max."""
@@ -82,7 +94,7 @@ def cartesian_accel_limit(qd_prev: np.ndarray, qd: np.ndarray, J: np.ndarray,
 # --------------------------------------------------------------------- eqs. 16-17, 19
 
 
-@njit(cache=True)
+@njit
 def cartesian_rows_into(Jp: np.ndarray, v: float, faces: np.ndarray, face_b: np.ndarray,
                         G: np.ndarray, h: np.ndarray, row0: int) -> int:
     """Eq. 16's polytope rows ``faces @ Jp qd <= face_b v`` into G, h from ``row0``;
@@ -96,7 +108,7 @@ def cartesian_rows_into(Jp: np.ndarray, v: float, faces: np.ndarray, face_b: np.
     return row0 + faces.shape[0]
 
 
-@njit(cache=True)
+@njit
 def obstacle_rows_into(N: np.ndarray, Js: np.ndarray, d_mm: np.ndarray, metal: np.ndarray,
                        sel: np.ndarray, qd_now: np.ndarray, dt: float, v_max: float,
                        v_retreat: float, influence_mm: float, human_stop_mm: float,
@@ -139,7 +151,7 @@ def obstacle_rows_into(N: np.ndarray, Js: np.ndarray, d_mm: np.ndarray, metal: n
 # --------------------------------------------------------------------------- eq. 14
 
 
-@njit(cache=True)
+@njit
 def objective_into(J: np.ndarray, x: np.ndarray, w: np.ndarray, mu: float,
                    P: np.ndarray, c: np.ndarray) -> bool:
     """Eq. 14's P = J^T W J + mu I and c = -J^T W x.  False on a negative weight or a
@@ -167,7 +179,7 @@ def objective_into(J: np.ndarray, x: np.ndarray, w: np.ndarray, mu: float,
     return math.isfinite(total)  # a sum is finite iff every term is (or it overflowed)
 
 
-@njit(cache=True)
+@njit
 def qp_prepare(J: np.ndarray, x: np.ndarray, w: np.ndarray, mu: float,
                lb: np.ndarray, ub: np.ndarray, G: np.ndarray, h: np.ndarray, m: int,
                P: np.ndarray, c: np.ndarray) -> int:
@@ -194,7 +206,7 @@ def qp_prepare(J: np.ndarray, x: np.ndarray, w: np.ndarray, mu: float,
     return 0
 
 
-@njit(cache=True)
+@njit
 def qp_check(x_raw: np.ndarray, lb: np.ndarray, ub: np.ndarray, G: np.ndarray,
              h: np.ndarray, m: int, active_tol: float, qd: np.ndarray,
              row_active: np.ndarray, bound_active: np.ndarray) -> float:
@@ -222,7 +234,7 @@ def qp_check(x_raw: np.ndarray, lb: np.ndarray, ub: np.ndarray, G: np.ndarray,
     return viol
 
 
-@njit(cache=True)
+@njit
 def dls_solve(J: np.ndarray, x: np.ndarray, w: np.ndarray, mu: float,
               P: np.ndarray, c: np.ndarray, out: np.ndarray) -> bool:
     """Unconstrained eq. 14 by Cholesky: out = (J^T W J + mu I)^-1 J^T W x.
@@ -262,7 +274,7 @@ def dls_solve(J: np.ndarray, x: np.ndarray, w: np.ndarray, mu: float,
 # ----------------------------------------------------------------------------- eq. 2
 
 
-@njit(cache=True)
+@njit
 def admittance_norms(z: np.ndarray, zd: np.ndarray, f: np.ndarray) -> tuple:
     """(|z|^2, |z'|^2, sum f): the tank's x~ term, eq. 4's kinetic term, a finiteness test."""
     zz = 0.0
@@ -275,7 +287,7 @@ def admittance_norms(z: np.ndarray, zd: np.ndarray, f: np.ndarray) -> tuple:
     return zz, vv, fs
 
 
-@njit(cache=True)
+@njit
 def admittance_integrate(z: np.ndarray, zd: np.ndarray, f: np.ndarray, m: float,
                          k: float, d: float, dt: float) -> tuple:
     """Eq. 2 over dt by the implicit midpoint rule, in place, component-wise:
@@ -299,7 +311,7 @@ def admittance_integrate(z: np.ndarray, zd: np.ndarray, f: np.ndarray, m: float,
 # ---------------------------------------------------------------------- the tick glue
 
 
-@njit(cache=True)
+@njit
 def obstacle_forces(neg_coupling: np.ndarray, F: np.ndarray, N: np.ndarray,
                     dist: np.ndarray, d_lim: float, J_tcp: np.ndarray,
                     qd_meas: np.ndarray, force: np.ndarray) -> tuple:
@@ -337,7 +349,7 @@ def obstacle_forces(neg_coupling: np.ndarray, F: np.ndarray, N: np.ndarray,
     return i_min, d_min, max(math.sqrt(fx * fx + fy * fy + fz * fz), f_max), math.sqrt(v2)
 
 
-@njit(cache=True)
+@njit
 def stack_tasks(gain: float, w_sensor: float, rest_pos: float, rest_speed: float,
                 F: np.ndarray, z: np.ndarray, zd: np.ndarray, J_tcp: np.ndarray,
                 x_tcp: np.ndarray, P: np.ndarray, N: np.ndarray, Js: np.ndarray,
@@ -388,7 +400,7 @@ def stack_tasks(gain: float, w_sensor: float, rest_pos: float, rest_speed: float
 # ------------------------------------------------------------------------ kinematics
 
 
-@njit(cache=True)
+@njit
 def points_and_jacobians(h: np.ndarray, row_group: np.ndarray, p_loc: np.ndarray,
                          r_loc: np.ndarray, jw: np.ndarray, mask: np.ndarray,
                          p: np.ndarray, rot: np.ndarray, J: np.ndarray) -> None:
@@ -422,7 +434,7 @@ def points_and_jacobians(h: np.ndarray, row_group: np.ndarray, p_loc: np.ndarray
 # ------------------------------------------------------------------- Fig. 8 (fuzzy)
 
 
-@njit(cache=True)
+@njit
 def _trap(x: float, a: float, b: float, c: float, d: float) -> float:
     if x < a or x > d:
         return 0.0
@@ -433,7 +445,7 @@ def _trap(x: float, a: float, b: float, c: float, d: float) -> float:
     return (d - x) / (d - c)
 
 
-@njit(cache=True)
+@njit
 def fuzzy_firing(d: float, r: float, o: float, dist_t: np.ndarray, robot_t: np.ndarray,
                  obst_t: np.ndarray, dscore: np.ndarray, rscore: np.ndarray,
                  oscore: np.ndarray, act: np.ndarray) -> None:
@@ -458,7 +470,7 @@ def fuzzy_firing(d: float, r: float, o: float, dist_t: np.ndarray, robot_t: np.n
                 act[c] = max(act[c], min(drj, ok))
 
 
-@njit(cache=True)
+@njit
 def fuzzy_centroid(act: np.ndarray, centers: np.ndarray, half: float,
                    fallback: float) -> float:
     """Exact centroid of max_j min(act_j, tri_j(x)) for triangles of half-width ``half``
