@@ -111,39 +111,38 @@ class FuzzyDamping:
         self._dist = tuple(DISTANCE_TERMS.values())
         self._robot = tuple(ROBOT_SPEED_TERMS.values())
         self._obst = tuple(OBSTACLE_SPEED_TERMS.values())
-        dscore = tuple(DISTANCE_SCORE[k] for k in DISTANCE_TERMS)
-        rscore = tuple(ROBOT_SPEED_SCORE[k] for k in ROBOT_SPEED_TERMS)
-        oscore = tuple(OBSTACLE_SPEED_SCORE[k] for k in OBSTACLE_SPEED_TERMS)
-        self._dscore, self._rscore, self._oscore = dscore, rscore, oscore
+        # Term scores: rule (i, j, k) fires output category dscore[i] + rscore[j] + oscore[k].
+        self._dscore = np.array([DISTANCE_SCORE[k] for k in DISTANCE_TERMS], dtype=np.int64)
+        self._rscore = np.array([ROBOT_SPEED_SCORE[k] for k in ROBOT_SPEED_TERMS],
+                                dtype=np.int64)
+        self._oscore = np.array([OBSTACLE_SPEED_SCORE[k] for k in OBSTACLE_SPEED_TERMS],
+                                dtype=np.int64)
         # Rule -> output category as a (3, 2, 3) table for the vectorised batch path.
-        self._cat = (np.array(dscore)[:, None, None] + np.array(rscore)[None, :, None]
-                     + np.array(oscore)[None, None, :])
-        self._centers = centers.tolist()
-        self._centers_a = np.array(centers, dtype=float)
+        self._cat = (self._dscore[:, None, None] + self._rscore[None, :, None]
+                     + self._oscore[None, None, :])
+        self._centers = np.array(centers, dtype=float)
         self._half = float(half)
+        # the terms' trapezoids (a, b, c, d) as arrays for kernels.fuzzy_firing
         self._dist_t = np.array(self._dist, dtype=float)
         self._robot_t = np.array(self._robot, dtype=float)
         self._obst_t = np.array(self._obst, dtype=float)
-        self._dscore_a = np.array(dscore, dtype=np.int64)
-        self._rscore_a = np.array(rscore, dtype=np.int64)
-        self._oscore_a = np.array(oscore, dtype=np.int64)
         self._act = np.zeros(len(OUTPUT_TERMS))
 
     def activations(self, distance_mm: float, robot_speed_m_s: float,
                     obstacle_speed_mm_s: float) -> np.ndarray:
         """Firing strength of each of the 9 output terms (max over the rules naming it)."""
-        return np.array(self._firing(distance_mm, robot_speed_m_s, obstacle_speed_mm_s))
+        return self._firing(distance_mm, robot_speed_m_s, obstacle_speed_mm_s).copy()
 
     def _firing(self, distance_mm: float, robot_speed_m_s: float,
-                obstacle_speed_mm_s: float) -> list[float]:
+                obstacle_speed_mm_s: float) -> np.ndarray:
+        """The 9 firing strengths in ``self._act`` (overwritten by the next call)."""
         d = min(max(float(distance_mm), DISTANCE_MM[0]), DISTANCE_MM[1])
         r = min(max(float(robot_speed_m_s), ROBOT_SPEED_M_S[0]), ROBOT_SPEED_M_S[1])
         o = min(max(float(obstacle_speed_mm_s), OBSTACLE_SPEED_MM_S[0]),
                 OBSTACLE_SPEED_MM_S[1])
-        act = self._act
-        K.fuzzy_firing(d, r, o, self._dist_t, self._robot_t, self._obst_t, self._dscore_a,
-                       self._rscore_a, self._oscore_a, act)
-        return act.tolist()
+        K.fuzzy_firing(d, r, o, self._dist_t, self._robot_t, self._obst_t, self._dscore,
+                       self._rscore, self._oscore, self._act)
+        return self._act
 
     def ratio(self, distance_mm: float, robot_speed_m_s: float,
               obstacle_speed_mm_s: float) -> float:
@@ -156,13 +155,13 @@ class FuzzyDamping:
         if not (math.isfinite(distance_mm) and math.isfinite(robot_speed_m_s)
                 and math.isfinite(obstacle_speed_mm_s)):
             raise ValueError("fuzzy inputs must be finite")
-        self._firing(distance_mm, robot_speed_m_s, obstacle_speed_mm_s)
+        act = self._firing(distance_mm, robot_speed_m_s, obstacle_speed_mm_s)
         # Exact centroid of the aggregate max_j min(act_j, tri_j(x)) (kernels.fuzzy_centroid).
         # Neighbouring triangles overlap pairwise, so between the peaks c_j and c_j+1
         # (x = c_j + u h) the aggregate is max(min(a, 1 - u), min(b, u)), a = act_j,
         # b = act_j+1: the falling part of term j up to the crossing u*, the rising part of
         # term j+1 after; each part integrates in closed form.
-        return K.fuzzy_centroid(self._act, self._centers_a, self._half,
+        return K.fuzzy_centroid(act, self._centers, self._half,
                                 0.5 * (ALPHA[0] + ALPHA[1]))
 
     def ratios(self, distance_mm: np.ndarray, robot_speed_m_s: np.ndarray,
