@@ -57,9 +57,10 @@ import can  # noqa: E402
 import cantools  # noqa: E402
 from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
+from gateway.cli import Publishers  # noqa: E402
 from gateway.core import Gateway, fast_data_fields  # noqa: E402
 from protocol import codec, units  # noqa: E402
-from proxgate import config  # noqa: E402
+from proxgate import config, topics  # noqa: E402
 
 TARGET_FPS = 100_000
 TARGET_P99_US = 500.0
@@ -152,6 +153,11 @@ def rate(n: int, dt: float) -> float:
 def p99(xs: list[float]) -> float:
     s = sorted(xs)
     return s[min(len(s) - 1, int(math.ceil(0.99 * len(s))) - 1)]
+
+
+def p50_p99(xs: list[float]) -> tuple[float, float]:
+    """(median, p99) of the samples; nan for none."""
+    return (statistics.median(xs), p99(xs)) if xs else (math.nan, math.nan)
 
 
 def bench_cantools(frames: list[can.Message], repeat: int) -> list[float]:
@@ -274,12 +280,9 @@ def subscriber_main(endpoint: str) -> int:
 
 
 def _publishers(session: Any, robot: str, boards: list[int] | tuple[int, ...]) -> dict:
-    """The gateway daemon's proximity publishers (gateway/cli.py's settings)."""
-    import zenoh
-
-    return {f"proxgate/{robot}/proximity/{b}": session.declare_publisher(
-        f"proxgate/{robot}/proximity/{b}", priority=zenoh.Priority.INTERACTIVE_HIGH,
-        congestion_control=zenoh.CongestionControl.DROP) for b in boards}
+    """The gateway daemon's own proximity publishers (``gateway.cli.Publishers``)."""
+    pubs = Publishers(session, robot)
+    return {k: pubs.get(k) for k in (topics.proximity(robot, b) for b in boards)}
 
 
 def bench_full(cfg: config.Config, frames: list[can.Message], repeat: int, session: Any,
@@ -497,11 +500,8 @@ def main() -> int:
     print(line("json.dumps + zenoh put alone (baseline)", base))
     print(line("  the same, this thread's CPU time", base_cpu))
     lat_us = [x * 1e6 for x in lat]
-    bare_us = [x * 1e6 for x in lat_bare]
-    p50 = statistics.median(lat_us) if lat_us else float("nan")
-    p99v = p99(lat_us) if lat_us else float("nan")
-    b50 = statistics.median(bare_us) if bare_us else float("nan")
-    b99 = p99(bare_us) if bare_us else float("nan")
+    p50, p99v = p50_p99(lat_us)
+    b50, b99 = p50_p99([x * 1e6 for x in lat_bare])
     print(f"delivered to the subscriber: full median {statistics.median(delivered):.1%} of "
           f"{published} published per repeat; baseline {statistics.median(base_deliv):.1%}")
     print(f"receipt-to-delivery latency at {BUS_LOAD_FPS:.0f} frames/s: n={len(lat_us)} "

@@ -49,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "default 10)")
 
 
-class _Publishers:
+class Publishers:
     """One declared zenoh publisher per key, declared on first use."""
 
     def __init__(self, session: zenoh.Session, robot: str):
@@ -116,7 +116,7 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str) -> int:
             requests.put((str(sample.key_expr), sample.payload.to_bytes()))
 
         sub = session.declare_subscriber(topics.gateway_command(robot, "*"), on_request)
-        pubs = _Publishers(session, robot)
+        pubs = Publishers(session, robot)
         # frames that queued while the router was awaited are old: not published as new
         stale = io.discard_pending()
         if stale:
@@ -138,7 +138,7 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str) -> int:
     return 0
 
 
-def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: _Publishers,
+def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
           requests: queue.SimpleQueue, stop: StopFlag, t_start: float) -> None:
     wd = sdnotify.watchdog_period()
     clock = time.time
