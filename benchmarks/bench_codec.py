@@ -22,9 +22,9 @@ import time
 import cantools
 from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
+from common import config
 from firmware_sim.board import Firmware
 from protocol import codec
-from proxgate import config
 
 
 def bench_interleaved(fns: dict[str, object], rounds: int, batch: int = 500

@@ -41,12 +41,12 @@ import pinocchio as pin  # noqa: E402
 import piqp  # noqa: E402
 from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
+from common import config  # noqa: E402
+from common.config import ALGORITHMS  # noqa: E402
 from controller import fuzzy as F  # noqa: E402
 from controller import qp as qpmod  # noqa: E402
 from controller.core import ControllerCore  # noqa: E402
 from controller.kinematics import Kinematics  # noqa: E402
-from proxgate import config  # noqa: E402
-from proxgate.config import ALGORITHMS  # noqa: E402
 
 Q0 = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
 

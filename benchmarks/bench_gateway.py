@@ -57,10 +57,10 @@ import can  # noqa: E402
 import cantools  # noqa: E402
 from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
+from common import config, topics  # noqa: E402
 from gateway.cli import Publishers  # noqa: E402
 from gateway.core import Gateway, fast_data_fields  # noqa: E402
 from protocol import codec, units  # noqa: E402
-from proxgate import config, topics  # noqa: E402
 
 TARGET_FPS = 100_000
 TARGET_P99_US = 500.0
@@ -246,8 +246,8 @@ def _pin(cpu: int | None) -> Any:
 
 def subscriber_main(endpoint: str) -> int:
     """The subscriber process: counts throughput samples, timestamps latency samples."""
-    from proxgate import bus
-    from proxgate.config import ZenohConfig
+    from common import bus
+    from common.config import ZenohConfig
 
     state = {"n": 0, "lat": []}
 
@@ -428,8 +428,8 @@ def main() -> int:
     if args.subscriber:
         return subscriber_main(args.subscriber)
 
-    from proxgate import bus
-    from proxgate.config import ZenohConfig
+    from common import bus
+    from common.config import ZenohConfig
 
     info = machine_info()
     print("machine:", json.dumps(info))

@@ -38,7 +38,8 @@ import can  # noqa: E402
 from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 from mcap.writer import Writer  # noqa: E402
 
-from proxgate import mcap_io, topics  # noqa: E402
+from common import topics
+from proxgate import mcap_io  # noqa: E402
 from proxgate.monitor import MonitorState  # noqa: E402
 
 R = "ur10"

@@ -24,7 +24,7 @@ import time
 import pybullet as pb
 from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
-from proxgate import config, topics
+from common import config, topics
 from robot_iface.command_guard import CommandGuard
 from robot_iface.pybullet_arm import SimArm
 from robot_iface.world import load_scenario, scenario_config

@@ -1,5 +1,5 @@
 # proxgate default configuration (schema 1). Every key is validated at load
-# (proxgate/config.py); see docs/config.md for what each one means.
+# (common/config.py); see docs/config.md for what each one means.
 schema: 1
 robot: ur10
 

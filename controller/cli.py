@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from proxgate import bus, sdnotify, topics
-from proxgate.common import StopFlag, add_config_args, load_config
-from proxgate.config import ALGORITHMS, Config
+from common import bus, sdnotify, topics
+from common.config import ALGORITHMS, Config
+from common.process import StopFlag, add_config_args, load_config
 
 # Longest the shutdown deceleration may take before the final zero command.
 STOP_TIMEOUT_S = 2.0

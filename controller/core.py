@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from common import topics
+from common.config import ALGORITHMS, Config
 from controller import kernels as K
 from controller import qp as qpmod
 from controller.fuzzy import DISTANCE_MM, FuzzyDamping
@@ -41,8 +43,6 @@ from controller.vac import (
     eq13,
     stiffness_schedule,
 )
-from proxgate import topics
-from proxgate.config import ALGORITHMS, Config
 
 HEALTH_STATES = ("ok", "stale", "lost", "fault", "unknown")
 # Only a board the gateway calls "ok" may let the arm move: "lost", "fault", "stale" (the

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from common.config import Config, ConfigError
+from common.robot_model import ur10_urdf_path
 from controller import kernels as K
-from proxgate.config import Config, ConfigError
-from proxgate.robot_model import ur10_urdf_path
 
 SENSOR_FRAME_PREFIX = "proxgate_board_"
 

@@ -16,10 +16,10 @@ from collections.abc import Callable, Iterable, Mapping
 import can
 import numpy as np
 
+from common.config import BoardConfig, Config, SensorsConfig
 from firmware_sim.faults import BABBLE_HZ, Fault
 from firmware_sim.sensor_model import SensorModel, SensorParams
 from protocol import codec
-from proxgate.config import BoardConfig, Config, SensorsConfig
 
 FW_VERSION = "1.0.0"
 BOOT_S = 0.1  # from reset to the first data frame

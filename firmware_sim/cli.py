@@ -20,13 +20,13 @@ from typing import Any, TextIO
 
 import can
 
+from common import sdnotify, topics
+from common.config import Config, ConfigError
+from common.process import StopFlag, add_config_args, load_config
 from firmware_sim.board import Firmware
 from firmware_sim.faults import FAULT_KINDS, Fault, parse_fault_spec
 from firmware_sim.timeline import Timeline, load_timeline, parse_world_truth
 from protocol import codec
-from proxgate import sdnotify, topics
-from proxgate.common import StopFlag, add_config_args, load_config
-from proxgate.config import Config, ConfigError
 
 PROCESS = "firmware-sim"
 RX_POLL_S = 0.1
@@ -116,7 +116,7 @@ class TruthFeed:
 class ZenohLink:
     """Session, liveliness token and (optionally) the truth subscriber.
 
-    ``proxgate.bus`` keeps retrying the router, so the session is opened on a thread:
+    ``common.bus`` keeps retrying the router, so the session is opened on a thread:
     the boards start sending at once (seeing nothing) and SIGTERM is never stuck behind
     a router that is not up yet.
     """
@@ -130,7 +130,7 @@ class ZenohLink:
         threading.Thread(target=self._open, name="zenoh-open", daemon=True).start()
 
     def _open(self) -> None:
-        from proxgate import bus
+        from common import bus
 
         s = bus.open_session(self.cfg.zenoh)
         with self._lock:

@@ -22,8 +22,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from common.config import ConfigError
 from protocol import codec
-from proxgate.config import ConfigError
 
 FAULT_KINDS = ("silent", "freeze-counter", "bad-crc", "bad-dlc", "babble", "sensor-error",
                "reboot")

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.config import Calibration
 from protocol import codec, units
-from proxgate.config import Calibration
 
 MATERIALS = ("human", "metal", "plastic")
 

@@ -32,10 +32,10 @@ from typing import Any
 
 import yaml
 
+from common.config import ConfigError
+from common.topics import PayloadError
 from firmware_sim.faults import FAULT_KINDS, Fault
 from protocol import codec
-from proxgate.config import ConfigError
-from proxgate.topics import PayloadError
 
 MATERIALS = ("human", "metal", "plastic", "none")
 NOTHING: tuple[float | None, str] = (None, "none")

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from statistics import median
 
-from proxgate.config import Calibration
+from common.config import Calibration
 
 _log = math.log
 

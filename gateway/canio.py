@@ -28,7 +28,7 @@ from collections.abc import Iterable
 
 import can
 
-from proxgate.config import CanConfig
+from common.config import CanConfig
 
 # linux/can.h, linux/can/raw.h, asm-generic/socket.h
 SOL_CAN_RAW = 101

@@ -16,12 +16,12 @@ from typing import Any
 
 import zenoh
 
+from common import bus, sdnotify, topics
+from common.config import Config
+from common.process import StopFlag, add_config_args, load_config
 from gateway.canio import PythonCanIO, SocketCanIO, open_can
 from gateway.core import Gateway
 from protocol import codec
-from proxgate import bus, sdnotify, topics
-from proxgate.common import StopFlag, add_config_args, load_config
-from proxgate.config import Config
 
 CanIO = SocketCanIO | PythonCanIO
 

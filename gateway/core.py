@@ -22,6 +22,8 @@ from typing import Any
 
 import can
 
+from common import topics
+from common.config import Config
 from gateway import health as hm
 from gateway.calibration import (
     DEFAULT_LEARN_SAMPLES,
@@ -41,8 +43,6 @@ from gateway.classifier import (
 )
 from gateway.speed import ALPHA, MAX_GAP_S, MAX_JUMP_MM, ApproachSpeed
 from protocol import codec, units
-from proxgate import topics
-from proxgate.config import Config
 
 SCHEMA_VERSION = 1
 

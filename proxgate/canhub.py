@@ -65,7 +65,7 @@ from typing import Any
 
 import can
 
-from proxgate import sdnotify
+from common import sdnotify
 
 PROTOCOL_VERSION = 1
 ENV_DIR = "PROXGATE_CANHUB_DIR"
@@ -996,8 +996,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from proxgate import config as cfgmod
-    from proxgate.common import StopFlag
+    from common import config as cfgmod
+    from common.process import StopFlag
 
     cfg = cfgmod.load(args.config)
     channel = args.channel

@@ -11,8 +11,8 @@ import argparse
 import importlib
 import sys
 
+from common.config import ConfigError
 from proxgate import __version__
-from proxgate.config import ConfigError
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -25,7 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("proxgate.monitor", "live terminal view of the cell, from zenoh alone"),
     "record": ("proxgate.record", "record CAN frames and every proxgate topic into MCAP"),
     "replay": ("proxgate.replay", "replay a recorded CAN log through gateway and controller"),
-    "calibrate": ("gateway.calibrate", "commission a board: baseline and distance-curve fit"),
+    "calibrate": ("proxgate.calibrate", "commission a board: baseline and distance-curve fit"),
     "can-hub": ("proxgate.canhub", "a userspace CAN bus for the processes of one host (no vcan)"),
 }
 

@@ -24,9 +24,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from proxgate import bus, topics
-from proxgate.common import StopFlag, add_config_args, load_config
-from proxgate.config import Config
+from common import bus, topics
+from common.config import Config
+from common.process import StopFlag, add_config_args, load_config
 
 # Seconds without a message after which a topic's data is stale (its nominal period times
 # a few): proximity 100 Hz, health 1 Hz, controller/command/joints 125 Hz, robot/status 10 Hz.

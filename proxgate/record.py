@@ -25,9 +25,10 @@ from typing import Any
 
 import zenoh
 
-from proxgate import __version__, bus, mcap_io, sdnotify, topics
-from proxgate.common import StopFlag, add_config_args, load_config
-from proxgate.config import Config
+from common import bus, sdnotify, topics
+from common.config import Config
+from common.process import StopFlag, add_config_args, load_config
+from proxgate import __version__, mcap_io
 
 ZENOH, ALIVE, CAN = "zenoh", "alive", "can"
 

@@ -39,9 +39,10 @@ from typing import Any
 import can
 import yaml
 
-from proxgate import __version__, mcap_io, topics
-from proxgate import config as cfgmod
-from proxgate.config import ALGORITHMS, Config
+from common import config as cfgmod
+from common import topics
+from common.config import ALGORITHMS, Config
+from proxgate import __version__, mcap_io
 
 #: The gateway core's timeouts are polled on this grid (the lock-step simulation's).
 POLL_S = 0.001

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from proxgate import bus, sdnotify
-from proxgate.common import StopFlag, add_config_args, load_config
+from common import bus, sdnotify
+from common.process import StopFlag, add_config_args, load_config
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

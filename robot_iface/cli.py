@@ -9,7 +9,7 @@ the command guard's output, steps the physics one tick, and publishes ``state/jo
 :class:`~robot_iface.command_guard.CommandGuard` (bad ones counted and dropped; no valid
 command for ``robot_iface.command_timeout_ticks`` ticks: the arm decelerates and stops).
 
-ur-cb2 backend: :func:`robot_iface.ur_cb2.run_ur` (the real arm's realtime interface).
+ur-cb2 backend: :func:`robot_iface.ur_cb2.run_cb2` (the real arm's realtime interface).
 """
 
 from __future__ import annotations
@@ -20,22 +20,14 @@ import sys
 import time
 from typing import Any
 
-from proxgate import sdnotify, topics
-from proxgate.common import StopFlag, add_config_args, load_config
-from proxgate.config import Config, ConfigError
+from common import sdnotify, topics
+from common.config import Config, ConfigError
+from common.process import StopFlag, add_config_args, load_config
 
 BACKENDS = ("pybullet", "ur-cb2", "ur-rtde")
 UR_BACKENDS = ("ur-cb2", "ur-rtde")
 STATUS_HZ = 10.0
 QUEUE_MAX = 1024  # commands waiting for the next tick; more in one tick is a flood
-
-
-def _ur_module() -> Any | None:
-    try:
-        from robot_iface import ur_cb2
-    except ImportError:
-        return None
-    return ur_cb2
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -56,15 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="world/truth rate (default sensors.rate_hz)")
     g.add_argument("--duration", metavar="S", type=float, default=None,
                    help="stop after S seconds (default: run until SIGTERM/SIGINT)")
-    ur = _ur_module()
-    if ur is not None and hasattr(ur, "add_ur_arguments"):
-        ur.add_ur_arguments(p)
-    else:
-        g = p.add_argument_group("ur-cb2 backend")
-        g.add_argument("--host", default=None, help="UR controller address "
-                       "(default robot_iface.host)")
-        g.add_argument("--port", type=int, default=None, help="UR realtime port "
-                       "(default robot_iface.port)")
+    from robot_iface.ur_base import add_ur_arguments
+
+    add_ur_arguments(p)
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -91,11 +77,14 @@ def run(args: argparse.Namespace) -> int:
         if args.scenario is not None or args.gui or args.duration is not None:
             raise ConfigError("--scenario", "backend", "--scenario, --gui and --duration "
                               "only with --backend pybullet", backend)
-        ur = _ur_module()
-        if ur is None or not hasattr(ur, "run_ur"):
-            print(f"proxgate robot: the {backend} backend is not available", file=sys.stderr)
-            return 2
-        return int(ur.run_ur(cfg, args) or 0)
+        # the one place where the UR backend is chosen
+        if backend == "ur-rtde":
+            from robot_iface import ur_rtde
+
+            return int(ur_rtde.run_rtde(cfg, args) or 0)
+        from robot_iface import ur_cb2
+
+        return int(ur_cb2.run_cb2(cfg, args) or 0)
     if backend != "pybullet":
         raise ConfigError(cfg.path, "robot_iface.backend",
                           f"one of {list(BACKENDS)} for proxgate robot", backend)
@@ -112,7 +101,7 @@ def _log(msg: str) -> None:
 def run_pybullet(cfg: Config, scenario: Any, gui: bool = False,
                  duration_s: float | None = None, truth_hz: float = 100.0) -> int:
     """The real-time loop of the pybullet backend, until SIGTERM/SIGINT or ``duration_s``."""
-    from proxgate import bus
+    from common import bus
     from robot_iface.command_guard import CommandGuard
     from robot_iface.pybullet_arm import SimArm
 

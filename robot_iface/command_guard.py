@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from proxgate import topics
+from common import topics
 
 # UR10 joint speed limits [rad/s] (example-robot-data ur10_robot.urdf, UR10 data sheet).
 UR10_QD_MAX = (2.16, 2.16, 3.15, 3.2, 3.2, 3.2)
@@ -104,7 +104,7 @@ class CommandGuard:
 
     @classmethod
     def from_config(cls, cfg: Any, qd_max: Sequence[float] = UR10_QD_MAX) -> CommandGuard:
-        """The guard for a ``proxgate.config.Config``: tick from ``controller.rate_hz``,
+        """The guard for a ``common.config.Config``: tick from ``controller.rate_hz``,
         timeout from ``robot_iface.command_timeout_ticks``, deceleration from
         ``controller.max_joint_acceleration_rad_s2``."""
         return cls(qd_max, 1.0 / cfg.controller.rate_hz,

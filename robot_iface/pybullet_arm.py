@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 import pybullet as pb
 
-from proxgate.config import Config, ConfigError
-from proxgate.robot_model import ur10_urdf_path
+from common.config import Config, ConfigError
+from common.robot_model import ur10_urdf_path
 from robot_iface import sensing
 from robot_iface.world import ApproachTrack, Obstacle, Scenario, quat_from_rpy, waypoint_pose
 

@@ -3,7 +3,7 @@
 OPTIONAL and UNTESTED against a robot or URSim: it needs the ur_rtde library
 (``pip install ur-rtde``), which is not a proxgate dependency and is not installed in
 proxgate's development environment.  The logic it shares with ``ur-cb2`` (command guard,
-connection epoch, stream/stop rule, payloads) is :class:`robot_iface.ur_cb2.UrCoreBase`
+connection epoch, stream/stop rule, payloads) is :class:`robot_iface.ur_base.UrCoreBase`
 and is tested there; :class:`UrRtdeCore` is tested in lock-step; the calls into ur_rtde
 (``RTDEReceiveInterface.getActualQ/getActualQd/getTimestamp``,
 ``RTDEControlInterface.speedJ/speedStop/setWatchdog/kickWatchdog/initPeriod/waitPeriod``)
@@ -25,11 +25,11 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from proxgate import sdnotify
-from proxgate.common import StopFlag
-from proxgate.config import Config
+from common import sdnotify
+from common.config import Config
+from common.process import StopFlag
 from robot_iface.command_guard import CommandGuard
-from robot_iface.ur_cb2 import (
+from robot_iface.ur_base import (
     Action,
     Backoff,
     RobotBus,
@@ -102,7 +102,7 @@ def run_rtde(cfg: Config, args: argparse.Namespace) -> int:
     core_s, link_s = settings_from(cfg, args)
     hz = getattr(args, "ur_rtde_hz", None) or cfg.controller.rate_hz
     if not (math.isfinite(hz) and 10.0 <= hz <= 500.0):
-        from proxgate.config import ConfigError
+        from common.config import ConfigError
 
         raise ConfigError("command line", "--ur-rtde-hz", "a frequency in [10, 500] Hz", hz)
     mods = _import_rtde()

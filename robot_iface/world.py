@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from proxgate import config as cfgmod
-from proxgate.config import ConfigError
+from common import config as cfgmod
+from common.config import ConfigError
 
 SCENARIO_DIR = cfgmod.REPO_ROOT / "configs" / "scenarios"
 SHAPES = ("box", "cylinder", "capsule", "sphere", "human_arm")

@@ -292,8 +292,8 @@ def router(procs: ProcessManager) -> str:
 @pytest.fixture(scope="module")
 def zenoh_session(zenoh_router: Router) -> Iterator[Any]:
     """A client session of the test process on ``zenoh_router``."""
-    from proxgate import bus
-    from proxgate.config import ZenohConfig
+    from common import bus
+    from common.config import ZenohConfig
 
     s = bus.open_session(ZenohConfig(router=zenoh_router.endpoint))
     try:

@@ -20,8 +20,8 @@ import yaml
 import zenoh
 from conftest import SLOWDOWN, free_port, proxgate_argv
 
-from proxgate import bus, topics
-from proxgate.config import DEFAULT_CONFIG, REPO_ROOT, AuthConfig, ConfigError, ZenohConfig
+from common import bus, topics
+from common.config import DEFAULT_CONFIG, REPO_ROOT, AuthConfig, ConfigError, ZenohConfig
 
 ACL = REPO_ROOT / "configs" / "zenoh-acl.json5"
 ROBOT = "ur10"
@@ -271,7 +271,7 @@ def test_auth_settings_from_config_and_environment(tmp_path):
 
 
 def test_config_auth_section_is_validated(tmp_path):
-    from proxgate import config
+    from common import config
 
     base = yaml.safe_load(DEFAULT_CONFIG.read_text())
     ok = config.merge(base, {"zenoh": {"auth": {"user": "robot", "password_file": "/p"}}})
@@ -365,7 +365,7 @@ def tls_cell(tmp_path_factory):
 
 def remote_session(d: Path, ep: str, cert: str | None, user: str | None = "remote-monitor"
                    ) -> zenoh.Session:
-    from proxgate.config import TlsConfig
+    from common.config import TlsConfig
 
     tls = TlsConfig(root_ca_certificate=str(d / "ca.pem"))
     if cert:

@@ -22,14 +22,14 @@ from conftest import SLOWDOWN, FirmwareThread, ProcessManager, Router, proxgate_
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common import config as cfgmod
+from common import topics
+from common.config import ConfigError
 from firmware_sim.board import Firmware
-from gateway import calibrate as cal
 from gateway.core import Gateway
 from gateway.fit import FitError, SweepPoint, fit_curve
-from proxgate import config as cfgmod
-from proxgate import topics
+from proxgate import calibrate as cal
 from proxgate.canhub import wait_for_hub
-from proxgate.config import ConfigError
 
 BOARD = 3
 ROBOT_NAME = "ur10"

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from proxgate import config, topics
+from common import config, topics
 from robot_iface.command_guard import (
     ACTIVE,
     DECELERATING,

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from proxgate import config
+from common import config
 
 DEFAULT = yaml.safe_load(config.DEFAULT_CONFIG.read_text())
 

@@ -15,10 +15,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common import config, topics
+from common.config import ALGORITHMS
 from controller.core import ControllerCore
 from controller.kinematics import Kinematics
-from proxgate import config, topics
-from proxgate.config import ALGORITHMS
 
 HOME = [0.0, -1.9, 1.9, -1.571, -1.571, 0.0]
 CONE_M = 0.15          # lateral radius within which a board sees a point in front of it

@@ -21,9 +21,9 @@ import pytest
 import yaml
 from conftest import Proc, ProcessManager, Router, proxgate_argv
 
+from common import bus, config, topics
+from common.config import ZenohConfig
 from controller.kinematics import Kinematics
-from proxgate import bus, config, topics
-from proxgate.config import ZenohConfig
 
 ROBOT = "ur10"
 BOARDS = tuple(range(1, 12))

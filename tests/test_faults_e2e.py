@@ -30,9 +30,9 @@ from pathlib import Path
 
 import pytest
 
-from proxgate import topics
+from common import topics
+from common.config import load as load_config
 from proxgate.canhub import query_stats
-from proxgate.config import load as load_config
 from proxgate.sim import realtime
 
 A = [0.0, -1.9, 1.9, -1.571, -1.571, 0.0]

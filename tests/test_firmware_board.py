@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common import config
+from common.config import ConfigError
 from firmware_sim.board import BOOT_S, REBASELINE_SAMPLES, Board, Firmware
 from firmware_sim.faults import BABBLE_HZ, REBOOT_SILENT_S, Fault, parse_fault_spec
 from protocol import codec, units
-from proxgate import config
-from proxgate.config import ConfigError
 
 CFG = config.load()
 DT = 0.001

@@ -18,11 +18,11 @@ from pathlib import Path
 import can
 import pytest
 
+from common import bus as pbus
+from common import config, topics
 from firmware_sim import cli as fcli
 from firmware_sim.board import Board
 from protocol import codec, units
-from proxgate import bus as pbus
-from proxgate import config, topics
 from proxgate.cli import build_parser
 
 REPO = Path(__file__).resolve().parent.parent

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common.config import Calibration
 from firmware_sim import sensor_model as sm
 from protocol import units
-from proxgate.config import Calibration
 
 CAL = Calibration()
 

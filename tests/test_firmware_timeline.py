@@ -9,10 +9,10 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
+from common.config import ConfigError
+from common.topics import PayloadError
 from firmware_sim.faults import Fault
 from firmware_sim.timeline import load_timeline, parse_timeline, parse_world_truth
-from proxgate.config import ConfigError
-from proxgate.topics import PayloadError
 
 REPO = Path(__file__).resolve().parent.parent
 TIMELINES = sorted((REPO / "configs" / "timelines").glob("*.yaml"))

@@ -8,12 +8,12 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
+from common.config import Calibration
 from gateway.calibration import (
     BoardCalibration,
     capacitance_shift_ff,
     distance_mm,
 )
-from proxgate.config import Calibration
 
 CAL = Calibration(cap_baseline_ff=8000.0, ind_baseline=1_900_000.0)
 amplitudes = st.floats(5.0, 5000.0)

@@ -12,9 +12,9 @@ from pathlib import Path
 import can
 import pytest
 
+from common.config import CanConfig
 from gateway import canio
 from protocol import codec
-from proxgate.config import CanConfig
 
 
 def anc(ts: float | None = None, drops: int | None = None) -> list[tuple[int, int, bytes]]:

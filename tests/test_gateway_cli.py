@@ -21,10 +21,10 @@ from pathlib import Path
 import pytest
 from conftest import SLOWDOWN, Collector, FirmwareThread, ProcessManager, Router, proxgate_argv
 
+from common import config, topics
 from firmware_sim.board import Firmware
 from firmware_sim.faults import Fault
 from gateway import cli as gwcli
-from proxgate import config, topics
 
 CFG = config.load()
 ROBOT = CFG.robot

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common import config, topics
 from gateway.core import DROP_REASONS, Gateway, GatewayParams, fast_data_fields
 from protocol import codec, units
-from proxgate import config, topics
 
 CFG = config.load()
 ROBOT = CFG.robot

@@ -14,9 +14,9 @@ import random
 
 import can
 
+from common import config
 from gateway.core import DECODED_KINDS, DROP_REASONS, Gateway
 from protocol import codec
-from proxgate import config
 
 N_FRAMES = 120_000
 

@@ -37,8 +37,8 @@ import pytest
 import yaml
 from conftest import IN_VM, SLOWDOWN, Collector, ProcessManager, Router, proxgate_argv
 
+from common import config, topics
 from protocol import codec
-from proxgate import config, topics
 
 pytestmark = pytest.mark.vcan
 

@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common import config
+from common.config import ConfigError
 from controller.kinematics import Kinematics
-from proxgate import config
-from proxgate.config import ConfigError
 
 # UR10 DH parameters (Universal Robots; NOTES.md section 7)
 D1, A2, A3, D4, D5, D6 = 0.1273, -0.612, -0.5723, 0.163941, 0.1157, 0.0922

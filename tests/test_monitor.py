@@ -18,8 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rich.console import Console
 
-from proxgate import bus, topics
-from proxgate.config import ZenohConfig
+from common import bus, topics
+from common.config import ZenohConfig
 from proxgate.monitor import STALE_AFTER_S, MonitorState, render_snapshot
 
 R = "ur10"

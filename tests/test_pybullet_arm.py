@@ -9,8 +9,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from proxgate import config
-from proxgate.config import ConfigError
+from common import config
+from common.config import ConfigError
 from robot_iface.pybullet_arm import SimArm, resolved_urdf_text, ur10_urdf_path
 from robot_iface.world import parse_scenario, quat_z_along
 

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from common import config
 from controller import qp
 from controller.kinematics import Kinematics
-from proxgate import config
 
 LIM = qp.SafetyLimits()
 I6 = np.eye(6)

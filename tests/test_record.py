@@ -27,8 +27,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from proxgate import bus, mcap_io, record, topics
-from proxgate.config import ZenohConfig, load
+from common import bus, topics
+from common.config import ZenohConfig, load
+from proxgate import mcap_io, record
 
 ROBOT = "ur10"
 T0 = 1_800_000_000_000_000_000  # ns

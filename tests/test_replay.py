@@ -19,8 +19,9 @@ import can
 import pytest
 from conftest import REPO, SLOWDOWN, proxgate_argv
 
-from proxgate import config as cfgmod
-from proxgate import mcap_io, topics
+from common import config as cfgmod
+from common import topics
+from proxgate import mcap_io
 from proxgate import replay as rp
 
 DURATION_S = 3.2  # long enough for the forearm to pass the box (nearest ~114 mm)

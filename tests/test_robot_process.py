@@ -14,7 +14,7 @@ import pytest
 import yaml
 from conftest import SLOWDOWN, Collector, proxgate_argv
 
-from proxgate import topics
+from common import topics
 
 ROBOT = "ur10"
 Q0 = [0.0, -1.9, 1.9, -1.571, -1.571, 0.0]

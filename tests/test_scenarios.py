@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import yaml
 
-from proxgate import config
-from proxgate.config import ConfigError
+from common import config
+from common.config import ConfigError
 from robot_iface.pybullet_arm import SimArm
 from robot_iface.world import (
     SCENARIO_DIR,

@@ -188,7 +188,7 @@ def test_the_run_config_is_the_merged_config_validated(tmp_path) -> None:
     """What every process of a run loads: base config + scenario + command line, checked."""
     import yaml
 
-    from proxgate.config import ConfigError
+    from common.config import ConfigError
     from robot_iface.world import load_scenario, scenario_config
 
     sc = load_scenario("static-metal")
@@ -213,7 +213,7 @@ def test_the_run_config_is_the_merged_config_validated(tmp_path) -> None:
 def test_on_socketcan_the_processes_use_vcan0_and_no_hub(tmp_path) -> None:
     """The layout a host with vcan gets (``--can socketcan:vcan0``); not started here (no
     CAN in this kernel; the SocketCAN path itself is covered by the vcan HIL tests)."""
-    from proxgate.config import load
+    from common.config import load
 
     stack = realtime.Stack(load(None, {"can": {"interface": "socketcan", "channel": "vcan0"}}),
                            None, can="socketcan", workdir=tmp_path)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from proxgate import bus, cli, config
+from common import bus, config
+from proxgate import cli
 
 REPO = Path(__file__).resolve().parent.parent
 INSTALL = REPO / "scripts" / "install-robot-pc"

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common import config
 from controller import trajectory as T
 from controller.kinematics import Kinematics
 from controller.trajectory import JointTrajectory
-from proxgate import config
 
 QD_MAX = np.array([2.16, 2.16, 3.15, 3.2, 3.2, 3.2])
 

@@ -29,20 +29,14 @@ from conftest import Proc, ProcessManager, Router, proxgate_argv
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from proxgate import bus, config, topics
-from proxgate.config import ConfigError
+from common import bus, config, topics
+from common.config import ConfigError
 from robot_iface import ur_rt, ur_script
 from robot_iface.command_guard import UR10_QD_MAX, CommandGuard
 from robot_iface.fake_ur import FakeUrModel, FakeUrServer
-from robot_iface.ur_cb2 import (
-    Backoff,
-    UrCb2Core,
-    UrSettings,
-    add_ur_arguments,
-    run_ur,
-    settings_from,
-)
-from robot_iface.ur_rtde import UrRtdeCore
+from robot_iface.ur_base import Backoff, UrSettings, add_ur_arguments, settings_from
+from robot_iface.ur_cb2 import UrCb2Core
+from robot_iface.ur_rtde import UrRtdeCore, run_rtde
 
 REPO = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -416,7 +410,7 @@ def test_rtde_backend_without_the_library_says_how_to_install_it(
     monkeypatch.setitem(sys.modules, "rtde_control", None)  # import fails
     args = parse_ur_args([])
     args.backend = "ur-rtde"
-    assert run_ur(config.load(), args) == 2
+    assert run_rtde(config.load(), args) == 2
     assert "pip install ur-rtde" in capsys.readouterr().err
 
 

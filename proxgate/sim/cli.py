@@ -6,8 +6,8 @@ import argparse
 import json
 import sys
 
-from proxgate.common import add_config_args
-from proxgate.config import ALGORITHMS
+from common.config import ALGORITHMS
+from common.process import add_config_args
 from proxgate.sim.metrics import TOUCH_FORCE_N, RunResult, format_result
 
 DEFAULT_SCENARIO = "static-metal"
@@ -67,7 +67,7 @@ def _overrides(args: argparse.Namespace) -> dict:
     if args.algorithm is not None:
         over.setdefault("controller", {})["algorithm"] = args.algorithm
     if getattr(args, "can", None):
-        from proxgate.config import parse_can_spec
+        from common.config import parse_can_spec
 
         over["can"] = parse_can_spec(args.can)
     if getattr(args, "router", None):

@@ -23,11 +23,11 @@ from typing import Any
 import can
 import numpy as np
 
+from common import topics
+from common.config import Config
 from controller.core import ControllerCore
 from firmware_sim.board import Firmware
 from gateway.core import Gateway
-from proxgate import topics
-from proxgate.config import Config
 from proxgate.sim.metrics import TOUCH_FORCE_N, RunLog, RunResult, summarise
 from robot_iface.command_guard import CommandGuard
 from robot_iface.pybullet_arm import SimArm

@@ -42,9 +42,9 @@ from typing import Any
 
 import yaml
 
-from proxgate import config as cfgmod
-from proxgate import topics
-from proxgate.config import Config
+from common import config as cfgmod
+from common import topics
+from common.config import Config
 from proxgate.sim.metrics import TOUCH_FORCE_N, RunLog, RunResult, summarise
 
 #: Processes in start order (stopped in the reverse order).
@@ -79,7 +79,7 @@ def _plain(x: Any) -> Any:
 
 
 def config_data(cfg: Config) -> dict[str, Any]:
-    """The mapping that ``proxgate.config`` parses back into ``cfg`` (without ``path``)."""
+    """The mapping that ``common.config`` parses back into ``cfg`` (without ``path``)."""
     d = _plain(dataclasses.asdict(cfg))
     d.pop("path", None)
     d["schema"] = cfgmod.SCHEMA_VERSION
@@ -106,7 +106,7 @@ def _close(a: Any, b: Any, key: str = "") -> list[str]:
 
 
 def write_config(cfg: Config, path: Path, overrides: dict[str, Any]) -> Config:
-    """Write ``cfg`` merged with ``overrides`` (``proxgate.config.merge``) to ``path`` and
+    """Write ``cfg`` merged with ``overrides`` (``common.config.merge``) to ``path`` and
     load it back; ``ConfigError`` if it does not validate or does not round-trip."""
     data = cfgmod.merge(config_data(cfg), overrides)
     path.write_text("# written by proxgate.sim.realtime: the config every process of the "
@@ -384,8 +384,8 @@ class Stack:
     def start(self, timeout: float = START_TIMEOUT_S, controller: bool = True) -> Stack:
         """Start every process in order and wait until each is up (the controller last,
         once every board is ``ok``)."""
-        from proxgate import bus
-        from proxgate.config import ZenohConfig
+        from common import bus
+        from common.config import ZenohConfig
 
         end = time.monotonic() + timeout
         try:

@@ -7,7 +7,7 @@ import signal
 import threading
 from typing import Any
 
-from proxgate import config as cfgmod
+from common import config as cfgmod
 
 
 def add_config_args(p: argparse.ArgumentParser, can: bool = False) -> None:

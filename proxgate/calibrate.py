@@ -12,7 +12,7 @@ The procedure, guided by prompts (or scripted with ``--sweep`` and ``--yes``):
    in fF and mm, then written into the config file as ``boards[i].calibration``
    (``cap_baseline_ff``, ``cap_amplitude_ff.<material>``, ``cap_decay_mm``), the rest of the
    file left as it was (a ``.bak`` copy is kept; the result is validated with
-   ``proxgate.config`` before it replaces the file, and read back after).
+   ``common.config`` before it replaces the file, and read back after).
 
 The session (``Session``, ``HoldWindow``), the drift correction and the config edit are
 pure; ``run`` is the shell (zenoh, prompts, files).
@@ -38,11 +38,11 @@ from typing import Any
 
 import yaml
 
+from common import config as cfgmod
+from common import topics
+from common.config import MATERIALS, Calibration, Config, ConfigError
+from common.process import add_config_args, load_config
 from gateway.fit import CurveFit, FitError, SweepPoint, fit_curve
-from proxgate import config as cfgmod
-from proxgate import topics
-from proxgate.common import add_config_args, load_config
-from proxgate.config import MATERIALS, Calibration, Config, ConfigError
 
 PROCESS = "calibrate"
 DEFAULT_SWEEP: dict[str, tuple[float, ...]] = {
@@ -441,7 +441,7 @@ def write_calibration(path: str | Path, board_id: int, values: dict[str, Any]
     """Write ``values`` into the board's calibration in the config file at ``path``.
 
     The old file is kept as ``<path>.bak``; the new text is validated before it atomically
-    replaces the file, and the file is read back with ``proxgate.config`` afterwards (the
+    replaces the file, and the file is read back with ``common.config`` afterwards (the
     backup is restored if that does not give the values written).  Returns
     ``(backup, layout_preserved)``.
     """
@@ -691,7 +691,7 @@ def run(args: argparse.Namespace) -> int:
     session = Session(args.board, sweep, rate_hz=cfg.sensors.rate_hz, settle_s=args.settle_s,
                       hold_s=args.hold_s, max_std_ff=args.max_std_ff)
 
-    from proxgate import bus
+    from common import bus
 
     if threading.current_thread() is threading.main_thread():
         # SIGTERM ends the run wherever it waits (a prompt too), closing the session;

@@ -15,7 +15,7 @@ from typing import Any
 
 import zenoh
 
-from proxgate.config import ConfigError, ZenohConfig
+from common.config import ConfigError, ZenohConfig
 
 # One zenoh identity per process (systemd unit), over the config's zenoh.auth.
 ENV_USER = "PROXGATE_ZENOH_USER"
