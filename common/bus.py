@@ -145,9 +145,38 @@ def zenoh_config(zc: ZenohConfig, mode: str = "client",
     return conf
 
 
+ROUTER_HINT_S = 3.0  # a client still waiting for its router this long says so, once
+
+
 def open_session(zc: ZenohConfig, mode: str = "client",
                  listen: list[str] | None = None) -> zenoh.Session:
-    return zenoh.open(zenoh_config(zc, mode, listen))
+    """Open a zenoh session.  A client waits for its router for as long as it takes (a
+    daemon starts before or after the router); after ``ROUTER_HINT_S`` it says on stderr
+    what it waits for.  zenoh's refusals (an endpoint in use, a malformed one) become a
+    ``ConfigError`` naming the endpoint."""
+    import sys
+    import threading
+
+    hint = None
+    if mode == "client":
+        hint = threading.Timer(ROUTER_HINT_S, lambda: print(
+            f"proxgate: waiting for the zenoh router at {zc.router}: start it with "
+            "`proxgate router` (or give --router ENDPOINT)", file=sys.stderr, flush=True))
+        hint.daemon = True
+        hint.start()
+    try:
+        return zenoh.open(zenoh_config(zc, mode, listen))
+    except zenoh.ZError as e:
+        where = listen if listen is not None else (
+            [zc.router, *zc.listen] if mode == "router" else [zc.router])
+        key = "zenoh.listen" if mode == "router" else "zenoh.router"
+        raise ConfigError(", ".join(where), key,
+                          "an endpoint zenoh can " + ("listen on (free, this host's)"
+                                                      if mode == "router" else "connect to"),
+                          _zerr(e)) from None
+    finally:
+        if hint is not None:
+            hint.cancel()
 
 
 def open_client_until(zc: ZenohConfig, stop: Any = None, deadline: float | None = None,

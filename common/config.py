@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -249,7 +250,17 @@ class _V:
         proto, _, rest = s.partition("/")
         if proto not in ("tcp", "tls", "udp", "quic", "unixsock-stream") or not rest:
             raise self.err(key, "a zenoh endpoint such as tcp/127.0.0.1:7447", v)
+        if proto != "unixsock-stream":
+            host, _, port = rest.split("?")[0].split("#")[0].rpartition(":")
+            if not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise self.err(key, f"a {proto} endpoint HOST:PORT with PORT in [1, 65535], "
+                               f"such as {proto}/127.0.0.1:7447", v)
         return s
+
+
+def check_endpoint(where: str, key: str, v: Any) -> str:
+    """A zenoh endpoint given outside a config file (``--listen``), checked as in one."""
+    return _V(where).endpoint(key, v)
 
 
 def _dc_kwargs(v: _V, key: str, raw: Any, cls: type, checks: dict[str, Any]) -> dict:
@@ -318,7 +329,7 @@ def _parse(file: str, data: Any) -> Config:
     pos = lambda k, x: v.num(k, x, 0.0, lo_open=True)  # noqa: E731
     nonneg = lambda k, x: v.num(k, x, 0.0)  # noqa: E731
     can_kw = _dc_kwargs(v, "can", top.get("can"), CanConfig, {
-        "interface": lambda k, x: v.str_(k, x),
+        "interface": lambda k, x: v.str_(k, x, can_interfaces()),
         "channel": lambda k, x: v.str_(k, x),
         "bitrate": lambda k, x: v.int_(k, x, 10_000, 8_000_000),
         "receive_buffer_bytes": lambda k, x: v.int_(k, x, 4096, 1 << 30),
@@ -415,11 +426,15 @@ def _parse(file: str, data: Any) -> Config:
     )
 
 
-def load(path: str | Path | None = None, overrides: dict | None = None) -> Config:
+def load(path: str | Path | None = None, overrides: dict | None = None,
+         options: Mapping[str, str] | None = None) -> Config:
     """Load and validate a config file (default ``configs/default.yaml``).
 
     ``overrides`` is a nested mapping merged over the file's values before validation
     (the CLI uses it for ``--can`` and friends), so overridden values are checked too.
+    ``options`` maps the dotted keys that overrides set to the command-line option that
+    set them (``{"trajectory.max_tcp_speed_m_s": "--speed"}``): an error in such a value
+    names the option, not the file.
     """
     p = Path(path) if path is not None else DEFAULT_CONFIG
     try:
@@ -434,7 +449,12 @@ def load(path: str | Path | None = None, overrides: dict | None = None) -> Confi
         data = {}
     if overrides:
         data = merge(data, overrides)
-    return _parse(str(p), data)
+    try:
+        return _parse(str(p), data)
+    except ConfigError as e:
+        if options and e.key in options:
+            raise ConfigError(options[e.key], e.key, e.expected, e.got) from None
+        raise
 
 
 def loads(text: str, name: str = "<string>") -> Config:
@@ -452,9 +472,20 @@ def merge(base: Any, over: Any) -> Any:
     return out
 
 
+def can_interfaces() -> tuple[str, ...]:
+    """The interface names python-can knows here (its own and its plugins')."""
+    from can.interfaces import VALID_INTERFACES
+
+    return tuple(sorted(VALID_INTERFACES))
+
+
 def parse_can_spec(spec: str) -> dict:
     """``socketcan:vcan0`` -> ``{"interface": "socketcan", "channel": "vcan0"}``."""
     iface, sep, chan = spec.partition(":")
     if not sep or not iface or not chan:
         raise ConfigError("--can", "can", "INTERFACE:CHANNEL such as socketcan:vcan0", spec)
+    if iface not in can_interfaces():
+        raise ConfigError("--can", "can.interface",
+                          f"INTERFACE:CHANNEL with INTERFACE one of {list(can_interfaces())}",
+                          spec)
     return {"interface": iface, "channel": chan}

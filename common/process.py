@@ -22,16 +22,27 @@ def add_config_args(p: argparse.ArgumentParser, can: bool = False) -> None:
                        "(such as socketcan:vcan0 or virtual:hil)")
 
 
-def load_config(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> cfgmod.Config:
-    """Load ``--config`` with the overrides given on the command line, validated."""
+# dotted config key -> the option of add_config_args that overrides it
+OPTIONS = {"can.interface": "--can", "can.channel": "--can", "zenoh.router": "--router"}
+
+
+def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The overrides of ``--can`` and ``--router`` as a nested mapping for ``config.load``."""
     over: dict[str, Any] = {}
     if getattr(args, "can", None):
         over["can"] = cfgmod.parse_can_spec(args.can)
     if getattr(args, "router", None):
         over.setdefault("zenoh", {})["router"] = args.router
+    return over
+
+
+def load_config(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> cfgmod.Config:
+    """Load ``--config`` with the overrides given on the command line, validated; an error
+    in a value that came from an option names the option."""
+    over = config_overrides(args)
     if extra:
         over = cfgmod.merge(over, extra)
-    return cfgmod.load(args.config, over)
+    return cfgmod.load(args.config, over, OPTIONS)
 
 
 class StopFlag:

@@ -62,6 +62,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except Exception as e:  # noqa: BLE001 - the expected failures of the I/O shells
+        import can
+
+        if isinstance(e, can.CanError):
+            print(f"proxgate {args.subcommand}: CAN error: {e} (check --can / can.interface "
+                  "and can.channel; `ip link` lists this host's CAN interfaces)",
+                  file=sys.stderr)
+            return 1
+        if isinstance(e, OSError):
+            print(f"proxgate {args.subcommand}: error: {e}", file=sys.stderr)
+            return 1
+        raise
 
 
 if __name__ == "__main__":

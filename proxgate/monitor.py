@@ -307,8 +307,9 @@ class MonitorState:
     # ------------------------------------------------------------------ rendering
 
     def render(self, t: float) -> Any:
-        """A rich renderable of the snapshot at ``t``."""
-        return render_snapshot(self.snapshot(t))
+        """A rich renderable of the snapshot at ``t``, laid out for the terminal it is
+        drawn on (:class:`View`)."""
+        return View(self.snapshot(t))
 
 
 def _f(v: Any, fmt: str = "{:.1f}", none: str = "-") -> str:
@@ -330,22 +331,148 @@ def _age(row: dict[str, Any]) -> str:
     return f"[bold red]STALE {text}[/]" if row["stale"] else text
 
 
-def render_snapshot(snap: dict[str, Any]) -> Any:
-    from rich import box
-    from rich.console import Group
-    from rich.table import Table
+# below this size the compact layout is drawn (everything on one 80x24 screen)
+FULL_MIN_WIDTH = 120
+FULL_MIN_HEIGHT = 40
+
+
+class View:
+    """A snapshot drawn in the layout that fits the console: the full tables from
+    ``FULL_MIN_WIDTH`` x ``FULL_MIN_HEIGHT`` up, else the compact one, which keeps every
+    section (boards, controller, robot, processes) on an 80x24 terminal."""
+
+    def __init__(self, snap: dict[str, Any]):
+        self.snap = snap
+
+    def __rich_console__(self, console: Any, options: Any) -> Any:
+        full = options.max_width >= FULL_MIN_WIDTH and console.height >= FULL_MIN_HEIGHT
+        yield render_snapshot(self.snap) if full else render_compact(self.snap)
+
+
+HEALTH_COLOUR = {"ok": "green", "stale": "yellow", "lost": "red", "fault": "red",
+                 "unknown": "dim"}
+
+
+def _header(snap: dict[str, Any]) -> Any:
     from rich.text import Text
 
-    colour = {"ok": "green", "stale": "yellow", "lost": "red", "fault": "red",
-              "unknown": "dim"}
     router = snap["router"]
-    head = Text.from_markup(
+    return Text.from_markup(
         f"[bold]proxgate monitor[/] robot [bold]{snap['robot_name']}[/]   router: "
         + ("[green]connected[/]" if router["connected"] else "[bold red]NOT CONNECTED[/]")
         + f"   messages {snap['messages']}   malformed "
         + (f"[bold red]{snap['malformed']['total']}[/]" if snap["malformed"]["total"]
            else "0"))
-    bt = Table(title="boards", box=box.SIMPLE_HEAD, title_justify="left", pad_edge=False)
+
+
+def _health_cell(b: dict[str, Any]) -> str:
+    h = b["health"] or "-"
+    if b["health"] is not None and b["health_stale"]:
+        return f"[yellow]{h}?[/]"
+    return f"[{HEALTH_COLOUR.get(h, 'white')}]{h}[/]"
+
+
+def _process_cell(p: dict[str, Any]) -> str:
+    if not p["seen"]:
+        return "[dim]not seen[/]"
+    return "[green]alive[/]" if p["alive"] else "[bold red]GONE[/]"
+
+
+def _gateway_line(g: dict[str, Any]) -> str:
+    if not g["seen"]:
+        return "gateway: [dim]no stats[/]"
+    return (f"gateway: {_f(g['frames_total'], '{}')} frames, kernel drops "
+            f"{_f(g['kernel_drops'], '{}')}, stats age {_age(g)}")
+
+
+def _malformed_line(snap: dict[str, Any]) -> Any:
+    from rich.text import Text
+
+    m = snap["malformed"]
+    if not m["total"]:
+        return None
+    last = m["last"] or {}
+    return Text(f"malformed: {m['total']} "
+                f"({', '.join(f'{k} {v}' for k, v in sorted(m['by_topic'].items()))})"
+                f"; last on {last.get('key')}: {last.get('reason')}", style="red",
+                overflow="ellipsis", no_wrap=True)
+
+
+def render_compact(snap: dict[str, Any]) -> Any:
+    """Every section on one 80x24 screen: boards on the left, controller, robot and
+    processes on the right, joint speeds across the bottom."""
+    from rich.console import Group
+    from rich.table import Table
+    from rich.text import Text
+
+    bt = Table(box=None, pad_edge=False, padding=(0, 1), show_edge=False,
+               title="boards", title_justify="left", title_style="bold")
+    for col, just in (("id", "right"), ("name", "left"), ("mm", "right"), ("mat", "left"),
+                      ("health", "left"), ("Hz", "right")):
+        bt.add_column(col, justify=just, no_wrap=True, overflow="crop",
+                      max_width=12 if col == "name" else None)
+    for bid, b in snap["boards"].items():
+        dist = "none" if b["seen"] and b["distance_mm"] is None else _f(b["distance_mm"])
+        # the reason is in the full layout; here the state alone
+        bt.add_row(bid, b["name"], dist, (b["material"] or "-")[:5], _health_cell(b),
+                   _f(b["rate_hz"], "{:.0f}"),
+                   style="dim" if b["stale"] else "")
+    c, cmd, r = snap["controller"], snap["command"], snap["robot"]
+    mode = _f(c["mode"])
+    if c["seen"] and c["stale"]:
+        mode = f"[bold red]STALE[/] ({mode})"
+    wd = _f(r["watchdog"])
+    if r["status_seen"] and r["status_stale"]:
+        wd = f"[bold red]STALE[/] ({wd})"
+    lines = [
+        "[bold]controller[/]",
+        f"{mode} {_f(c['algorithm'])}",
+        f"reason {_f(c['reason'])}",
+        f"tank {_f(c['tank_energy_j'], '{:.3f}')} J  zeta {_f(c['damping_ratio'], '{:.2f}')}",
+        f"K {_f(c['stiffness_n_m'], '{:.0f}')} D {_f(c['damping_ns_m'], '{:.0f}')}",
+        f"QP {_f(c['qp_status'])} act {len(c['qp_active'] or [])}",
+        f"near {_f(c['nearest_mm'])} mm {_f(c['nearest_material'])} "
+        f"b{_f(c['nearest_board'], '{}')}",
+        f"status {_f(c['rate_hz'], '{:.0f}')} Hz {_age(c)}",
+        f"cmd {_f(cmd['mode'])} {_f(cmd['rate_hz'], '{:.0f}')} Hz {_age(cmd)}",
+        "[bold]robot[/]",
+        f"TCP {_f(r['tcp_speed_m_s'], '{:.3f}')} m/s  wd {wd}",
+        f"{_f(r['backend'])} / {_f(r['source'])}",
+        f"state {_f(r['rate_hz'], '{:.0f}')} Hz {_age(r)}",
+        "[bold]processes[/]",
+    ]
+    procs = list(snap["processes"].items())
+    for i in range(0, len(procs), 2):
+        lines.append("  ".join(f"{n} {_process_cell(p)}" for n, p in procs[i:i + 2]))
+    side = Table.grid()
+    side.add_column(no_wrap=True, overflow="ellipsis")
+    for line in lines:
+        side.add_row(Text.from_markup(line, overflow="ellipsis"))
+    body = Table.grid(padding=(0, 2))
+    body.add_column(no_wrap=True, min_width=38)
+    body.add_column(no_wrap=True, max_width=36)
+    body.add_row(bt, side)
+    parts: list[Any] = [
+        _header(snap), Text.from_markup(_gateway_line(snap["gateway"])), body,
+        Text.from_markup(f"qd robot {_f(r['qd'], '{:+.2f}')}", overflow="ellipsis"),
+        Text.from_markup(f"qd cmd   {_f(cmd['qd'], '{:+.2f}')}", overflow="ellipsis"),
+    ]
+    m = _malformed_line(snap)
+    if m is not None:
+        parts.append(m)
+    return Group(*parts)
+
+
+def render_snapshot(snap: dict[str, Any]) -> Any:
+    """The full layout (a terminal of at least ``FULL_MIN_WIDTH`` x ``FULL_MIN_HEIGHT``)."""
+    from rich import box
+    from rich.console import Group
+    from rich.table import Table
+    from rich.text import Text
+
+    head = _header(snap)
+    bt = Table(title="boards", box=box.SIMPLE_HEAD, title_justify="left", pad_edge=False,
+               show_edge=False, title_style="bold")
     reasons = any(b["health_reason"] for b in snap["boards"].values())
     cols = ["id", "name", "dist mm", "material", "appr mm/s", "health", "rate Hz", "age"]
     if reasons:
@@ -354,18 +481,15 @@ def render_snapshot(snap: dict[str, Any]) -> Any:
         bt.add_column(col, no_wrap=True, justify="right" if col in (
             "id", "dist mm", "appr mm/s", "rate Hz") else "left")
     for bid, b in snap["boards"].items():
-        h = b["health"] or "-"
-        hs = f"[{colour.get(h, 'white')}]{h}[/]"
-        if b["health"] is not None and b["health_stale"]:
-            hs = f"[yellow]{h}?[/]"
         dist = "none" if b["seen"] and b["distance_mm"] is None else _f(b["distance_mm"])
-        row = [bid, b["name"], dist, _f(b["material"]), _f(b["approach_speed_mm_s"]), hs,
-               _f(b["rate_hz"]), _age(b)]
+        row = [bid, b["name"], dist, _f(b["material"]), _f(b["approach_speed_mm_s"]),
+               _health_cell(b), _f(b["rate_hz"]), _age(b)]
         if reasons:
             row.insert(6, _f(b["health_reason"]))
         bt.add_row(*row, style="dim" if b["stale"] else "")
     c, cmd = snap["controller"], snap["command"]
-    ct = Table(title="controller", show_header=False, title_justify="left", box=box.SIMPLE)
+    ct = Table(title="controller", show_header=False, title_justify="left", box=None,
+               pad_edge=False, title_style="bold")
     ct.add_column("k")
     ct.add_column("v")
     mode = _f(c["mode"])
@@ -383,7 +507,8 @@ def render_snapshot(snap: dict[str, Any]) -> Any:
     ct.add_row("command", f"{_f(cmd['mode'])}  qd {_f(cmd['qd'], '{:+.3f}')}")
     ct.add_row("command rate / age", f"{_f(cmd['rate_hz'])} Hz / {_age(cmd)}")
     r = snap["robot"]
-    rt = Table(title="robot", show_header=False, title_justify="left", box=box.SIMPLE)
+    rt = Table(title="robot", show_header=False, title_justify="left", box=None,
+               pad_edge=False, title_style="bold")
     rt.add_column("k")
     rt.add_column("v")
     rt.add_row("joint speeds rad/s", _f(r["qd"], "{:+.3f}"))
@@ -394,29 +519,18 @@ def render_snapshot(snap: dict[str, Any]) -> Any:
     rt.add_row("watchdog", wd)
     rt.add_row("backend / source", f"{_f(r['backend'])} / {_f(r['source'])}")
     rt.add_row("state rate / age", f"{_f(r['rate_hz'])} Hz / {_age(r)}")
-    pt = Table(title="processes", show_header=False, title_justify="left", box=box.SIMPLE)
+    pt = Table(title="processes", show_header=False, title_justify="left", box=None,
+               pad_edge=False, title_style="bold")
     pt.add_column("process")
     pt.add_column("state")
     for name, p in snap["processes"].items():
-        if not p["seen"]:
-            pt.add_row(name, "[dim]not seen[/]")
-        elif p["alive"]:
-            pt.add_row(name, "[green]alive[/]")
-        else:
-            pt.add_row(name, "[bold red]GONE[/]")
-    g = snap["gateway"]
-    if g["seen"]:
-        gline = (f"gateway: {_f(g['frames_total'], '{}')} frames, kernel drops "
-                 f"{_f(g['kernel_drops'], '{}')}, stats age {_age(g)}")
-    else:
-        gline = "gateway: [dim]no stats[/]"
-    parts: list[Any] = [head, Text.from_markup(gline), bt, ct, rt, pt]
-    m = snap["malformed"]
-    if m["total"]:
-        last = m["last"] or {}
-        parts.append(Text(f"malformed: {m['total']} "
-                          f"({', '.join(f'{k} {v}' for k, v in sorted(m['by_topic'].items()))})"
-                          f"; last on {last.get('key')}: {last.get('reason')}", style="red"))
+        pt.add_row(name, _process_cell(p))
+    low = Table.grid(padding=(0, 4))
+    low.add_row(rt, pt)
+    parts: list[Any] = [head, Text.from_markup(_gateway_line(snap["gateway"])), bt, ct, low]
+    m = _malformed_line(snap)
+    if m is not None:
+        parts.append(m)
     return Group(*parts)
 
 
@@ -522,7 +636,8 @@ def run(args: argparse.Namespace) -> int:
         else:
             from rich.console import Console
 
-            Console(width=None if sys.stdout.isatty() else 110).print(render_snapshot(snap))
+            Console(width=None if sys.stdout.isatty() else FULL_MIN_WIDTH,
+                    height=None if sys.stdout.isatty() else FULL_MIN_HEIGHT).print(View(snap))
         return 0 if snap["router"]["connected"] else 1
     return 0
 

@@ -175,6 +175,15 @@ def record(cfg: Config, args: argparse.Namespace, stop: StopFlag | threading.Eve
         print(f"proxgate record: {args.output} exists; a recording is never overwritten",
               file=sys.stderr)
         return 2
+    out_dir = Path(args.output).parent if args.output else Path(args.output_dir)
+    try:  # before waiting for the router: a bad place to write is known at once
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if not os.access(out_dir, os.W_OK):
+            raise PermissionError(f"{out_dir}: not writable")
+    except OSError as e:
+        print(f"proxgate record: cannot write recordings into {out_dir} ({e}); give "
+              "--output-dir DIR or --output FILE somewhere writable", file=sys.stderr)
+        return 2
     config_blob = Path(cfg.path).read_bytes() if Path(cfg.path).is_file() else b""
     meta = {"robot": robot, "proxgate_version": __version__, "host": socket.gethostname(),
             "config": str(cfg.path), "keys": json.dumps(keys),

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from common import bus, sdnotify
+from common import config as cfgmod
 from common.process import StopFlag, add_config_args, load_config
 
 
@@ -19,7 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args)
     stop = StopFlag().install()
-    listen = args.listen if args.listen else [cfg.zenoh.router, *cfg.zenoh.listen]
+    listen = ([cfgmod.check_endpoint("--listen", "listen", e) for e in args.listen]
+              if args.listen else [cfg.zenoh.router, *cfg.zenoh.listen])
     with bus.open_session(cfg.zenoh, mode="router", listen=listen) as session:
         token = session.liveliness().declare_token(f"proxgate/{cfg.robot}/alive/router")
         print(f"proxgate router: listening on {', '.join(listen)}", file=sys.stderr, flush=True)

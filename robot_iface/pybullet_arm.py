@@ -30,12 +30,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pybullet as pb
 
 from common.config import Config, ConfigError
 from common.robot_model import ur10_urdf_path
 from robot_iface import sensing
+from robot_iface.quiet_import import import_quietly
 from robot_iface.world import ApproachTrack, Obstacle, Scenario, quat_from_rpy, waypoint_pose
+
+pb = import_quietly("pybullet")
 
 ROBOT_GROUP = 0x1
 OBSTACLE_GROUP = 0x2

@@ -12,7 +12,7 @@ places the bodies.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -319,13 +319,16 @@ def load_scenario(name_or_path: str | Path, links: Sequence[str] | None = None) 
 
 
 def scenario_config(scenario: Scenario, config_path: str | Path | None = None,
-                    overrides: dict[str, Any] | None = None) -> cfgmod.Config:
+                    overrides: dict[str, Any] | None = None,
+                    options: Mapping[str, str] | None = None) -> cfgmod.Config:
     """The config file with the scenario's ``config:`` overrides merged in, validated.
 
-    ``overrides`` (command-line ones) are applied last.  An error the scenario's keys
-    cause names the scenario file and ``config.<key>``.
+    ``overrides`` (command-line ones) are applied last; ``options`` names the option of
+    each (``config.load``).  An error the scenario's keys cause names the scenario file
+    and ``config.<key>``.
     """
-    base = cfgmod.load(config_path, overrides)  # the config itself must be valid alone
+    # the config itself must be valid alone
+    base = cfgmod.load(config_path, overrides, options)
     if not scenario.config:
         return base
     merged = cfgmod.merge(scenario.config, overrides or {})

@@ -65,7 +65,7 @@ def cmd(t: float) -> bytes:
 
 
 def text(state: MonitorState, t: float) -> str:
-    c = Console(width=140, record=True, color_system=None)
+    c = Console(width=140, height=60, record=True, color_system=None)  # the full layout
     c.print(state.render(t))
     return c.export_text()
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
-from common.config import ALGORITHMS
+from common import process
+from common.config import ALGORITHMS, ConfigError
 from common.process import add_config_args
 from proxgate.sim.metrics import TOUCH_FORCE_N, RunResult, format_result
 
@@ -60,53 +62,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "can-hub or vcan0, robot, firmware-sim, gateway, controller)")
 
 
+# dotted config key -> the option that overrides it, so that errors name the option
+OPTIONS = {**process.OPTIONS, "trajectory.max_tcp_speed_m_s": "--speed",
+           "controller.algorithm": "--algorithm"}
+
+
 def _overrides(args: argparse.Namespace) -> dict:
-    over: dict = {}
+    over: dict = process.config_overrides(args)
     if args.speed is not None:
         over.setdefault("trajectory", {})["max_tcp_speed_m_s"] = args.speed
     if args.algorithm is not None:
         over.setdefault("controller", {})["algorithm"] = args.algorithm
-    if getattr(args, "can", None):
-        from common.config import parse_can_spec
-
-        over["can"] = parse_can_spec(args.can)
-    if getattr(args, "router", None):
-        over.setdefault("zenoh", {})["router"] = args.router
     return over
 
 
-def _import_pybullet_quietly() -> None:
-    """pybullet's C module prints its build time on stdout at import: keep stdout for
-    the results (``--json`` prints one JSON object)."""
-    if "pybullet" in sys.modules:
-        return
-    import os
-
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-            import pybullet  # noqa: F401
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+def _check_args(args: argparse.Namespace) -> None:
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigError("--duration", "duration", "a positive number of seconds",
+                          args.duration)
+    if not (math.isfinite(args.touch_force) and args.touch_force >= 0):
+        raise ConfigError("--touch-force", "touch_force", "a force >= 0 N", args.touch_force)
 
 
 def run_one(args: argparse.Namespace, scenario_ref: str, algorithm: str | None,
             speed: float | None, plot_dir: str | None = None) -> RunResult:
-    _import_pybullet_quietly()
-    from proxgate.sim.lockstep import run_lockstep
     from robot_iface.world import load_scenario, scenario_config
 
     scenario = load_scenario(scenario_ref)
     ns = argparse.Namespace(**{**vars(args), "speed": speed, "algorithm": algorithm})
-    cfg = scenario_config(scenario, args.config, _overrides(ns))
+    cfg = scenario_config(scenario, args.config, _overrides(ns), OPTIONS)
+    # pybullet (and its banner) only once the inputs are known to be good
+    from proxgate.sim.lockstep import run_lockstep
     if args.realtime:
         from proxgate.sim.realtime import run_realtime
 
         result, log = run_realtime(cfg, scenario, seed=args.seed, duration_s=args.duration,
-                                   gui=args.gui, touch_force_n=args.touch_force)
+                                   gui=args.gui, touch_force_n=args.touch_force,
+                                   router=getattr(args, "router", None))
     else:
         result, log = run_lockstep(cfg, scenario, seed=args.seed,
                                    duration_s=args.duration, gui=args.gui,
@@ -120,6 +112,7 @@ def run_one(args: argparse.Namespace, scenario_ref: str, algorithm: str | None,
 
 
 def run(args: argparse.Namespace) -> int:
+    _check_args(args)
     if args.table:
         from proxgate.sim.table import format_table, run_table, table_json
 

@@ -262,13 +262,17 @@ class Stack:
     ``can``: ``"hub"`` (default unless the config is on SocketCAN and the channel exists)
     or ``"socketcan"``; ``workdir``: where the config, scenario and logs go (default a new
     temporary directory, removed by ``close()`` unless a process failed or ``keep``);
-    ``nice``: run every process at this niceness (negative ones only as root).
+    ``nice``: run every process at this niceness (negative ones only as root);
+    ``router``: the endpoint of a zenoh router that is already running (``--router``): the
+    stack uses it and starts none, so that tools connected to it (``proxgate monitor``)
+    see the run; default: a router of the stack's own on a free port.
     """
 
     def __init__(self, cfg: Config, scenario: Any | None, *, seed: int = 0,
                  gui: bool = False, firmware_args: list[str] | tuple[str, ...] = (),
                  can: str | None = None, workdir: str | Path | None = None,
-                 keep: bool = False, log: Any = None, nice: int | None = None):
+                 keep: bool = False, log: Any = None, nice: int | None = None,
+                 router: str | None = None):
         self.t_created = time.time()
         # a higher priority for every process (negative: needs root), as the robot PC's
         # real-time drop-ins give them; ignored where not allowed
@@ -284,8 +288,18 @@ class Stack:
         self.seed = seed
         self.gui = gui
         self.firmware_args = list(firmware_args)
-        self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.own_router = router is None
+        if router is None:
+            self.port = free_port()
+            self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        else:
+            cfgmod.check_endpoint("--router", "zenoh.router", router)
+            host, _, port = router.partition("/")[2].rpartition(":")
+            if not router.startswith("tcp/") or host not in ("127.0.0.1", "localhost"):
+                raise cfgmod.ConfigError("--router", "zenoh.router", "a router of this host "
+                                         "(tcp/127.0.0.1:PORT) for a real-time run", router)
+            self.port = int(port)
+            self.endpoint = router
         if can is None:
             can = "socketcan" if (cfg.can.interface == "socketcan"
                                   and socketcan_available(cfg.can.channel)) else "hub"
@@ -389,8 +403,20 @@ class Stack:
 
         end = time.monotonic() + timeout
         try:
-            self.start_process("router")
-            _wait_port(self.port, end, self)
+            if self.own_router:
+                self.start_process("router")
+                _wait_port(self.port, end, self)
+                self._say(f"zenoh router at {self.endpoint} (watch the run with: "
+                          f"proxgate monitor --router {self.endpoint})")
+            else:
+                try:
+                    _wait_port(self.port, min(end, time.monotonic() + 3.0), self)
+                except TimeoutError:
+                    raise cfgmod.ConfigError(
+                        "--router", "zenoh.router", "a running zenoh router (start "
+                        "`proxgate router` first, or leave --router out and the run starts "
+                        "its own)", self.endpoint) from None
+                self._say(f"using the zenoh router at {self.endpoint}")
             if self.can_kind == "hub" and self.start_hub:
                 self.start_process("can-hub")
                 self._until(end, lambda: _hub_up(self.channel, self.hub_dir), "the can-hub")
@@ -540,7 +566,7 @@ def _wait_port(port: int, end: float, stack: Stack) -> None:
         except OSError:
             stack.check_alive()
             if time.monotonic() > end:
-                raise TimeoutError(f"the router does not listen on {port}\n"
+                raise TimeoutError(f"no router listens on {port}\n"
                                    f"{stack.logs()}") from None
             time.sleep(0.05)
 
@@ -709,7 +735,6 @@ def run_stack(stack: Stack, duration_s: float, touch_force_n: float = TOUCH_FORC
         raise RealtimeError("the controller has not published yet")
     t0 = float(first[0][2].get("t_pub", first[0][0]))
     ticks = TickLogger(stack.cfg, t0)
-    wall0 = time.perf_counter()
     cpu0 = cpu_times()
     completion: float | None = None
     deadline = t0 + duration_s
@@ -734,7 +759,7 @@ def run_stack(stack: Stack, duration_s: float, touch_force_n: float = TOUCH_FORC
     result = summarise(log, scenario=scenario_name, algorithm=stack.cfg.controller.algorithm,
                        speed=stack.cfg.trajectory.max_tcp_speed_m_s, seed=stack.seed,
                        completion_time_s=completion,
-                       wall_time_s=time.perf_counter() - wall0, touch_force_n=touch_force_n)
+                       wall_time_s=t_end - t0, touch_force_n=touch_force_n)
     return RealtimeRun(result, log, t0, t_end, cap, stack, dict(ticks.malformed),
                        machine_load(cpu0, cpu_times()))
 
@@ -770,10 +795,11 @@ def realtime_run(cfg: Config, scenario: Any, seed: int = 0, duration_s: float | 
 
 
 def run_realtime(cfg: Config, scenario: Any, seed: int = 0, duration_s: float | None = None,
-                 gui: bool = False,
-                 touch_force_n: float = TOUCH_FORCE_N) -> tuple[RunResult, RunLog]:
+                 gui: bool = False, touch_force_n: float = TOUCH_FORCE_N,
+                 router: str | None = None) -> tuple[RunResult, RunLog]:
     """``proxgate sim --realtime``: the whole stack as separate processes, on the wall
-    clock; the same (RunResult, RunLog) as ``run_lockstep``."""
+    clock; the same (RunResult, RunLog) as ``run_lockstep``.  ``router``: use this running
+    router instead of starting one (``--router``)."""
     run = realtime_run(cfg, scenario, seed=seed, duration_s=duration_s, gui=gui,
-                       touch_force_n=touch_force_n)
+                       touch_force_n=touch_force_n, router=router)
     return run.result, run.log
