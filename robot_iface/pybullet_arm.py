@@ -263,6 +263,11 @@ class SimArm:
         self.contact_log: list[tuple[float, Contact]] = []
         for body, tr in list(self._tracks.items()):
             self._tracks[body] = ApproachTrack(tr.o)
+        # the scene's clock: scripted obstacles move from the task's start (the first
+        # non-zero velocity command), so that they meet the arm whenever it starts, in
+        # lock-step and in real time alike; "absolute" timing runs it from reset
+        absolute = self.scenario is not None and self.scenario.timing == "absolute"
+        self.task_t0: float | None = 0.0 if absolute else None
         self._place_obstacles(0.0, 0.0)
         self._drive()
 
@@ -286,6 +291,8 @@ class SimArm:
         if qd.shape != (6,) or not np.all(np.isfinite(qd)):
             raise ValueError(f"qd: expected 6 finite joint velocities, got {qd!r}")
         self._qd_cmd = np.clip(qd, -self.qd_max, self.qd_max)
+        if self.task_t0 is None and np.any(self._qd_cmd != 0.0):
+            self.task_t0 = self.time
         self._drive()
 
     def _link_frame(self, link: int) -> tuple[np.ndarray, np.ndarray]:
@@ -371,7 +378,9 @@ class SimArm:
         best: dict[tuple[int, int], Contact] = {}
         t0 = self.time
         for i in range(self.substeps):
-            self._place_obstacles(t0 + (i + 1) * self.physics_dt, self.physics_dt)
+            if self.task_t0 is not None:  # until the task starts, the scene waits
+                self._place_obstacles(t0 - self.task_t0 + (i + 1) * self.physics_dt,
+                                      self.physics_dt)
             pb.stepSimulation(physicsClientId=c)
             self.physics_steps += 1
             self._collect_contacts(best)

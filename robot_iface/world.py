@@ -86,6 +86,9 @@ class Scenario:
     config: dict[str, Any] = field(default_factory=dict)  # overrides of config keys
     q0: tuple[float, ...] | None = None  # initial joints (default: first waypoint)
     obstacles: tuple[Obstacle, ...] = ()
+    # "task": scripted motions' times count from the task's start (the arm's first
+    # reference motion); "absolute": from the start of the run
+    timing: str = "task"
 
     def obstacle(self, name: str) -> Obstacle:
         for o in self.obstacles:
@@ -252,8 +255,8 @@ def parse_scenario(data: Any, path: str | Path, links: Sequence[str] | None = No
     ``links``, when given, are the arm's link names that ``target.link`` must be one of.
     """
     c = _Check(str(path))
-    m = c.mapping("", data, ("name", "description", "duration_s", "config", "arm", "obstacles"),
-                  ("name",))
+    m = c.mapping("", data, ("name", "description", "duration_s", "config", "arm", "obstacles",
+                             "timing"), ("name",))
     name = c.str_("name", m["name"])
     desc = m.get("description", "")
     if not isinstance(desc, str):
@@ -282,8 +285,9 @@ def parse_scenario(data: Any, path: str | Path, links: Sequence[str] | None = No
         if links is not None and o.target is not None and o.target.link not in links:
             raise c.err(f"{o.key}.target.link", f"a link of the arm: one of {list(links)}",
                         o.target.link)
+    timing = c.str_("timing", m.get("timing", "task"), ("task", "absolute"))
     return Scenario(name=name, path=str(path), description=desc.strip(), duration_s=duration,
-                    config=over, q0=q0, obstacles=obstacles)
+                    config=over, q0=q0, obstacles=obstacles, timing=timing)
 
 
 def scenario_names() -> list[str]:

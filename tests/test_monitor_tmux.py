@@ -14,7 +14,7 @@ import sys
 import time
 
 import pytest
-from test_monitor import ctrl_status, cmd, health, joints, prox, robot_status
+from test_monitor import cmd, ctrl_status, health, joints, prox, robot_status
 
 from common import bus, config, topics
 from common.config import ZenohConfig

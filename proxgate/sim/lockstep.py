@@ -154,6 +154,7 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
             if "tank_energy_j" in status:
                 log.tank_energy_j.append(float(status["tank_energy_j"]))
             log.mode.append(str((stack.last_cmd or {}).get("mode", "run")))
+            log.reason.append(str((stack.last_cmd or {}).get("reason", "")))
             log.peak_force_n.append(peak)
             log.contacts.append(contacts[0].as_dict() if contacts else {})
             if hooks and hooks.on_tick:

@@ -30,6 +30,7 @@ class RunLog:
     tcp_xyz: list[tuple[float, float, float]] = field(default_factory=list)
     tank_energy_j: list[float] = field(default_factory=list)
     mode: list[str] = field(default_factory=list)
+    reason: list[str] = field(default_factory=list)  # the command's reason (why not run)
     peak_force_n: list[float] = field(default_factory=list)  # per tick, 0 without contact
     contacts: list[dict[str, Any]] = field(default_factory=list)  # first contact per tick
 
@@ -50,6 +51,8 @@ class RunResult:
     stops: int
     sim_time_s: float
     wall_time_s: float
+    # (time, reason) of each controlled stop, the reason the controller gave
+    stop_reasons: tuple[tuple[float, str], ...] = ()
 
     def as_json(self) -> dict[str, Any]:
         return {
@@ -66,6 +69,8 @@ class RunResult:
             else [_r(self.tank_energy_j[0], 4), _r(self.tank_energy_j[1], 4)],
             "first_contact_t_s": _r(self.first_contact_t, 3),
             "controlled_stops": self.stops,
+            "controlled_stop_reasons": [{"t_s": _r(t, 3), "reason": why}
+                                        for t, why in self.stop_reasons],
             "sim_time_s": _r(self.sim_time_s, 3),
             "wall_time_s": _r(self.wall_time_s, 3),
         }
@@ -90,8 +95,11 @@ def summarise(log: RunLog, *, scenario: str, algorithm: str, speed: float, seed:
     first = next((i for i, c in enumerate(log.contacts) if c), None)
     peak = max(log.peak_force_n, default=0.0)
     tank = (min(log.tank_energy_j), max(log.tank_energy_j)) if log.tank_energy_j else None
-    stops = sum(1 for a, b in zip(log.mode, log.mode[1:], strict=False)
-                if a == "run" and b != "run")
+    stop_at = [i + 1 for i, (a, b) in enumerate(zip(log.mode, log.mode[1:], strict=False))
+               if a == "run" and b != "run"]
+    stops = len(stop_at)
+    reasons = tuple((log.t[i], log.reason[i] if i < len(log.reason) else "")
+                    for i in stop_at)
     return RunResult(
         scenario=scenario, algorithm=algorithm, speed_m_s=speed, seed=seed,
         outcome=outcome_of(peak, first is not None, touch_force_n),
@@ -102,6 +110,7 @@ def summarise(log: RunLog, *, scenario: str, algorithm: str, speed: float, seed:
         tank_energy_j=tank,
         first_contact_t=None if first is None else log.t[first],
         stops=stops,
+        stop_reasons=reasons,
         sim_time_s=log.t[-1] if log.t else 0.0,
         wall_time_s=wall_time_s,
     )
@@ -125,6 +134,7 @@ def format_result(r: RunResult) -> str:
         f"  TCP speed at contact:    {f(r.contact_tcp_speed_m_s, 'm/s', 3)}",
         f"  tank energy range:       {tank}",
         f"  controlled stops:        {r.stops}",
+        *(f"    at {t:.2f} s: {why or '(no reason given)'}" for t, why in r.stop_reasons),
         f"  simulated {r.sim_time_s:.2f} s in {r.wall_time_s:.2f} s wall",
     ]
     return "\n".join(lines)

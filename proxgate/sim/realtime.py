@@ -708,6 +708,7 @@ class TickLogger:
         if self.status is not None:
             log.tank_energy_j.append(float(self.status["tank_energy_j"]))
         log.mode.append(str((self.cmd or {}).get("mode", "stopped")))
+        log.reason.append(str((self.cmd or {}).get("reason", "")))
         log.peak_force_n.append(0.0)
         log.contacts.append({})
 
