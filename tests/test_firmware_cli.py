@@ -242,10 +242,11 @@ def test_bad_timeline_exits_2_naming_file_and_key(tmp_path):
     assert str(p) in r.stderr and "boards.3[0].material" in r.stderr
 
 
-def test_unknown_can_interface_exits_1():
+def test_unknown_can_interface_is_a_config_error_listing_the_interfaces():
     r = _run("--can", "nosuchiface:x", "--timeline",
              str(REPO / "configs/timelines/example.yaml"))
-    assert r.returncode == 1 and "cannot open CAN nosuchiface:x" in r.stderr
+    assert r.returncode == 2 and "--can" in r.stderr and "nosuchiface:x" in r.stderr
+    assert "socketcan" in r.stderr and "virtual" in r.stderr  # python-can's interfaces
 
 
 def test_subprocess_duration_and_sigterm(tmp_path):

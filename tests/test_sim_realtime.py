@@ -34,9 +34,10 @@ def rt():
     --json`` run in this process, with the run kept for inspection."""
     runs: list[realtime.RealtimeRun] = []
 
-    def keep(cfg, scenario, seed=0, duration_s=None, gui=False, touch_force_n=30.0):
+    def keep(cfg, scenario, seed=0, duration_s=None, gui=False, touch_force_n=30.0,
+             router=None):
         run = realtime.realtime_run(cfg, scenario, seed=seed, duration_s=duration_s, gui=gui,
-                                    touch_force_n=touch_force_n, nice=NICE)
+                                    touch_force_n=touch_force_n, nice=NICE, router=router)
         runs.append(run)
         return run.result, run.log
 
