@@ -491,6 +491,37 @@ def udp_behaviour() -> dict[str, Any]:
         b.shutdown()
 
 
+def capacity(bus: str, env: dict[str, str], workdir: Path, n: int = 20000) -> dict[str, Any]:
+    """Frames a receiver that does not read keeps (a stalled gateway), opened as the
+    gateway opens it (hub: HubBus' default 4 MiB; udp_multicast: the kernel's default
+    SO_RCVBUF, which python-can does not set), and how long that is at 11 x 100 Hz."""
+    import can
+
+    hub = Hub(env, workdir) if bus == "hub" else None
+    iface, chan = _split(BUSES[bus])
+    try:
+        rx = can.Bus(interface=iface, channel=chan)
+        tx = can.Bus(interface=iface, channel=chan)
+        m = can.Message(arbitration_id=0x101, data=bytes(range(8)), is_extended_id=False)
+        errors = 0
+        for _ in range(n):
+            try:
+                tx.send(m, timeout=1.0)
+            except can.CanError:
+                errors += 1
+        time.sleep(1.0)  # the hub forwards what it has
+        kept = 0
+        while rx.recv(0.5) is not None:
+            kept += 1
+        tx.shutdown()
+        rx.shutdown()
+    finally:
+        if hub is not None:
+            hub.stop()
+    return {"sent": n - errors, "kept": kept,
+            "seconds_at_1100_fps": round(kept / 1100.0, 3)}
+
+
 def hub_access(env: dict[str, str], workdir: Path) -> dict[str, Any]:
     from proxgate import canhub
 
@@ -535,6 +566,8 @@ def summarize(phases: list[dict[str, Any]], kind: str) -> dict[str, Any]:
             "timestamp_available": min(r["timestamp_available"] for r in rs),
             "receiver_cpu_s": float(np.median([r["cpu_s"] for r in rs])),
             "sender_cpu_s": float(np.median([p["sender"]["cpu_s"] for p in ps])),
+            "sender_rate_fps": float(np.median([p["sender"].get("rate_fps", 0.0)
+                                                for p in ps])),
             "hub_cpu_s": (float(np.median([p["hub"]["cpu_s"] for p in ps]))
                           if bus == "hub" else 0.0)}
         if kind == "babble":
@@ -577,6 +610,9 @@ def inner(a: argparse.Namespace) -> dict[str, Any]:
     try:
         res["udp_behaviour"] = udp_behaviour()
         res["hub_access"] = hub_access(env, workdir)
+        os.environ["PROXGATE_CANHUB_DIR"] = env["PROXGATE_CANHUB_DIR"]
+        res["stalled_receiver"] = {bus: capacity(bus, env, workdir) for bus in BUSES}
+        print("stalled receiver:", json.dumps(res["stalled_receiver"]), flush=True)
         steady, babble = [], []
         for i in range(a.repeats if "load" in a.phases else 0):
             order = list(BUSES) if i % 2 == 0 else list(reversed(BUSES))
@@ -636,7 +672,8 @@ def print_report(res: dict[str, Any]) -> None:
           json.dumps(res["host_route"]))
     print("in the private namespace:", json.dumps(
         {k: res[k] for k in ("namespace_interfaces", "udp_without_multicast_route",
-                             "route_in_namespace", "udp_behaviour", "hub_access")}))
+                             "route_in_namespace", "udp_behaviour", "hub_access",
+                             "stalled_receiver")}))
     for kind in ("steady", "babble"):
         if kind not in res:
             continue
@@ -653,6 +690,8 @@ def print_report(res: dict[str, Any]) -> None:
                     (b["hub_cpu_s"], 9, 2)]
             print(f"  {bus:14s} " + " ".join(
                 f"{'-':>{w}s}" if v is None else f"{v:{w}.{d}f}" for v, w, d in cols))
+            print(f"  {'':14s} the 11 boards sent {b['sender_rate_fps']:.0f} frames/s "
+                  "(firmware-sim's shell; 1100 due)")
             if kind == "babble":
                 print(f"  {'':14s} babbler {b['babbler_rate_fps']:.0f} frames/s, "
                       f"{b['babble_received_per_receiver']} received per receiver, "
@@ -673,6 +712,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=6.0, help="per phase (default 6)")
     ap.add_argument("--repeats", type=int, default=3, help="steady and babble phases per bus")
     ap.add_argument("--keep", action="store_true", help="keep the processes' logs")
+    ap.add_argument("--save", metavar="FILE", help="also write every run's figures there")
     ap.add_argument("--phases", default="load,kill",
                     help="load (steady and babble), kill, or both (default load,kill)")
     ap.add_argument("--role", choices=sorted(ROLES), help=argparse.SUPPRESS)
@@ -703,6 +743,8 @@ def main() -> None:
                              "it needs root or unprivileged user namespaces (unshare -rn)")
         res.update(json.loads(out.read_text()))
     res["machine"]["loadavg_after"] = [round(x, 2) for x in os.getloadavg()]
+    if a.save:
+        Path(a.save).write_text(json.dumps(res, indent=1))
     print_report(res)
     print(json.dumps({k: v for k, v in res.items() if k not in ("steady_runs", "babble_runs")}))
 
