@@ -730,6 +730,11 @@ def main() -> None:
         res = inner(a)
         Path(a.inner).write_text(json.dumps(res))
         return
+    try:
+        import msgpack  # noqa: F401
+    except ImportError:
+        raise SystemExit("bench_canbus: python-can's udp_multicast needs msgpack (the test "
+                         "extra of pyproject.toml): .venv/bin/pip install msgpack") from None
     res: dict[str, Any] = {"machine": machine_info(), "host_route": host_route()}
     with tempfile.TemporaryDirectory(prefix="bench-canbus-ns-") as d:
         out = Path(d) / "inner.json"
