@@ -116,6 +116,13 @@ def summarise(log: RunLog, *, scenario: str, algorithm: str, speed: float, seed:
     )
 
 
+MAX_STOPS_SHOWN = 8  # controlled stops listed in the text result (--json has all)
+
+
+def _short(reason: str, width: int = 100) -> str:
+    return reason if len(reason) <= width else reason[:width - 3] + "..."
+
+
 def format_result(r: RunResult) -> str:
     def f(x: float | None, unit: str, nd: int = 2) -> str:
         return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) \
@@ -134,7 +141,10 @@ def format_result(r: RunResult) -> str:
         f"  TCP speed at contact:    {f(r.contact_tcp_speed_m_s, 'm/s', 3)}",
         f"  tank energy range:       {tank}",
         f"  controlled stops:        {r.stops}",
-        *(f"    at {t:.2f} s: {why or '(no reason given)'}" for t, why in r.stop_reasons),
+        *(f"    at {t:.2f} s: {_short(why) or '(no reason given)'}"
+          for t, why in r.stop_reasons[:MAX_STOPS_SHOWN]),
+        *([f"    ... and {len(r.stop_reasons) - MAX_STOPS_SHOWN} more (--json lists all)"]
+          if len(r.stop_reasons) > MAX_STOPS_SHOWN else []),
         f"  simulated {r.sim_time_s:.2f} s in {r.wall_time_s:.2f} s wall",
     ]
     return "\n".join(lines)
