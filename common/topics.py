@@ -53,6 +53,11 @@ def robot_status(robot: str) -> str:
     return key(robot, "robot", "status")
 
 
+def robot_rearm(robot: str) -> str:
+    """Operator requests to re-arm the robot interface after a robot safety stop."""
+    return key(robot, "robot", "rearm")
+
+
 def world_truth(robot: str) -> str:
     """Ground truth per sensor from the simulated world, consumed by firmware-sim."""
     return key(robot, "world", "truth")

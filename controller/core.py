@@ -136,6 +136,7 @@ class ControllerCore:
         self._qd_meas = np.zeros(6)
         self._t_meas: float | None = None
         self._t_js: float | None = None
+        self._robot_block = ""  # the robot interface's reason not to move (state/joints)
         self._dist = np.full(n, np.inf)          # m; inf = nothing in range
         self._mat = np.zeros(n, dtype=int)
         self._app = np.zeros(n)                  # approach speed, m/s
@@ -241,12 +242,18 @@ class ControllerCore:
             q = topics.finite_vector(msg, "q", 6)
             qd = topics.finite_vector(msg, "qd", 6)
             t_meas = _num(msg, "t_meas")
+            allowed = msg.get("motion_allowed", True)  # absent: no robot safety state
+            if not isinstance(allowed, bool):
+                raise topics.PayloadError(f"motion_allowed: expected a boolean, got "
+                                          f"{allowed!r}")
         except topics.PayloadError as e:
             self.count_malformed(key, str(e))
             return
         if self._t_meas is not None and t_meas < self._t_meas:
             self._drop(key)  # older than the state we have: reordered
             return
+        # a robot that stopped by itself (protective/emergency stop, ...): controlled stop
+        self._robot_block = "" if allowed else str(msg.get("robot_reason") or "not ready")
         self._q = np.array(q)
         self._qd_meas[:] = qd
         self._t_meas = t_meas
@@ -324,7 +331,8 @@ class ControllerCore:
         tol = 1e-9
         oldest = self._oldest_age = t - float(self._t_prox.min())
         js_ok = self._t_js is not None and t - self._t_js <= self.js_max_age + tol
-        if js_ok and self._n_bad_health == 0 and oldest <= self.prox_max_age + tol:
+        if (js_ok and self._n_bad_health == 0 and oldest <= self.prox_max_age + tol
+                and not self._robot_block):
             self._all_fresh = True
             return []
         self._all_fresh = False
@@ -336,6 +344,8 @@ class ControllerCore:
             probs.append("no joint state")
         elif not js_ok:
             probs.append(f"joint state stale ({t - self._t_js:.3f} s)")
+        if self._robot_block:
+            probs.append(f"robot: {self._robot_block}")
         for i in np.flatnonzero(bad).tolist():
             bid, h = self.board_ids[i], self._health[i]
             if not math.isfinite(age[i]):

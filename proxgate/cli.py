@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "gateway": ("gateway.cli", "decode the boards' CAN frames and publish proximity and health"),
     "controller": ("controller.cli", "run the constrained variable admittance controller"),
     "robot": ("robot_iface.cli", "drive a pybullet UR10 or a real UR controller from the commands"),
+    "robot-rearm": ("robot_iface.rearm", "let a UR arm move again after a robot safety stop"),
     "sim": ("proxgate.sim.cli", "run the whole simulated stack on a scenario (the main job)"),
     "monitor": ("proxgate.monitor", "live terminal view of the cell, from zenoh alone"),
     "record": ("proxgate.record", "record CAN frames and every proxgate topic into MCAP"),

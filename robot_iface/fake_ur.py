@@ -9,6 +9,12 @@ For tests and demos of the ``ur-cb2`` backend without a robot.  Two layers:
   "program" ends and the arm is halted hard (counted in ``program_end_stops``: on a real
   arm that is the abrupt stop that can end in a protective stop).  ``stopj(a)`` ramps
   every joint to rest with ``a``.  Speeds over the UR10 joint limits are counted.
+  Robot and safety modes (:mod:`robot_iface.ur_modes` codes of the layout's generation)
+  go into every packet; :meth:`FakeUrModel.protective_stop`,
+  :meth:`~FakeUrModel.emergency_stop` and :meth:`~FakeUrModel.set_modes` inject a stop:
+  the arm halts, the running ``speedj`` is aborted and script lines do not move it until
+  :meth:`~FakeUrModel.clear_stop` (the operator on the pendant); after that a new line
+  moves it again at once, as a real controller does.
 * :class:`FakeUrServer`: a threaded TCP server on 127.0.0.1, port 0 by default, that runs
   the model on the wall clock at 125 Hz (or 500), sends each packet to every client,
   reads script lines from them, and can drop the connections or stall the stream on
@@ -32,12 +38,16 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from robot_iface import ur_rt, ur_script
+from robot_iface import ur_modes, ur_rt, ur_script
 
 UR10_QD_MAX = (2.16, 2.16, 3.15, 3.2, 3.2, 3.2)
 DEFAULT_Q0 = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)
 # What the fake does when a speedj's time runs out with no successor: a hard halt.
 PROGRAM_END_DECEL = 40.0  # rad/s^2
+# Mode codes (robot_iface.ur_modes): normal operation, protective and emergency stop.
+NORMAL_MODES = {"cb2": (0.0, None), "cb3": (7.0, 1.0)}
+PROTECTIVE_STOP = {"cb2": (4.0, None), "cb3": (7.0, 3.0)}  # CB2: SECURITY_STOPPED
+EMERGENCY_STOP = {"cb2": (5.0, None), "cb3": (7.0, 7.0)}  # CB3: ROBOT_EMERGENCY_STOP
 
 
 @dataclass(frozen=True)
@@ -60,6 +70,8 @@ class ModelStats:
     program_end_stops: int = 0  # speedj ran out while moving, no stopj: abrupt halt
     limit_violations: int = 0  # speedj over the joint velocity limits
     packets: int = 0
+    safety_stops: int = 0  # stops injected (protective, emergency, other modes)
+    refused: int = 0  # script lines received while stopped: not executed
 
 
 @dataclass
@@ -80,9 +92,13 @@ class FakeUrModel:
     t_last: float = field(init=False)
     lines: deque[Received] = field(init=False)
     stats: ModelStats = field(init=False, default_factory=ModelStats)
+    robot_mode: float | None = field(init=False, default=None)
+    safety_mode: float | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         self.layout = ur_rt.layout(self.version)
+        self.generation = ur_modes.generation(self.layout.version)
+        self.robot_mode, self.safety_mode = NORMAL_MODES[self.generation]
         self.q = [float(x) for x in self.q0]
         self.qd = [0.0] * 6
         self.target = [0.0] * 6
@@ -97,6 +113,9 @@ class FakeUrModel:
         self.lines.append(rec)
         if read_only:
             self.stats.ignored += 1
+            return rec
+        if not self.normal:
+            self.stats.refused += 1
             return rec
         if cmd.kind == "speedj":
             self.stats.speedj += 1
@@ -145,6 +164,38 @@ class FakeUrModel:
     def moving(self) -> bool:
         return any(abs(v) > 1e-9 for v in self.qd)
 
+    # -- robot safety state
+
+    @property
+    def normal(self) -> bool:
+        return (self.robot_mode, self.safety_mode) == NORMAL_MODES[self.generation]
+
+    def set_modes(self, t: float, robot_mode: float | None,
+                  safety_mode: float | None = None) -> None:
+        """Put the controller into these modes at ``t``; any but the normal ones stop
+        the arm (the running speedj is aborted, the arm halts hard)."""
+        self.step(t)
+        was_normal = self.normal
+        self.robot_mode = robot_mode
+        self.safety_mode = safety_mode if self.generation == "cb3" else None
+        if was_normal and not self.normal:
+            self.stats.safety_stops += 1
+            self.target = [0.0] * 6
+            self.accel = PROGRAM_END_DECEL
+            self.deadline = None
+            self.stopping = True
+
+    def protective_stop(self, t: float) -> None:
+        self.set_modes(t, *PROTECTIVE_STOP[self.generation])
+
+    def emergency_stop(self, t: float) -> None:
+        self.set_modes(t, *EMERGENCY_STOP[self.generation])
+
+    def clear_stop(self, t: float) -> None:
+        """What the operator does on the pendant: back to normal; nothing moves until
+        a new script line comes."""
+        self.set_modes(t, *NORMAL_MODES[self.generation])
+
     def packet(self, t: float) -> bytes:
         """The realtime packet for time ``t`` (the state is advanced to ``t`` first)."""
         self.step(t)
@@ -156,8 +207,10 @@ class FakeUrModel:
             "motor_temperatures": [30.0] * 6,
             "controller_timer": t - self.t0,
         }
-        if "robot_mode" in self.layout.offsets:
-            vals["robot_mode"] = 7.0 if self.layout.version.startswith("3") else 0.0
+        if "robot_mode" in self.layout.offsets and self.robot_mode is not None:
+            vals["robot_mode"] = self.robot_mode
+        if "safety_mode" in self.layout.offsets and self.safety_mode is not None:
+            vals["safety_mode"] = self.safety_mode
         if "joint_modes" in self.layout.offsets:
             vals["joint_modes"] = [253.0] * 6
         if "speed_scaling" in self.layout.offsets:
@@ -279,6 +332,24 @@ class FakeUrServer:
     def stall(self, seconds: float) -> None:
         """Keep the connections open but send no packets for ``seconds``."""
         self._stall_until = time.monotonic() + seconds
+
+    def protective_stop(self) -> None:
+        """A protective stop now (the arm halts; lines are refused until cleared)."""
+        with self._lock:
+            self.model.protective_stop(time.monotonic())
+
+    def emergency_stop(self) -> None:
+        with self._lock:
+            self.model.emergency_stop(time.monotonic())
+
+    def set_modes(self, robot_mode: float | None, safety_mode: float | None = None) -> None:
+        with self._lock:
+            self.model.set_modes(time.monotonic(), robot_mode, safety_mode)
+
+    def clear_stop(self) -> None:
+        """The operator clears the stop on the pendant."""
+        with self._lock:
+            self.model.clear_stop(time.monotonic())
 
     def inject(self, data: bytes) -> None:
         """Send raw bytes (such as garbage) to every client before the next packet."""

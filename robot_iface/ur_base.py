@@ -24,11 +24,12 @@ import numpy as np
 
 from common import sdnotify, topics
 from common.config import Config, ConfigError
-from robot_iface import ur_rt
+from robot_iface import ur_modes, ur_rt
 from robot_iface.command_guard import ACTIVE, CommandGuard
 
 SOURCE = "ur-cb2"  # the default backend name in logs and payloads
 SPEEDJ_T_MAX = 0.2  # s: never let a lost stream keep the arm moving longer than this
+REARM_MAX_AGE_S = 2.0  # a re-arm request older (or newer) than this is refused
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,15 @@ class UrCoreBase:
     Stream/stop rule, once per received state (one tick): while the guard is ``active``
     send its output as a speed command; after that, once, a stop (watchdog fired or a
     ``stopped`` command); nothing while idle.
+
+    Robot safety state (:mod:`robot_iface.ur_modes`): the first state whose robot or
+    safety mode is not on the allowlist *latches* the backend: in that same tick it sends
+    a stop instead of a speed command (once, if motion may be in force), and from then on
+    no speed command and no command reaches the guard until :meth:`on_rearm` accepts an
+    explicit re-arm, which it does only while the robot is back in an allowed mode, the
+    guard no longer holds a command from before the stop, and then only for commands
+    computed from a state measured after the re-arm.  Every state carries
+    ``motion_allowed`` (and why not) so the controller goes to a controlled stop.
     """
 
     def __init__(self, guard: CommandGuard, settings: UrSettings, source: str):
@@ -86,7 +96,14 @@ class UrCoreBase:
             "speedj": 0, "stopj": 0, "format_errors": 0,
             "cmd_while_disconnected": 0, "cmd_before_connection": 0,
         }
+        self.counts.update({"cmd_while_latched": 0, "cmd_before_rearm": 0, "latches": 0,
+                            "rearms": 0, "rearm_refused": 0})
         self.last_disconnect: str | None = None
+        self.modes: ur_modes.RobotModes | None = None  # of the newest state
+        self.latched: str | None = None  # why motion is latched off (None: armed)
+        self.t_latched: float | None = None
+        self.t_armed: float | None = None
+        self.last_rearm: dict[str, Any] | None = None
 
     # -- connection events
 
@@ -122,6 +139,9 @@ class UrCoreBase:
         if not self.connected:
             self.counts["cmd_while_disconnected"] += 1
             return False
+        if self.latched is not None:
+            self.counts["cmd_while_latched"] += 1
+            return False
         if not isinstance(payload, dict):
             try:
                 payload = topics.loads(payload)
@@ -133,16 +153,92 @@ class UrCoreBase:
             # computed from a state of an earlier connection: motion on old data
             self.counts["cmd_before_connection"] += 1
             return False
+        if (isinstance(ts, (int, float)) and not isinstance(ts, bool)
+                and self.t_armed is not None and ts < self.t_armed):
+            # answers a state from before the re-arm (the robot was stopped then)
+            self.counts["cmd_before_rearm"] += 1
+            return False
         return self.guard.accept(payload, t)
+
+    # -- robot safety state and re-arm
+
+    def on_modes(self, modes: ur_modes.RobotModes, t: float) -> None:
+        """The modes of the newest state; latches on the first one not allowed."""
+        self.modes = modes
+        if not modes.allowed and self.latched is None:
+            self.latched = modes.reason
+            self.t_latched = t
+            self.counts["latches"] += 1
+
+    @property
+    def motion_allowed(self) -> bool:
+        return self.latched is None and self.modes is not None and self.modes.allowed
+
+    def _robot_reason(self) -> str:
+        if self.modes is None:
+            return "robot modes not known yet"
+        if not self.modes.allowed:
+            return self.modes.reason
+        if self.latched is not None:
+            return f"stopped ({self.latched}); waiting for a re-arm"
+        return ""
+
+    def on_rearm(self, payload: dict[str, Any] | bytes | str, t: float) -> dict[str, Any]:
+        """A ``robot/rearm`` request received at ``t``: the result (also in status)."""
+        rid: object = None
+        try:
+            msg = payload if isinstance(payload, dict) else topics.loads(payload)
+            if msg.get("v") != topics.SCHEMA_VERSION:
+                raise topics.PayloadError(f"schema version {msg.get('v')!r}, expected 1")
+            rid = msg.get("id")
+            t_pub = msg.get("t_pub")
+            if not isinstance(rid, str) or not 0 < len(rid) <= 64:
+                raise topics.PayloadError("id: expected a string of 1 to 64 characters")
+            if (isinstance(t_pub, bool) or not isinstance(t_pub, (int, float))
+                    or not math.isfinite(t_pub)):
+                raise topics.PayloadError("t_pub: expected a finite number")
+        except topics.PayloadError as e:
+            return self._rearm_result(rid, t, False, f"refused: malformed request ({e})")
+        if abs(t - t_pub) > REARM_MAX_AGE_S:
+            return self._rearm_result(rid, t, False, f"refused: request {t - t_pub:+.1f} s "
+                                      f"old (at most {REARM_MAX_AGE_S:g} s)")
+        if not self.connected or self.modes is None:
+            return self._rearm_result(rid, t, False, "refused: no state from the robot")
+        if not self.modes.allowed:
+            return self._rearm_result(
+                rid, t, False, f"refused: {self.modes.reason}; expected "
+                f"{ur_modes.expected(self.modes.generation)} (clear it on the pendant)")
+        if self.latched is None:
+            return self._rearm_result(rid, t, True, "armed (was not stopped)")
+        if self.guard.state == ACTIVE:
+            # a command accepted before the stop is still in force: wait for the guard's
+            # timeout (commands are not accepted while latched)
+            return self._rearm_result(rid, t, False, "refused: a command from before the "
+                                      "stop is still in force; retry")
+        self.latched = None
+        self.t_armed = t
+        self.counts["rearms"] += 1
+        return self._rearm_result(rid, t, True, "armed")
+
+    def _rearm_result(self, rid: object, t: float, ok: bool, result: str) -> dict[str, Any]:
+        if not ok:
+            self.counts["rearm_refused"] += 1
+        self.last_rearm = {"id": rid if isinstance(rid, str) else None, "t": t, "ok": ok,
+                           "result": result}
+        return self.last_rearm
 
     # -- states and the tick
 
     def _state(self, q: tuple[float, ...], qd: tuple[float, ...], t_robot: float,
                version: str | None, t_meas: float, t: float) -> dict[str, Any]:
+        m = self.modes
         msg = {
             "v": topics.SCHEMA_VERSION, "seq": self._seq_state, "t_pub": t,
             "t_meas": t_meas, "q": list(q), "qd": list(qd), "source": self.source,
             "t_robot": t_robot, "ur_version": version,
+            "robot_mode": None if m is None else m.robot_mode,
+            "safety_mode": None if m is None else m.safety_mode,
+            "motion_allowed": self.motion_allowed, "robot_reason": self._robot_reason(),
         }
         self._seq_state += 1
         self.counts["states"] += 1
@@ -157,6 +253,8 @@ class UrCoreBase:
 
     def _decide(self, t: float) -> Action | None:
         out = self.guard.output(t)
+        if self.latched is not None:
+            return self._stop() if self._dirty else None
         if self.guard.state == ACTIVE:
             self.counts["speedj"] += 1
             self._dirty = True
@@ -185,6 +283,16 @@ class UrCoreBase:
             "guard": self.guard.stats,
             "counts": dict(self.counts),
             "last_disconnect": self.last_disconnect,
+            "safety": {
+                **(self.modes.as_dict() if self.modes is not None else
+                   {"robot_mode": None, "safety_mode": None, "allowed": False,
+                    "reason": "no state yet"}),
+                "motion_allowed": self.motion_allowed,
+                "latched": self.latched,
+                "t_latched": self.t_latched,
+                "t_armed": self.t_armed,
+                "last_rearm": self.last_rearm,
+            },
         }
         if extra:
             msg.update(extra)
@@ -388,10 +496,12 @@ class RobotBus:
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
         self._cmds: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
+        self._rearms: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
         self._next_status = 0.0
         self._wd_period = sdnotify.watchdog_period()
         self._next_wd = 0.0
-        self._last_key: tuple[bool, str] | None = None
+        self._last_key: tuple[object, ...] | None = None
+        self._last_latched: str | None = None
 
     def __enter__(self) -> RobotBus:
         from common import bus  # zenoh only when actually running
@@ -403,10 +513,12 @@ class RobotBus:
         self.pub_status = self.session.declare_publisher(topics.robot_status(robot))
         self.sub = self.session.declare_subscriber(topics.joint_velocity_cmd(robot),
                                                    self._on_cmd)
+        self.sub_rearm = self.session.declare_subscriber(topics.robot_rearm(robot),
+                                                         self._on_rearm)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for x in (self.sub, self.token):
+        for x in (self.sub, self.sub_rearm, self.token):
             with contextlib.suppress(Exception):
                 x.undeclare()
         self.session.close()
@@ -414,8 +526,19 @@ class RobotBus:
     def _on_cmd(self, sample: Any) -> None:
         self._cmds.put((time.time(), sample.payload.to_bytes()))
 
+    def _on_rearm(self, sample: Any) -> None:
+        self._rearms.put((time.time(), sample.payload.to_bytes()))
+
     def drain(self, core: UrCoreBase) -> None:
-        """Hand every queued command to the core, with its arrival time."""
+        """Hand every queued re-arm request and command to the core, with its arrival
+        time."""
+        while True:
+            try:
+                t_rx, raw = self._rearms.get_nowait()
+            except queue.Empty:
+                break
+            r = core.on_rearm(raw, t_rx)
+            _log(f"re-arm request {r['id']!r}: {r['result']}", core.source)
         while True:
             try:
                 t_rx, raw = self._cmds.get_nowait()
@@ -430,7 +553,14 @@ class RobotBus:
     def housekeeping(self, core: UrCoreBase, extra: dict[str, Any], force: bool = False
                      ) -> None:
         now = time.time()
-        key = (core.connected, core.guard.state)
+        rid = None if core.last_rearm is None else (core.last_rearm["id"],
+                                                    core.last_rearm["t"])
+        key = (core.connected, core.guard.state, core.latched, core.motion_allowed, rid)
+        if core.latched != self._last_latched:
+            if core.latched is not None:
+                _log(f"robot not ready to move: {core.latched}; streaming stopped until a "
+                     "re-arm (proxgate robot-rearm) once it is normal again", core.source)
+            self._last_latched = core.latched
         if force or now >= self._next_status or key != self._last_key:
             self.pub_status.put(topics.dumps(core.status(now, extra)))
             self._next_status = now + self.STATUS_PERIOD_S

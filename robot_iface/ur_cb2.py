@@ -13,7 +13,11 @@ connection (or ``--ur-script-port``):
 * when commands stop (the guard's watchdog, ``timeout_ticks`` ticks) or say ``stopped``:
   one ``stopj(a)``, so the controller decelerates the arm under its own control; nothing
   more is sent until a new valid command arrives;
-* on shutdown (SIGTERM): ``stopj(a)`` if this connection ever commanded motion.
+* on shutdown (SIGTERM): ``stopj(a)`` if this connection ever commanded motion;
+* when a packet's robot or safety mode is not on the allowlist
+  (:mod:`robot_iface.ur_modes`: a protective or emergency stop, freedrive, power off
+  ...): ``stopj`` in that tick instead of ``speedj``, then nothing until an explicit
+  re-arm (``robot/rearm``, ``proxgate robot-rearm``) once the robot is normal again.
 
 If the connection drops or no valid packet arrives within ``--ur-state-timeout``, no
 joint state is published (so the controller sees stale state and stops too), and the
@@ -37,7 +41,7 @@ from typing import Any
 from common import sdnotify
 from common.config import Config, ConfigError
 from common.process import StopFlag
-from robot_iface import ur_rt, ur_script
+from robot_iface import ur_modes, ur_rt, ur_script
 from robot_iface.command_guard import CommandGuard
 from robot_iface.ur_base import (
     SOURCE,
@@ -91,6 +95,9 @@ class UrCb2Core(UrCoreBase):
             return tick
         newest = pkts[-1].time
         for p in pkts:
+            # every packet's modes count: a stop seen only in a backlog still latches
+            self.on_modes(ur_modes.evaluate(p.version, p.get("robot_mode"),
+                                            p.get("safety_mode")), t)
             # a backlog of packets read at once keeps the controller's spacing
             t_meas = t - min(max(newest - p.time, 0.0), self.s.state_timeout_s)
             tick.states.append(self._state(p.q_actual, p.qd_actual, p.time, p.version,

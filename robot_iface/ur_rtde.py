@@ -5,7 +5,7 @@ OPTIONAL and UNTESTED against a robot or URSim: it needs the ur_rtde library
 proxgate's development environment.  The logic it shares with ``ur-cb2`` (command guard,
 connection epoch, stream/stop rule, payloads) is :class:`robot_iface.ur_base.UrCoreBase`
 and is tested there; :class:`UrRtdeCore` is tested in lock-step; the calls into ur_rtde
-(``RTDEReceiveInterface.getActualQ/getActualQd/getTimestamp``,
+(``RTDEReceiveInterface.getActualQ/getActualQd/getTimestamp/getRobotMode/getSafetyMode``,
 ``RTDEControlInterface.speedJ/speedStop/setWatchdog/kickWatchdog/initPeriod/waitPeriod``)
 are not.
 
@@ -28,6 +28,7 @@ from typing import Any
 from common import sdnotify
 from common.config import Config
 from common.process import StopFlag
+from robot_iface import ur_modes
 from robot_iface.command_guard import CommandGuard
 from robot_iface.ur_base import (
     Action,
@@ -59,9 +60,13 @@ class UrRtdeCore(UrCoreBase):
         self._t_robot = None
         return self._connect(t)
 
-    def on_sample(self, q: Sequence[float], qd: Sequence[float], t_robot: float, t: float
+    def on_sample(self, q: Sequence[float], qd: Sequence[float], t_robot: float, t: float,
+                  robot_mode: object = None, safety_mode: object = None
                   ) -> tuple[dict[str, Any] | None, Action | None]:
-        """One joint sample read at ``t``: the state to publish and the action to take."""
+        """One joint sample read at ``t``: the state to publish and the action to take.
+
+        ``robot_mode``/``safety_mode``: ``getRobotMode()``/``getSafetyMode()`` (CB3
+        codes); missing ones do not allow motion (:mod:`robot_iface.ur_modes`)."""
         if not self.connected:
             return None, None
         try:
@@ -82,6 +87,7 @@ class UrRtdeCore(UrCoreBase):
             return None, None
         self._t_robot = tr
         self.counts["packets"] += 1
+        self.on_modes(ur_modes.evaluate("rtde", robot_mode, safety_mode), t)
         return self._state(qt, qdt, tr, "rtde", t, t), self._decide(t)
 
     def on_shutdown(self, t: float) -> list[Action]:
@@ -165,9 +171,10 @@ def run_rtde(cfg: Config, args: argparse.Namespace) -> int:
                     if not (rcv.isConnected() and ctl.isConnected()):
                         raise ConnectionError("ur_rtde reports the connection lost")
                     q, qd, ts = rcv.getActualQ(), rcv.getActualQd(), rcv.getTimestamp()
+                    modes = rcv.getRobotMode(), rcv.getSafetyMode()
                     now = time.time()
                     rb.drain(core)
-                    state, action = core.on_sample(q, qd, ts, now)
+                    state, action = core.on_sample(q, qd, ts, now, *modes)
                     if state is not None:
                         rb.publish_states([state])
                     if action is not None:

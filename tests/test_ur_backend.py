@@ -358,6 +358,191 @@ def test_lockstep_backlog_keeps_the_controller_spacing_in_t_meas() -> None:
 
 
 # ---------------------------------------------------------------------------
+# Robot safety state: protective / emergency stops, modes, re-arm
+
+
+def rearm(ls: LockStep, rid: str = "r1", t: float | None = None) -> dict:
+    t = ls.t + 0.003 if t is None else t
+    return ls.core.on_rearm({"v": 1, "seq": 0, "t_pub": t, "id": rid}, t)
+
+
+def moving_then(ls: LockStep, qd: list[float], ticks: int) -> None:
+    for _ in range(ticks):
+        assert ls.command(qd)
+        assert ls.tick()[0].startswith("speedj")
+
+
+@pytest.mark.parametrize("version, stop, reason", [
+    ("1.8", "protective_stop", "robot mode security_stopped (4)"),
+    ("1.8", "emergency_stop", "robot mode emergency_stopped (5)"),
+    ("3.0", "protective_stop", "safety mode protective_stop (3)"),
+    ("3.2", "emergency_stop", "safety mode robot_emergency_stop (7)"),
+])
+def test_lockstep_robot_stop_ends_the_stream_within_one_tick_until_rearmed(
+        version: str, stop: str, reason: str) -> None:
+    ls = LockStep(version)
+    ls.tick()
+    qd = [0.3, 0.0, -0.2, 0.0, 0.0, 0.1]
+    moving_then(ls, qd, 10)
+    assert ls.states[-1]["motion_allowed"] is True and ls.states[-1]["robot_reason"] == ""
+    speedj_before = ls.model.stats.speedj
+    getattr(ls.model, stop)(ls.t + 0.004)  # between two packets
+    ls.command(qd)  # the controller's answer to the last state, already on its way
+    # the very next packet shows the stop: that tick sends stopj, not speedj
+    assert ls.tick() == ["stopj(8.000000)"]
+    st = ls.states[-1]
+    assert st["motion_allowed"] is False and reason in st["robot_reason"]
+    assert ls.core.latched == reason
+    # commands keep coming: none reaches the arm, nothing is sent
+    for _ in range(20):
+        assert not ls.command(qd)
+        assert ls.tick() == []
+    assert ls.core.counts["cmd_while_latched"] == 21 - 1  # the one before the tick counted
+    # the operator clears the stop on the pendant: the robot would obey a new line now,
+    # but none comes until the re-arm, and the arm stays where it stopped
+    ls.model.clear_stop(ls.t + 0.004)
+    q_stopped = list(ls.model.q)
+    for _ in range(20):
+        assert not ls.command(qd)
+        assert ls.tick() == []
+    assert ls.model.q == q_stopped and not ls.model.moving
+    assert ls.model.stats.speedj == speedj_before
+    assert ls.states[-1]["motion_allowed"] is False
+    assert "waiting for a re-arm" in ls.states[-1]["robot_reason"]
+    # re-armed: commands answering states from after the re-arm move the arm again
+    r = rearm(ls)
+    assert r["ok"] and r["result"] == "armed" and r["id"] == "r1"
+    old = ls.states[-1]["t_meas"]
+    assert not ls.command(qd, t_state=old)  # computed before the re-arm
+    assert ls.core.counts["cmd_before_rearm"] == 1
+    assert ls.tick() == []
+    assert ls.states[-1]["motion_allowed"] is True
+    assert ls.command(qd)
+    assert ls.tick()[0].startswith("speedj([0.300000")
+    for _ in range(10):
+        ls.command(qd)
+        ls.tick()
+    assert ls.model.q != q_stopped
+
+
+def test_lockstep_rearm_is_refused_while_the_robot_is_still_stopped() -> None:
+    ls = LockStep("3.2")
+    ls.tick()
+    moving_then(ls, [0.2, 0, 0, 0, 0, 0], 5)
+    ls.model.protective_stop(ls.t + 0.004)
+    assert ls.command([0.2, 0, 0, 0, 0, 0])  # arrived before the packet with the stop
+    ls.tick()
+    r = rearm(ls, "early")
+    assert not r["ok"] and "safety mode protective_stop (3)" in r["result"]
+    assert "expected robot mode running (7) and safety mode normal (1) or reduced (2)" \
+        in r["result"]
+    # a flicker: cleared at once, but the guard still holds the command from before the
+    # stop: refused until the guard's watchdog has let go of it (3 ticks)
+    ls.model.clear_stop(ls.t + 0.004)
+    ls.tick()
+    r = rearm(ls, "flicker")
+    assert not r["ok"] and "still in force" in r["result"]
+    for _ in range(3):
+        ls.tick()
+    assert rearm(ls, "late")["ok"]
+    assert ls.core.counts["rearm_refused"] == 2 and ls.core.counts["rearms"] == 1
+    st = ls.core.status(ls.t)
+    assert st["safety"]["last_rearm"]["id"] == "late" and st["safety"]["latched"] is None
+
+
+@pytest.mark.parametrize("req, why", [
+    ({"v": 1, "seq": 0, "t_pub": 0.0}, "id"),
+    ({"v": 2, "seq": 0, "t_pub": 0.0, "id": "x"}, "schema version"),
+    ({"v": 1, "seq": 0, "t_pub": "now", "id": "x"}, "t_pub"),
+    (b"not json", "malformed"),
+])
+def test_lockstep_malformed_rearm_requests_are_refused(req: object, why: str) -> None:
+    ls = LockStep("3.2")
+    ls.tick()
+    ls.model.protective_stop(ls.t)
+    ls.tick()
+    ls.model.clear_stop(ls.t)
+    for _ in range(4):
+        ls.tick()
+    if isinstance(req, dict):
+        req = dict(req, t_pub=ls.t) if req.get("t_pub") == 0.0 else req
+    r = ls.core.on_rearm(req, ls.t)  # type: ignore[arg-type]
+    assert not r["ok"] and why in r["result"]
+    # a request from 5 s ago (delayed, replayed) is no permission either
+    r = ls.core.on_rearm({"v": 1, "seq": 0, "t_pub": ls.t - 5.0, "id": "old"}, ls.t)
+    assert not r["ok"] and "old" in r["result"]
+    assert ls.core.latched is not None
+
+
+# The allowlist as UR documents it (ur_modern_driver robot_state.h, Universal_Robots_
+# Client_Library datatypes.h / safetyModeAllowsExecution): written out here, not taken
+# from robot_iface.ur_modes.
+CB2_RUNNING = 0
+CB3_RUNNING, CB3_NORMAL, CB3_REDUCED = 7, 1, 2
+
+
+@pytest.mark.parametrize("version", ["1.7", "1.8"])
+@pytest.mark.parametrize("robot_mode", [*range(0, 11), -1, 0.5, math.nan])
+def test_cb2_only_running_mode_streams(version: str, robot_mode: float) -> None:
+    ls = LockStep(version)
+    ls.model.robot_mode = robot_mode
+    ls.tick()
+    ok = robot_mode == CB2_RUNNING
+    assert ls.states[-1]["motion_allowed"] is ok
+    assert ls.command([0.1, 0, 0, 0, 0, 0]) is ok
+    assert (len(ls.tick()) == 1) is ok
+
+
+@pytest.mark.parametrize("robot_mode", [0, 3, 4, 5, 6, 7, 8])
+@pytest.mark.parametrize("safety_mode", [*range(1, 14), 7.5])
+def test_cb3_streams_only_running_and_normal_or_reduced(robot_mode: int,
+                                                        safety_mode: float) -> None:
+    ls = LockStep("3.2")
+    ls.model.robot_mode, ls.model.safety_mode = robot_mode, safety_mode
+    ls.tick()
+    ok = robot_mode == CB3_RUNNING and safety_mode in (CB3_NORMAL, CB3_REDUCED)
+    st = ls.states[-1]
+    assert st["motion_allowed"] is ok
+    assert (st["robot_mode"], st["safety_mode"]) == (
+        robot_mode, safety_mode if safety_mode == int(safety_mode) else None)
+    assert ls.command([0.1, 0, 0, 0, 0, 0]) is ok
+
+
+def test_cb2_1_6_has_no_robot_mode_and_never_streams() -> None:
+    ls = LockStep("1.6")
+    ls.tick()
+    assert ls.states[-1]["motion_allowed"] is False
+    assert "robot mode missing" in ls.states[-1]["robot_reason"]
+    assert not ls.command([0.1, 0, 0, 0, 0, 0])
+
+
+def test_lockstep_a_stop_seen_only_in_a_backlog_still_latches() -> None:
+    ls = LockStep("3.2")
+    ls.tick()
+    moving_then(ls, [0.2, 0, 0, 0, 0, 0], 3)
+    ls.command([0.2, 0, 0, 0, 0, 0])
+    ls.model.protective_stop(ls.t + 0.001)
+    p1 = ls.model.packet(ls.t + DT)
+    ls.model.clear_stop(ls.t + 1.5 * DT)
+    p2 = ls.model.packet(ls.t + 2 * DT)  # normal again, read in the same chunk
+    out = ls.core.on_bytes(p1 + p2, ls.t + 2 * DT + 0.0005)
+    assert [s["motion_allowed"] for s in out.states] == [False, False]
+    assert out.lines == ["stopj(8.000000)\n"]
+
+
+def test_rtde_core_latches_on_its_modes_too() -> None:
+    core = UrRtdeCore(CommandGuard(UR10_QD_MAX, DT, 3, 8.0), UrSettings())
+    q = [0.0] * 6
+    core.on_connect(1.0)
+    st, _ = core.on_sample(q, q, 1.0, 1.0, 7, 1)
+    assert st is not None and st["motion_allowed"]
+    st, _ = core.on_sample(q, q, 1.008, 1.008, 7, 3)
+    assert st is not None and not st["motion_allowed"]
+    st, _ = core.on_sample(q, q, 1.016, 1.016)  # modes not read: no motion
+    assert st is not None and "safety mode missing" in st["robot_reason"]
+
+
+# ---------------------------------------------------------------------------
 # ur-rtde (optional backend): its core in lock-step; the library itself is not installed
 
 
@@ -371,7 +556,7 @@ def test_rtde_core_streams_and_stops_like_cb2() -> None:
     for n in range(1, 40):
         t = n * DT
         model.step(t)
-        state, action = core.on_sample(model.q, model.qd, t, t + 0.0005)
+        state, action = core.on_sample(model.q, model.qd, t, t + 0.0005, 7, 1)
         assert state is not None and state["source"] == "ur-rtde"
         assert state["q"] == pytest.approx(model.q)
         actions.append(action)
@@ -728,3 +913,65 @@ def test_backend_cb3_layouts_and_separate_script_port(cell: Cell) -> None:
     assert fake.model.stats.ignored == 0
     qs = [m["q"][2] for m in cell.states_between(t0, time.monotonic())]
     assert max(qs) - min(qs) > 0.01  # the backend saw the motion it commanded
+
+
+def run_rearm(router: str, timeout: float = 3.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(proxgate_argv("robot-rearm", "--router", router, "--timeout",
+                                        str(timeout)),
+                          cwd=REPO, capture_output=True, text=True, timeout=60)
+
+
+def test_backend_protective_stop_ends_the_stream_until_rearmed(
+        cell: Cell, zenoh_router: Router) -> None:
+    fake = cell.fake
+    cell.wait_for(lambda: cell.n_states() >= 10, 15.0, "joint state")
+    # this "controller" answers every state with a run command and ignores motion_allowed:
+    # the worst case, only the robot interface keeps the arm still
+    cell.qd = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]
+    t_go = time.monotonic()
+    cell.wait_for(lambda: len(fake.received("speedj", since=t_go)) > 20, 5.0, "motion")
+    t_stop = time.monotonic()
+    fake.protective_stop()
+    cell.wait_for(lambda: fake.received("stopj", since=t_stop), 2.0, "stopj after the stop")
+    after = fake.received(since=t_stop)
+    stop_at = next(i for i, r in enumerate(after) if r.cmd.kind == "stopj")
+    # at most the line answering the packet before the stop was still on its way: the
+    # backend's answer to the first packet with the stop is stopj, then silence
+    assert stop_at <= 1, [r.text for r in after[:4]]
+    assert after[stop_at].t - t_stop <= DT + 0.08
+    cell.wait_for(lambda: cell.states[-1][1]["motion_allowed"] is False, 2.0,
+                  "motion_allowed false")
+    # CB2 1.8 (the paper's UR10): the protective stop is robot mode SECURITY_STOPPED (4)
+    assert "security_stopped (4)" in cell.states[-1][1]["robot_reason"]
+    st = cell.last_status()
+    assert "security_stopped (4)" in st["safety"]["latched"]
+    # the re-arm is refused while the robot is stopped
+    r = run_rearm(zenoh_router.endpoint, 2.0)
+    assert r.returncode == 1 and "refused" in r.stderr and "security_stopped" in r.stderr
+    # the pendant clears the stop: commands keep coming, nothing is sent, nothing moves
+    fake.clear_stop()
+    t_clear = time.monotonic()
+    q0, _ = fake.snapshot()
+    time.sleep(0.6)
+    assert fake.received("speedj", since=t_stop + 0.1) == []
+    q1, _ = fake.snapshot()
+    assert q1 == q0
+    assert cell.last_status()["counts"]["cmd_while_latched"] > 20
+    assert cell.states[-1][1]["motion_allowed"] is False
+    # re-armed: the stream resumes and the arm moves
+    r = run_rearm(zenoh_router.endpoint)
+    assert r.returncode == 0, r.stderr
+    assert "armed" in r.stderr
+    cell.wait_for(lambda: len(fake.received("speedj", since=t_clear)) > 20, 5.0,
+                  "speedj after the re-arm")
+    cell.wait_for(lambda: fake.snapshot()[0][0] > q1[0] + 0.005, 5.0, "the arm moving")
+    assert cell.states[-1][1]["motion_allowed"] is True
+    cell.qd = None
+    rc, err = cell.terminate()
+    assert rc == 0 and "Traceback" not in err
+    assert "robot not ready to move" in err and "re-arm request" in err
+
+
+def test_rearm_without_a_robot_interface_says_so(zenoh_router: Router) -> None:
+    r = run_rearm(zenoh_router.endpoint, 0.5)
+    assert r.returncode == 1 and "no answer from the robot interface" in r.stderr
