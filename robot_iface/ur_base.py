@@ -44,6 +44,10 @@ class UrSettings:
     # reconnect on a scheduling hiccup of a loaded PC.
     state_timeout_s: float = 0.25
     version: str | None = None   # expected realtime layout, None = take it from the stream
+    # no packet this long while a speedj is in force (the stream stalled with TCP up):
+    # stopj on the link, before that speedj's t runs out on the controller.  Default
+    # speedj_t - 1 tick (32 ms at 125 Hz), at least 1.5 ticks.
+    stall_stop_s: float = 0.032
 
 
 @dataclass
@@ -89,12 +93,13 @@ class UrCoreBase:
         self.last_version: str | None = None
         self._dirty = False         # a speed command is (or may be) in force on the arm
         self._stop_pending = False  # motion was in force when the link went
+        self._stall_stopped = False  # a stall stop was sent on this connection
         self._seq_state = 0
         self._seq_status = 0
         self.counts = {
             "connects": 0, "disconnects": 0, "packets": 0, "states": 0,
             "speedj": 0, "stopj": 0, "format_errors": 0,
-            "cmd_while_disconnected": 0, "cmd_before_connection": 0,
+            "cmd_while_disconnected": 0, "cmd_before_connection": 0, "stall_stops": 0,
         }
         self.counts.update({"cmd_while_latched": 0, "cmd_before_rearm": 0, "latches": 0,
                             "rearms": 0, "rearm_refused": 0})
@@ -112,6 +117,7 @@ class UrCoreBase:
         self.t_connected = t
         self.t_last_state = t
         self.last_q = self.last_qd = None
+        self._stall_stopped = False
         self.counts["connects"] += 1
         if self._stop_pending:
             self._stop_pending = False
@@ -126,6 +132,30 @@ class UrCoreBase:
         self._dirty = False
         self.counts["disconnects"] += 1
         self.last_disconnect = reason
+
+    def stall_due(self) -> float | None:
+        """When :meth:`on_idle` would send a stall stop (None: nothing in force)."""
+        if not (self.connected and self._dirty) or self.t_last_state is None:
+            return None
+        return self.t_last_state + self.s.stall_stop_s
+
+    def on_idle(self, t: float) -> list[Action]:
+        """No packet yet at ``t``: a stop if the stream stalled with motion in force
+        (sent on the link, which is still up), once."""
+        if (self.connected and self._dirty and self.t_last_state is not None
+                and t - self.t_last_state > self.s.stall_stop_s):
+            self._stall_stopped = True
+            self.counts["stall_stops"] += 1
+            return [self._stop()]
+        return []
+
+    def on_expire(self, t: float) -> list[Action]:
+        """The link is about to be closed for want of packets while TCP is up: a last stop
+        on it if this connection may have motion in force (and again on reconnection)."""
+        if self.connected and (self._dirty or self._stall_stopped):
+            self._stop_pending = True
+            return [self._stop()]
+        return []
 
     def expired(self, t: float) -> bool:
         """True when a connected link has brought no valid state for the state timeout."""
@@ -395,6 +425,7 @@ def settings_from(cfg: Config, args: argparse.Namespace) -> tuple[UrSettings, Li
         stop_accel=_arg_num(args, "ur_stop_accel", acc, 0.0, 40.0),
         state_timeout_s=_arg_num(args, "ur_state_timeout", 0.25, 2 * dt, 10.0),
         version=None if version == "auto" else version,
+        stall_stop_s=max(speedj_t - dt, 1.5 * dt),
     )
     port = getattr(args, "ur_port", None)
     port = ri.port if port is None else port

@@ -93,6 +93,7 @@ class UrCb2Core(UrCoreBase):
         pkts = self.parser.feed(data)
         if not pkts:
             return tick
+        self._stall_stopped = False
         newest = pkts[-1].time
         for p in pkts:
             # every packet's modes count: a stop seen only in a backlog still latches
@@ -108,6 +109,14 @@ class UrCb2Core(UrCoreBase):
         if a is not None:
             tick.lines.append(self._line(a))
         return tick
+
+    def on_idle(self, t: float) -> list[str]:  # type: ignore[override]
+        """Lines to send when no packet came by ``t``: stopj if the stream stalled."""
+        return [self._line(a) for a in super().on_idle(t)]
+
+    def on_expire(self, t: float) -> list[str]:  # type: ignore[override]
+        """Lines to send on the still-open link before it is closed for a stall."""
+        return [self._line(a) for a in super().on_expire(t)]
 
     def on_shutdown(self, t: float) -> list[str]:
         """Lines to send before closing: ``stopj`` if motion may be in force."""
@@ -173,7 +182,11 @@ def run_cb2(cfg: Config, args: argparse.Namespace) -> int:
                             lost(f"send failed: {e}")
                 if core.connected:
                     try:
-                        readable = link.wait_readable(0.02)
+                        wait = 0.02
+                        due = core.stall_due()
+                        if due is not None:  # wake up in time for a stall stop
+                            wait = min(wait, max(0.001, due - time.time()))
+                        readable = link.wait_readable(wait)
                         rb.drain(core)
                         if readable:
                             data = link.recv()
@@ -189,7 +202,13 @@ def run_cb2(cfg: Config, args: argparse.Namespace) -> int:
                                 assert p is not None
                                 _log(f"connected to {where}: realtime version {p.version} "
                                      f"({p.layout.length}-byte packets)")
+                        lines = core.on_idle(time.time())  # no valid packet for a while?
+                        if lines:
+                            link.send(lines)
+                            _log("realtime stream stalled with the link up: sent stopj")
                         if core.expired(time.time()):
+                            with contextlib.suppress(OSError):
+                                link.send(core.on_expire(time.time()))
                             bad = core.parser.stats.last_bad_header
                             hint = (f"; last length header {bad}, known lengths "
                                     f"{sorted(ur_rt.BY_LENGTH)} (see docs/ur.md)"

@@ -179,12 +179,15 @@ def run_rtde(cfg: Config, args: argparse.Namespace) -> int:
                         rb.publish_states([state])
                     if action is not None:
                         act([action])
+                    act(core.on_idle(now))  # samples stopped coming: speedStop
                     if core.expired(now):
                         raise TimeoutError(f"no fresh sample for {core_s.state_timeout_s:g} s")
                     ctl.kickWatchdog()
                     rb.housekeeping(core, extra)
                     ctl.waitPeriod(t_start)
                 except Exception as e:
+                    with contextlib.suppress(Exception):  # a link still up gets its stop
+                        act(core.on_expire(time.time()))
                     core.on_disconnect(time.time(), str(e) or type(e).__name__)
                     close()
                     delay = backoff.next()

@@ -357,6 +357,43 @@ def test_lockstep_backlog_keeps_the_controller_spacing_in_t_meas() -> None:
     assert len(out.states) == 3
 
 
+def test_lockstep_stalled_stream_sends_stopj_before_the_speedj_runs_out() -> None:
+    ls = LockStep()
+    ls.tick()
+    for _ in range(10):
+        ls.command([0.5, 0, 0, 0, 0, -0.5])
+        ls.tick()
+    t_last = ls.core.t_last_state
+    assert t_last is not None
+    # the packets stop, TCP stays up: nothing before speedj_t - 1 tick ...
+    speedj_t = ls.core.s.speedj_t
+    assert ls.core.on_idle(t_last + speedj_t - DT - 0.001) == []
+    # ... then one stopj on the link, while the last speedj still runs on the controller
+    t_stop = t_last + speedj_t - DT + 0.001
+    lines = ls.core.on_idle(t_stop)
+    assert lines == ["stopj(8.000000)\n"]
+    ls.model.on_line(lines[0], t_stop)
+    assert ls.core.on_idle(t_stop + 0.01) == []
+    ls.model.step(t_stop + 0.5)
+    assert not ls.model.moving and ls.model.stats.program_end_stops == 0
+    assert ls.core.counts["stall_stops"] == 1
+    # the link expires: one more stopj on it before it is closed, and on reconnection
+    assert ls.core.expired(t_last + ls.core.s.state_timeout_s + 0.001)
+    assert ls.core.on_expire(t_last + 0.3) == ["stopj(8.000000)\n"]
+    ls.core.on_disconnect(t_last + 0.3, "stalled")
+    assert ls.core.on_connect(t_last + 0.4) == ["stopj(8.000000)\n"]
+
+
+def test_lockstep_no_stall_stop_without_motion_or_with_packets() -> None:
+    ls = LockStep()
+    ls.tick()
+    assert ls.core.on_idle(ls.t + 1.0) == [] and ls.core.on_expire(ls.t + 1.0) == []
+    for _ in range(10):
+        ls.command([0.5, 0, 0, 0, 0, 0])
+        ls.tick()
+        assert ls.core.on_idle(ls.t + 0.001) == []
+
+
 # ---------------------------------------------------------------------------
 # Robot safety state: protective / emergency stops, modes, re-arm
 
@@ -975,3 +1012,25 @@ def test_backend_protective_stop_ends_the_stream_until_rearmed(
 def test_rearm_without_a_robot_interface_says_so(zenoh_router: Router) -> None:
     r = run_rearm(zenoh_router.endpoint, 0.5)
     assert r.returncode == 1 and "no answer from the robot interface" in r.stderr
+
+
+def test_backend_stalled_stream_gets_stopj_on_the_open_link(cell: Cell) -> None:
+    fake = cell.fake
+    cell.wait_for(lambda: cell.n_states() >= 10, 15.0, "joint state")
+    cell.qd = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]
+    t_go = time.monotonic()
+    cell.wait_for(lambda: len(fake.received("speedj", since=t_go)) > 20, 5.0, "motion")
+    conns = fake.connections
+    old_conn = max(r.conn for r in fake.received())
+    t_stall = time.monotonic()
+    fake.stall(0.6)
+    cell.wait_for(lambda: fake.received("stopj", since=t_stall), 2.0, "stopj on the stall")
+    stop = fake.received("stopj", since=t_stall)[0]
+    assert stop.conn == old_conn  # on the connection that stalled, before it was closed
+    assert fake.connections == conns
+    # speedj_t - 1 tick after the last packet, plus scheduling on a loaded machine
+    assert stop.t - t_stall <= 0.04 - DT + 0.08, stop.t - t_stall
+    cell.wait_for(lambda: fake.connections > conns, 5.0, "reconnection after the stall")
+    cell.qd = None
+    rc, err = cell.terminate()
+    assert rc == 0 and "stalled with the link up: sent stopj" in err
