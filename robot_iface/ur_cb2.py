@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
 import time
 from typing import Any
@@ -125,7 +126,39 @@ class UrCb2Core(UrCoreBase):
     def status(self, t: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
         msg = super().status(t, extra)
         msg["stream"] = self.parser.stats.as_dict()
+        msg.update(packet_measurements(self.last_packet))
         return msg
+
+
+# Fields of the newest packet published in robot/status (where its layout has them):
+# the realtime interface has joint currents and target moments, no measured torques.
+STATUS_FIELDS = ("qd", "i_actual", "i_target", "m_target", "i_control",
+                 "tcp_speed_actual", "tcp_force", "motor_temperatures", "speed_scaling",
+                 "joint_modes")
+
+
+def _clean(v: object) -> object:
+    """A packet value as JSON: tuples as lists, non-finite numbers as null."""
+    if isinstance(v, tuple):
+        return [_clean(x) for x in v]
+    return v if isinstance(v, float) and math.isfinite(v) else None
+
+
+def packet_measurements(p: ur_rt.RTPacket | None) -> dict[str, Any]:
+    """robot/status fields from a packet: ``tcp_speed_m_s`` (norm of the TCP's linear
+    speed), and the :data:`STATUS_FIELDS` it has (null where it has not)."""
+    out: dict[str, Any] = {name: None for name in STATUS_FIELDS}
+    out["tcp_speed_m_s"] = None
+    if p is None:
+        return out
+    for name in STATUS_FIELDS:
+        src = "qd_actual" if name == "qd" else name
+        if src in p.values:
+            out[name] = _clean(p.values[src])
+    lin = out["tcp_speed_actual"]
+    if lin is not None and all(x is not None for x in lin[:3]):
+        out["tcp_speed_m_s"] = math.sqrt(sum(x * x for x in lin[:3]))
+    return out
 
 
 # ---------------------------------------------------------------------------

@@ -55,13 +55,17 @@ class UrRtdeCore(UrCoreBase):
         self.counts["malformed_samples"] = 0
         self.counts["stale_samples"] = 0
         self._t_robot: float | None = None
+        self.measurements: dict[str, Any] = {"qd": None, "tcp_speed_actual": None,
+                                             "i_actual": None, "tcp_speed_m_s": None}
 
     def on_connect(self, t: float) -> list[Action]:
         self._t_robot = None
         return self._connect(t)
 
     def on_sample(self, q: Sequence[float], qd: Sequence[float], t_robot: float, t: float,
-                  robot_mode: object = None, safety_mode: object = None
+                  robot_mode: object = None, safety_mode: object = None,
+                  tcp_speed: Sequence[float] | None = None,
+                  currents: Sequence[float] | None = None,
                   ) -> tuple[dict[str, Any] | None, Action | None]:
         """One joint sample read at ``t``: the state to publish and the action to take.
 
@@ -87,11 +91,29 @@ class UrRtdeCore(UrCoreBase):
             return None, None
         self._t_robot = tr
         self.counts["packets"] += 1
+        self.measurements = {"qd": list(qdt), "tcp_speed_actual": _finite_list(tcp_speed, 6),
+                             "i_actual": _finite_list(currents, 6)}
+        lin = self.measurements["tcp_speed_actual"]
+        self.measurements["tcp_speed_m_s"] = (None if lin is None else
+                                              math.sqrt(sum(x * x for x in lin[:3])))
         self.on_modes(ur_modes.evaluate("rtde", robot_mode, safety_mode), t)
         return self._state(qt, qdt, tr, "rtde", t, t), self._decide(t)
 
     def on_shutdown(self, t: float) -> list[Action]:
         return self._shutdown()
+
+    def status(self, t: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        msg = super().status(t, extra)
+        msg.update(self.measurements)
+        return msg
+
+
+def _finite_list(x: Sequence[float] | None, n: int) -> list[float] | None:
+    try:
+        v = [float(a) for a in x]  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        return None
+    return v if len(v) == n and all(math.isfinite(a) for a in v) else None
 
 
 def _import_rtde() -> tuple[Any, Any] | None:
@@ -172,9 +194,10 @@ def run_rtde(cfg: Config, args: argparse.Namespace) -> int:
                         raise ConnectionError("ur_rtde reports the connection lost")
                     q, qd, ts = rcv.getActualQ(), rcv.getActualQd(), rcv.getTimestamp()
                     modes = rcv.getRobotMode(), rcv.getSafetyMode()
+                    meas = rcv.getActualTCPSpeed(), rcv.getActualCurrent()
                     now = time.time()
                     rb.drain(core)
-                    state, action = core.on_sample(q, qd, ts, now, *modes)
+                    state, action = core.on_sample(q, qd, ts, now, *modes, *meas)
                     if state is not None:
                         rb.publish_states([state])
                     if action is not None:

@@ -15,6 +15,7 @@ import queue
 import re
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -392,6 +393,76 @@ def test_lockstep_no_stall_stop_without_motion_or_with_packets() -> None:
         ls.command([0.5, 0, 0, 0, 0, 0])
         ls.tick()
         assert ls.core.on_idle(ls.t + 0.001) == []
+
+
+# Byte offsets from UR's realtime client-interface tables (header included), written out
+# here independently of robot_iface.ur_rt.
+RT_OFFSETS = {
+    "1.8": {"length": 812, "time": 4, "i_target": 156, "m_target": 204, "q_actual": 252,
+            "qd_actual": 300, "i_actual": 348, "tcp_force": 540, "tcp_speed_actual": 636,
+            "motor_temperatures": 692, "robot_mode": 756, "joint_modes": 764},
+    "3.2": {"length": 1060, "time": 4, "i_target": 156, "m_target": 204, "q_actual": 252,
+            "qd_actual": 300, "i_actual": 348, "i_control": 396, "tcp_speed_actual": 492,
+            "tcp_force": 540, "motor_temperatures": 692, "robot_mode": 756,
+            "joint_modes": 764, "safety_mode": 812, "speed_scaling": 940},
+}
+
+
+def packet_at_offsets(version: str, values: dict[str, Any]) -> bytes:
+    offs = RT_OFFSETS[version]
+    buf = bytearray(offs["length"])
+    struct.pack_into(">i", buf, 0, offs["length"])
+    for name, v in values.items():
+        seq = v if isinstance(v, (list, tuple)) else [v]
+        struct.pack_into(f">{len(seq)}d", buf, offs[name], *seq)
+    return bytes(buf)
+
+
+@pytest.mark.parametrize("version, modes", [
+    ("1.8", {"robot_mode": 0.0}), ("3.2", {"robot_mode": 7.0, "safety_mode": 1.0})])
+def test_status_has_tcp_speed_and_joint_currents_from_the_packet(
+        version: str, modes: dict[str, float]) -> None:
+    ls = LockStep(version)
+    vals = {"time": 12.5, "q_actual": [0.1] * 6, "qd_actual": [0.1, -0.2, 0, 0, 0, 0.3],
+            "i_actual": [1.5, -2.0, 0.5, 0.1, 0.2, 0.3],
+            "i_target": [1.4, -1.9, 0.4, 0.1, 0.2, 0.3],
+            "m_target": [3.0, 32.3, -5.4, 0.18, 0.0, 0.0],
+            "tcp_speed_actual": [0.3, -0.4, 0.0, 0.1, 0.2, 0.3],
+            "tcp_force": [1, 2, 3, 4, 5, 6], "motor_temperatures": [30.0] * 6,
+            "joint_modes": [253.0] * 6, **modes}
+    if version == "3.2":
+        vals.update({"i_control": [0.9] * 6, "speed_scaling": 0.5})
+    ls.tick(packet_at_offsets(version, vals))
+    st = ls.core.status(ls.t)
+    assert st["tcp_speed_m_s"] == pytest.approx(0.5)  # |(0.3, -0.4, 0)|
+    assert st["tcp_speed_actual"] == pytest.approx(vals["tcp_speed_actual"])
+    assert st["qd"] == pytest.approx(vals["qd_actual"])
+    for name in ("i_actual", "i_target", "m_target", "tcp_force", "motor_temperatures",
+                 "joint_modes"):
+        assert st[name] == pytest.approx(vals[name]), name
+    if version == "3.2":
+        assert st["i_control"] == pytest.approx([0.9] * 6) and st["speed_scaling"] == 0.5
+    else:  # CB2 has neither
+        assert st["i_control"] is None and st["speed_scaling"] is None
+    topics.dumps(st)  # valid JSON
+    # a non-finite value of a field the backend does not steer by becomes null
+    vals["i_actual"] = [math.nan] * 6
+    ls.tick(packet_at_offsets(version, {**vals, "time": 12.508}))
+    st = ls.core.status(ls.t)
+    assert st["i_actual"] == [None] * 6
+    topics.dumps(st)
+
+
+def test_rtde_status_has_tcp_speed_and_currents() -> None:
+    core = UrRtdeCore(CommandGuard(UR10_QD_MAX, DT, 3, 8.0), UrSettings())
+    core.on_connect(1.0)
+    q = [0.0] * 6
+    core.on_sample(q, q, 1.0, 1.0, 7, 1, [0.0, 0.6, 0.8, 0, 0, 0], [1.0] * 6)
+    st = core.status(1.0)
+    assert st["tcp_speed_m_s"] == pytest.approx(1.0) and st["i_actual"] == [1.0] * 6
+    core.on_sample(q, q, 1.008, 1.008, 7, 1, [math.nan] * 6, None)
+    st = core.status(1.01)
+    assert st["tcp_speed_m_s"] is None and st["i_actual"] is None
 
 
 # ---------------------------------------------------------------------------
