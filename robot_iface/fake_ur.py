@@ -38,7 +38,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from robot_iface import ur_modes, ur_rt, ur_script
+from robot_iface import ur_modes, ur_rt
 
 UR10_QD_MAX = (2.16, 2.16, 3.15, 3.2, 3.2, 3.2)
 DEFAULT_Q0 = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)
@@ -50,13 +50,154 @@ PROTECTIVE_STOP = {"cb2": (4.0, None), "cb3": (7.0, 3.0)}  # CB2: SECURITY_STOPP
 EMERGENCY_STOP = {"cb2": (5.0, None), "cb3": (7.0, 7.0)}  # CB3: ROBOT_EMERGENCY_STOP
 
 
+# ---------------------------------------------------------------------------
+# URScript, as the fake controller reads it: a small grammar of its own for the calls the
+# backend sends, written from UR's script manual (not from robot_iface.ur_script, whose
+# output it checks), with the manual's signatures:
+#
+#   speedj(qd, a, t)   qd: joint speeds [rad/s] (6), a: joint acceleration of the leading
+#                      axis [rad/s^2], t: time [s] before the function returns (CB2 1.x:
+#                      t_min; optional from CB3 3.x on)
+#   stopj(a)           a: joint deceleration of the leading axis [rad/s^2]
+#
+#   line   := call                          (one statement per line)
+#   call   := NAME "(" [expr ("," expr)*] ")"
+#   expr   := number | "[" [expr ("," expr)*] "]"
+#   number := ["-"] DIGITS ["." DIGITS*] | ["-"] "." DIGITS    (no exponent, no nan/inf)
+#   NAME   := [A-Za-z_][A-Za-z0-9_]*         blanks allowed between tokens
+
+_SIGNATURES = {"speedj": (2, 3), "stopj": (1, 1)}  # min, max number of arguments
+
+
+class ScriptError(ValueError):
+    """A line that is not valid URScript for this grammar."""
+
+
+@dataclass(frozen=True)
+class Call:
+    """One received line: ``kind`` is ``speedj``, ``stopj``, ``unknown`` (a valid call the
+    fake does not implement) or ``error`` (invalid URScript, or a wrong argument)."""
+
+    kind: str
+    qd: tuple[float, ...] = ()
+    a: float = 0.0
+    t: float | None = None
+    text: str = ""
+    error: str = ""
+
+
+class _Reader:
+    def __init__(self, text: str) -> None:
+        self.s = text
+        self.i = 0
+
+    def blanks(self) -> None:
+        while self.i < len(self.s) and self.s[self.i] in " \t\r":
+            self.i += 1
+
+    def peek(self) -> str:
+        self.blanks()
+        return self.s[self.i] if self.i < len(self.s) else ""
+
+    def take(self, ch: str) -> None:
+        if self.peek() != ch:
+            got = self.s[self.i:self.i + 10] or "end of line"
+            raise ScriptError(f"expected {ch!r} at column {self.i + 1}, got {got!r}")
+        self.i += 1
+
+    def name(self) -> str:
+        self.blanks()
+        j = self.i
+        if j < len(self.s) and (self.s[j].isalpha() or self.s[j] == "_"):
+            j += 1
+            while j < len(self.s) and (self.s[j].isalnum() or self.s[j] == "_"):
+                j += 1
+        if j == self.i or not self.s[self.i:j].isascii():
+            raise ScriptError(f"expected a function name at column {self.i + 1}")
+        out, self.i = self.s[self.i:j], j
+        return out
+
+    def number(self) -> float:
+        self.blanks()
+        j = self.i
+        if j < len(self.s) and self.s[j] == "-":
+            j += 1
+        k = j
+        while k < len(self.s) and self.s[k] in "0123456789":
+            k += 1
+        int_digits = k - j
+        frac_digits = 0
+        if k < len(self.s) and self.s[k] == ".":
+            k += 1
+            f0 = k
+            while k < len(self.s) and self.s[k] in "0123456789":
+                k += 1
+            frac_digits = k - f0
+        if int_digits == 0 and frac_digits == 0:
+            raise ScriptError(f"expected a number at column {self.i + 1}, got "
+                              f"{self.s[self.i:self.i + 10]!r}")
+        out, self.i = float(self.s[self.i:k]), k
+        return out
+
+    def expr(self) -> float | list:
+        if self.peek() == "[":
+            self.take("[")
+            items: list = []
+            if self.peek() != "]":
+                items.append(self.expr())
+                while self.peek() == ",":
+                    self.take(",")
+                    items.append(self.expr())
+            self.take("]")
+            return items
+        return self.number()
+
+
+def parse_urscript(text: str) -> Call:
+    """Check one received line against the grammar and the manual's signatures."""
+    s = text.strip()
+    try:
+        r = _Reader(s)
+        name = r.name()
+        r.take("(")
+        args: list = []
+        if r.peek() != ")":
+            args.append(r.expr())
+            while r.peek() == ",":
+                r.take(",")
+                args.append(r.expr())
+        r.take(")")
+        if r.peek():
+            raise ScriptError(f"unexpected {s[r.i:r.i + 10]!r} after the call")
+    except ScriptError as e:
+        return Call("error", text=s, error=f"syntax: {e}")
+    if name not in _SIGNATURES:
+        return Call("unknown", text=s)
+    lo, hi = _SIGNATURES[name]
+    if not lo <= len(args) <= hi:
+        return Call("error", text=s, error=f"{name} takes {lo} to {hi} arguments, "
+                    f"got {len(args)}")
+    if name == "speedj":
+        qd, rest = args[0], args[1:]
+        if not (isinstance(qd, list) and len(qd) == 6
+                and all(isinstance(x, float) for x in qd)):
+            return Call("error", text=s, error="speedj: qd must be a list of 6 numbers")
+    else:
+        qd, rest = [], args
+    if not all(isinstance(x, float) for x in rest):
+        return Call("error", text=s, error=f"{name}: a and t must be numbers")
+    if rest[0] <= 0 or (len(rest) > 1 and rest[1] < 0):
+        return Call("error", text=s, error=f"{name}: a must be > 0 and t >= 0")
+    return Call(name, tuple(qd), rest[0], rest[1] if len(rest) > 1 else None, s)
+
+
 @dataclass(frozen=True)
 class Received:
     """One script line as the fake received it."""
 
     t: float
     text: str
-    cmd: ur_script.Command
+    cmd: Call
     conn: int
     port: str = "state"  # "state" or "script"
 
@@ -65,7 +206,8 @@ class Received:
 class ModelStats:
     speedj: int = 0
     stopj: int = 0
-    unknown: int = 0
+    unknown: int = 0  # valid calls of functions the fake does not implement
+    errors: int = 0  # invalid URScript or arguments: a real controller runs nothing
     ignored: int = 0  # lines on a read-only port
     program_end_stops: int = 0  # speedj ran out while moving, no stopj: abrupt halt
     limit_violations: int = 0  # speedj over the joint velocity limits
@@ -108,7 +250,7 @@ class FakeUrModel:
     def on_line(self, text: str, t: float, conn: int = 0, read_only: bool = False,
                 port: str = "state") -> Received:
         self.step(t)
-        cmd = ur_script.parse_line(text)
+        cmd = parse_urscript(text)
         rec = Received(t, text.strip(), cmd, conn, port)
         self.lines.append(rec)
         if read_only:
@@ -131,8 +273,10 @@ class FakeUrModel:
             self.accel = cmd.a
             self.deadline = None
             self.stopping = True
-        else:
+        elif cmd.kind == "unknown":
             self.stats.unknown += 1
+        else:
+            self.stats.errors += 1
         return rec
 
     def _advance(self, dt: float, accel: float) -> None:
@@ -506,7 +650,8 @@ def main(argv: list[str] | None = None) -> int:
         srv.stop()
         st = srv.model.stats
         print(f"fake UR: {srv.connections} connections, {st.speedj} speedj, {st.stopj} stopj, "
-              f"{st.unknown} unknown lines, {st.program_end_stops} program-end stops, "
+              f"{st.unknown} unknown lines, {st.errors} script errors, "
+              f"{st.program_end_stops} program-end stops, "
               f"{st.limit_violations} over-limit speedj", file=sys.stderr)
     return 0
 

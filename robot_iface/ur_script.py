@@ -1,4 +1,4 @@
-"""URScript command lines for joint-velocity streaming (pure formatting and parsing).
+"""URScript command lines for joint-velocity streaming (pure formatting).
 
 The backend sends one line per control tick to the controller's script port:
 
@@ -18,12 +18,9 @@ for exponents and not every controller version parses them).
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 DECIMALS = 6
-_NUM = r"[-+]?\d+(?:\.\d*)?"
 
 
 def _fmt(x: float) -> str:
@@ -47,6 +44,9 @@ def _positive(name: str, x: object) -> float:
     v = _finite(name, x)
     if v <= 0.0:
         raise ValueError(f"{name}: expected a number > 0, got {v!r}")
+    if float(_fmt(v)) <= 0.0:  # it would reach the controller as 0
+        raise ValueError(f"{name}: expected a number >= {10.0 ** -DECIMALS:g} "
+                         f"(written with {DECIMALS} decimals), got {v!r}")
     return v
 
 
@@ -62,37 +62,3 @@ def speedj(qd: Sequence[float], a: float, t: float) -> str:
 def stopj(a: float) -> str:
     """``stopj(a)\\n``: decelerate every joint to rest with ``a`` [rad/s^2]."""
     return f"stopj({_fmt(_positive('a', a))})\n"
-
-
-# ---------------------------------------------------------------------------
-# Parsing (for the fake controller and for tests of what was sent)
-
-_SPEEDJ = re.compile(
-    rf"^speedj\(\[\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*,"
-    rf"\s*({_NUM})\s*,\s*({_NUM})\s*\]\s*,\s*({_NUM})\s*(?:,\s*({_NUM})\s*)?\)$")
-_STOPJ = re.compile(rf"^stopj\(\s*({_NUM})\s*\)$")
-
-
-@dataclass(frozen=True)
-class Command:
-    """One parsed script line: ``kind`` is ``speedj``, ``stopj`` or ``unknown``."""
-
-    kind: str
-    qd: tuple[float, ...] = ()
-    a: float = 0.0
-    t: float | None = None  # speedj without t (CB3 3.1 style) leaves it None
-    text: str = ""
-
-
-def parse_line(line: str) -> Command:
-    """Parse a line this module writes (or a UR-style variant); never raises."""
-    s = line.strip()
-    m = _SPEEDJ.match(s)
-    if m:
-        g = m.groups()
-        return Command("speedj", tuple(float(x) for x in g[:6]), float(g[6]),
-                       None if g[7] is None else float(g[7]), s)
-    m = _STOPJ.match(s)
-    if m:
-        return Command("stopj", a=float(m.group(1)), text=s)
-    return Command("unknown", text=s)

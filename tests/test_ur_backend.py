@@ -202,8 +202,8 @@ def test_fake_ur_command_line_streams_and_obeys_speedj(procs: ProcessManager) ->
         time.sleep(0.2)
     proc.signal(signal.SIGTERM)
     assert proc.wait(timeout=10) == 0
-    assert ("1 connections, 1 speedj, 1 stopj, 0 unknown lines, 0 program-end stops"
-            in proc.log())
+    assert ("1 connections, 1 speedj, 1 stopj, 0 unknown lines, 0 script errors, "
+            "0 program-end stops" in proc.log())
 
 
 def test_fake_ur_command_line_rejects_bad_options() -> None:

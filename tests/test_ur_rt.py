@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robot_iface import ur_rt, ur_script
+from robot_iface.fake_ur import parse_urscript
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 any_float = st.floats(width=64)  # NaN and infinities included
@@ -246,13 +247,64 @@ def test_speedj_line_syntax_and_precision(qd: list[float], a: float, t: float) -
     for got, want in zip(vals, [*qd, a, t], strict=True):
         assert abs(got - want) <= 5e-7
     assert "-0.000000" not in line
-    cmd = ur_script.parse_line(line)
-    assert cmd.kind == "speedj" and cmd.t == pytest.approx(t, abs=5e-7)
+    cmd = parse_urscript(line)  # the fake controller's grammar (UR's script manual)
+    assert cmd.kind == "speedj", cmd.error
+    assert cmd.t == pytest.approx(t, abs=5e-7) and cmd.a == pytest.approx(a, abs=5e-7)
+    assert cmd.qd == pytest.approx(qd, abs=5e-7)
 
 
-def test_stopj_line() -> None:
+def test_speedj_and_stopj_lines_as_written_by_hand() -> None:
+    # the exact text, written out: 6 decimals, ", " separators, one statement per line
+    assert ur_script.speedj([0.1, -0.2, 0, 0, 1e-9, 3.2], 8, 0.04) == (
+        "speedj([0.100000, -0.200000, 0.000000, 0.000000, 0.000000, 3.200000], "
+        "8.000000, 0.040000)\n")
+    assert ur_script.speedj([-1e-9] * 6, 1.5, 0.2) == (
+        "speedj([0.000000, 0.000000, 0.000000, 0.000000, 0.000000, 0.000000], "
+        "1.500000, 0.200000)\n")
     assert ur_script.stopj(8) == "stopj(8.000000)\n"
-    assert ur_script.parse_line("stopj(2.5)").a == 2.5
+
+
+# Calls as UR's script manual writes them (its examples for speedj and stopj), and
+# variants a controller accepts: the fake's grammar must take them.
+@pytest.mark.parametrize("line, kind, qd, a, t", [
+    ("speedj([0.2,0.3,0.1,0.05,0,0],0.5,0.5)", "speedj", (0.2, 0.3, 0.1, 0.05, 0, 0), 0.5,
+     0.5),
+    ("speedj([0.2, 0.3, 0.1, 0.05, 0, 0], 0.5, 0.5)\n", "speedj",
+     (0.2, 0.3, 0.1, 0.05, 0, 0), 0.5, 0.5),
+    ("speedj([1, 2, 3, 4, 5, 6], 1.2)", "speedj", (1, 2, 3, 4, 5, 6), 1.2, None),  # 3.x
+    ("stopj(2)", "stopj", (), 2.0, None),
+    ("  stopj( .5 )  ", "stopj", (), 0.5, None),
+    ("movej([0,1.57,-1.57,3.14,-1.57,1.57], a=1.4, v=1.05)", "error", (), 0.0, None),
+    ("movej([0,1.57,-1.57,3.14,-1.57,1.57],1.4,1.05)", "unknown", (), 0.0, None),
+])
+def test_fake_grammar_accepts_the_manuals_calls(line: str, kind: str, qd: tuple,
+                                                a: float, t: float | None) -> None:
+    c = parse_urscript(line)
+    assert c.kind == kind, c.error
+    if kind in ("speedj", "stopj"):
+        assert c.qd == qd and c.a == a and c.t == t
+
+
+@pytest.mark.parametrize("line, why", [
+    ("speedj([0.1, 0, 0, 0, 0, 0] 8.0, 0.04)", "syntax"),       # missing comma
+    ("speedj([0.1, 0, 0, 0, 0, 0, 8.0, 0.04)", "syntax"),       # missing bracket
+    ("speedj([0.1, 0, 0, 0, 0, 0], 8.0, 0.04))", "syntax"),     # extra parenthesis
+    ("speedj([0.1, 0, 0, 0, 0, 0], 8.0, 0.04) stopj(1)", "syntax"),  # two statements
+    ("speedj([nan, 0, 0, 0, 0, 0], 8.0, 0.04)", "syntax"),
+    ("speedj([inf, 0, 0, 0, 0, 0], 8.0, 0.04)", "syntax"),
+    ("speedj([1e-3, 0, 0, 0, 0, 0], 8.0, 0.04)", "syntax"),      # no exponents
+    ("speedj([0.1, 0, 0, 0, 0], 8.0, 0.04)", "6 numbers"),
+    ("speedj([0.1, 0, 0, 0, 0, 0])", "arguments"),
+    ("speedj([0.1, 0, 0, 0, 0, 0], 0.0, 0.04)", "a must be > 0"),
+    ("stopj()", "arguments"),
+    ("stopj(-1)", "a must be > 0"),
+    ("stopj([1])", "numbers"),
+    ("stopj(1,)", "syntax"),
+    ("", "syntax"),
+])
+def test_fake_grammar_rejects_malformed_lines(line: str, why: str) -> None:
+    c = parse_urscript(line)
+    assert c.kind == "error" and why in c.error, c
 
 
 @pytest.mark.parametrize("qd, a, t, msg", [
@@ -271,15 +323,102 @@ def test_speedj_rejects_bad_values(qd: list, a: float, t: float, msg: str) -> No
 
 @given(x=any_float)
 def test_stopj_never_formats_a_non_finite_or_non_positive_a(x: float) -> None:
-    if math.isfinite(x) and x > 0:
-        assert ur_script.parse_line(ur_script.stopj(x)).kind == "stopj"
-    else:
+    # the controller must get a positive number: 1e-6 or more is written as such, and
+    # anything below 4e-7 (written as 0.000000) must be refused, as must NaN/inf/<= 0
+    if math.isfinite(x) and x >= 1e-6:
+        assert parse_urscript(ur_script.stopj(x)).kind == "stopj"
+    elif not math.isfinite(x) or x < 4e-7:
         with pytest.raises(ValueError):
             ur_script.stopj(x)
+    else:  # rounds to 0.000000 or 0.000001: refused or written as a positive number
+        try:
+            line = ur_script.stopj(x)
+        except ValueError:
+            return
+        assert parse_urscript(line).a > 0
 
 
-def test_parse_line_tolerates_other_text() -> None:
-    assert ur_script.parse_line("textmsg(\"hi\")").kind == "unknown"
-    assert ur_script.parse_line("speedj([1,2,3],1)").kind == "unknown"
-    c = ur_script.parse_line("speedj([1, 2, 3, 4, 5, 6], 1.2)")  # CB3 3.1 style: no t
-    assert c.kind == "speedj" and c.t is None and c.qd == (1, 2, 3, 4, 5, 6)
+# -- fixed packet samples per controller version ------------------------------------------
+#
+# CB2 1.8: the 101 doubles of one real 812-byte packet from a CB2 1.8 UR controller at rest,
+# as printed (6 significant digits) in a public UR socket example's README, in packet
+# order: time; q/qd/qdd/i/m target; q/qd/i actual; tool accelerometer (3); 15 unused;
+# TCP force; tool vector; TCP speed; digital inputs; motor temperatures; controller
+# timer; test value; robot mode; joint modes.
+CB2_18_REAL = (
+    [1504.03]
+    + [1.0455, -3.01912, 1.7993, -1.92682, 0.516014, -0.0157411]
+    + [0.0] * 6 + [0.0] * 6
+    + [2.53846e-17, 2.51047, -0.420212, 0.0179899, -0.000153302, 0.0]
+    + [3.24469e-16, 32.2933, -5.39032, 0.178921, -0.00152608, 0.0]
+    + [1.0455, -3.0191, 1.79928, -1.92684, 0.516016, -0.0157542]
+    + [0.0] * 6
+    + [-0.141234, 2.34493, -1.05589, 0.0838773, 0.218081, -0.247057]
+    + [9.97947, 0.497475, 0.860093]
+    + [0.0] * 15
+    + [-26.8163, -4.86466, -16.7654, 2.40645, 7.18445, -1.81036]
+    + [0.32087, 0.193182, 0.603869, -1.22156, 1.20834, -1.22965]
+    + [0.0] * 6
+    + [0.0]
+    + [30.1, 29.0, 28.5, 31.2, 34.3, 35.2]
+    + [0.025572, 8.0, 0.0]
+    + [253.0] * 6
+)
+
+
+def test_cb2_1_8_real_packet_sample() -> None:
+    assert len(CB2_18_REAL) == 101
+    raw = struct.pack(">i101d", 812, *CB2_18_REAL)
+    p = ur_rt.parse(raw)
+    assert p.version == "1.8"
+    assert p.time == 1504.03
+    assert p.q_actual == (1.0455, -3.0191, 1.79928, -1.92684, 0.516016, -0.0157542)
+    assert p.qd_actual == (0.0,) * 6
+    assert p.values["q_target"] == (1.0455, -3.01912, 1.7993, -1.92682, 0.516014, -0.0157411)
+    assert p.values["m_target"][1] == 32.2933  # shoulder lift holds the arm's weight
+    assert p.values["i_actual"] == (-0.141234, 2.34493, -1.05589, 0.0838773, 0.218081,
+                                    -0.247057)
+    assert p.values["tool_accelerometer_values"] == (9.97947, 0.497475, 0.860093)  # ~g
+    assert p.values["tcp_force"][0] == -26.8163
+    assert p.values["tool_vector_actual"] == (0.32087, 0.193182, 0.603869, -1.22156,
+                                              1.20834, -1.22965)
+    assert p.values["tcp_speed_actual"] == (0.0,) * 6
+    assert p.values["motor_temperatures"] == (30.1, 29.0, 28.5, 31.2, 34.3, 35.2)
+    assert p.values["controller_timer"] == 0.025572
+    assert p.values["test_value"] == 8.0
+    assert p.values["robot_mode"] == 0.0  # ROBOT_RUNNING_MODE (CB2)
+    assert p.values["joint_modes"] == (253.0,) * 6  # JOINT_RUNNING_MODE
+
+
+# CB3: byte offsets of UR's published realtime table (header included), written out here
+# independently of ur_rt.  ur_modern_driver's robot_state_RT.cpp agrees up to safety_mode
+# (812) but then reads tool_accelerometer_values right after it, skipping the two 6-double
+# blocks "used by Universal Robots software only" (820, 892) that the table lists.
+CB3_TABLE = [
+    ("time", 4, 1), ("q_target", 12, 6), ("qd_target", 60, 6), ("qdd_target", 108, 6),
+    ("i_target", 156, 6), ("m_target", 204, 6), ("q_actual", 252, 6),
+    ("qd_actual", 300, 6), ("i_actual", 348, 6), ("i_control", 396, 6),
+    ("tool_vector_actual", 444, 6), ("tcp_speed_actual", 492, 6), ("tcp_force", 540, 6),
+    ("tool_vector_target", 588, 6), ("tcp_speed_target", 636, 6),
+    ("digital_input_bits", 684, 1), ("motor_temperatures", 692, 6),
+    ("controller_timer", 740, 1), ("test_value", 748, 1), ("robot_mode", 756, 1),
+    ("joint_modes", 764, 6), ("safety_mode", 812, 1), ("tool_accelerometer_values", 868, 3),
+    ("speed_scaling", 940, 1), ("linear_momentum_norm", 948, 1), ("v_main", 972, 1),
+    ("v_robot", 980, 1), ("i_robot", 988, 1), ("v_actual", 996, 6),
+]
+CB3_32_EXTRA = [("digital_outputs", 1044, 1), ("program_state", 1052, 1)]
+
+
+@pytest.mark.parametrize("version, length, table", [
+    ("3.0", 1044, CB3_TABLE), ("3.2", 1060, CB3_TABLE + CB3_32_EXTRA)])
+def test_cb3_packet_sample_from_the_published_table(version: str, length: int,
+                                                    table: list) -> None:
+    # every double holds its own byte offset: a field read from the wrong place shows
+    n = (length - 4) // 8
+    raw = struct.pack(f">i{n}d", length, *(float(4 + 8 * i) for i in range(n)))
+    p = ur_rt.parse(raw)
+    assert p.version == version
+    for name, offset, count in table:
+        want = tuple(float(offset + 8 * k) for k in range(count))
+        got = p.values[name]
+        assert (got if isinstance(got, tuple) else (got,)) == want, name
