@@ -624,7 +624,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--version", default="1.8",
                    choices=sorted({*ur_rt.LAYOUTS, *ur_rt.VERSION_ALIASES}),
                    help="controller software version whose packet layout to stream "
-                   "(1.8 = CB2, 812 bytes; 3.0/3.1 = 1044; 3.2 = 1060) [1.8]")
+                   "(1.8 = CB2, 812 bytes; 3.0/3.1 = 1044; 3.2 = 1060; 3.5 = 1108; "
+                   "3.10 = 1116) [1.8]")
     p.add_argument("--host", default="127.0.0.1", help="address to bind [127.0.0.1]")
     p.add_argument("--port", type=int, default=30003,
                    help="realtime port to listen on (0 = any free port) [30003]")

@@ -355,8 +355,10 @@ def add_ur_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--ur-version", default="auto",
                    choices=["auto", *sorted({*ur_rt.SUPPORTED_VERSIONS, *ur_rt.VERSION_ALIASES})],
                    help="controller software version: fixes the expected packet layout "
-                   "(1.8 = CB2, 812 bytes; 3.0/3.1 = 1044; 3.2 = 1060); auto takes it "
-                   "from the first packet's length [auto]")
+                   "(1.8 = CB2, 812 bytes; 3.0/3.1 = 1044; 3.2-3.4 = 1060; 3.5-3.9 and "
+                   "5.0-5.3 = 1108; 3.10+ and 5.4-5.8 = 1116); auto takes it from the "
+                   "first packet's length, and reads a longer, untabled layout by its "
+                   "3.10 prefix [auto]")
     g.add_argument("--speedj-t", metavar="S", type=float, default=None,
                    help="the t argument of each speedj, in seconds: how long the "
                    "controller keeps the last speed if no further line comes; longer than "

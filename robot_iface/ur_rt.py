@@ -4,20 +4,29 @@ A realtime packet is a big-endian int32 total length (the 4 length bytes include
 by big-endian doubles.  The field list depends on the controller's software version; the
 packet's length tells the versions apart:
 
-=========  ======  ================================================
-version    bytes   controllers
-=========  ======  ================================================
+=========  ======  ===================================================================
+layout     bytes   controllers
+=========  ======  ===================================================================
 1.6        756     CB2 1.6
 1.7        764     CB2 1.7
 1.8        812     CB2 1.8 (the paper's UR10)
 3.0        1044    CB3 3.0 and 3.1
-3.2        1060    CB3 3.2 (and the 3.3+ realtime port, prefix-compatible)
-=========  ======  ================================================
+3.2        1060    CB3 3.2 to 3.4
+3.5        1108    CB3 3.5 to 3.9, e-Series 5.0 to 5.3: 3.2 + elbow position, velocity
+3.10       1116    CB3 3.10+, e-Series 5.4+: 3.5 + safety status
+3.10+      longer  a later layout (e-Series 5.9+ ?): its 3.10 prefix (``strict=False``)
+=========  ======  ===================================================================
 
-The layouts follow UR's "Remote control via TCP/IP" client-interface tables (as also used
-by ur_modern_driver's rt_state parser).  Every field is sent as a double, including
-``digital_input_bits`` and the mode fields, so the packet is ``>i`` + ``n`` x ``>d``.
-The one table below (``LAYOUTS``) drives both :func:`parse` and :func:`build`.
+Every layout from 3.2 on begins with the 3.2 layout (UR appends fields), so a packet
+longer than the ones tabled here is read by its known prefix, the rest counted as
+``extra_bytes``, in the backend; ``strict=True`` (the tests) refuses it.  A stream parser
+takes such a length only when the next packet has the same header.
+
+The layouts follow UR's "Remote control via TCP/IP" client-interface tables (their byte
+offsets; ur_modern_driver's rt_state parser agrees up to ``safety_mode``).  Every field is
+sent as a double, including ``digital_input_bits`` and the mode fields, so the packet is
+``>i`` + ``n`` x ``>d``.  The one table below (``LAYOUTS``) drives :func:`parse` and
+:func:`build`.
 
 :class:`RTStreamParser` reassembles packets from arbitrary TCP chunks and resynchronises
 after garbage: it never raises on bad input, it counts and drops.
@@ -90,6 +99,8 @@ _FIELDS: dict[str, tuple[tuple[str, int], ...]] = {
     "3.0": _HEAD + _CB3_BODY,
     "3.2": _HEAD + _CB3_BODY + (("digital_outputs", 1), ("program_state", 1)),
 }
+_FIELDS["3.5"] = _FIELDS["3.2"] + (("elbow_position", 3), ("elbow_velocity", 3))
+_FIELDS["3.10"] = _FIELDS["3.5"] + (("safety_status", 1),)
 
 # Fields the backend needs: a packet whose values here are not finite is malformed.
 REQUIRED_FINITE = ("time", "q_actual", "qd_actual")
@@ -105,6 +116,7 @@ class Layout:
     length: int = field(init=False)
     offsets: Mapping[str, int] = field(init=False)  # index of the first double
     struct: struct.Struct = field(init=False, repr=False, compare=False)
+    prefix: bool = False  # a longer layout than tabled, read by its known fields
 
     def __post_init__(self) -> None:
         offs: dict[str, int] = {}
@@ -126,9 +138,32 @@ class Layout:
 LAYOUTS: Mapping[str, Layout] = MappingProxyType(
     {v: Layout(v, f) for v, f in _FIELDS.items()})
 BY_LENGTH: Mapping[int, Layout] = MappingProxyType({lo.length: lo for lo in LAYOUTS.values()})
-# Versions the backend reads (the issue's scope); 1.6/1.7 are tabled but lack joint modes.
-SUPPORTED_VERSIONS = ("1.8", "3.0", "3.2")
-VERSION_ALIASES = {"3.1": "3.0", "3.3": "3.2"}
+# Versions the backend reads; 1.6 has no robot mode (never streams), 1.7 no joint modes.
+SUPPORTED_VERSIONS = ("1.8", "3.0", "3.2", "3.5", "3.10")
+# Software versions -> the layout they send (the table above).
+VERSION_ALIASES = MappingProxyType({
+    "3.1": "3.0", "3.3": "3.2", "3.4": "3.2",
+    **{f"3.{m}": "3.5" for m in range(6, 10)},
+    **{f"3.{m}": "3.10" for m in range(11, 16)},
+    **{f"5.{m}": "3.5" for m in range(0, 4)},
+    **{f"5.{m}": "3.10" for m in range(4, 9)},
+})
+LONGEST = LAYOUTS["3.10"]  # the prefix of longer, untabled layouts
+MAX_PACKET = 4096  # bytes: a longer "packet" is garbage, not a future layout
+_PREFIX_CACHE: dict[int, Layout] = {}
+
+
+def prefix_layout(n: int) -> Layout | None:
+    """The layout of an untabled packet length ``n``: the 3.10 fields and an opaque tail,
+    if ``n`` can be one (longer than 3.10, whole doubles, at most :data:`MAX_PACKET`)."""
+    if n in BY_LENGTH or not LONGEST.length < n <= MAX_PACKET or (n - 4) % 8:
+        return None
+    lo = _PREFIX_CACHE.get(n)
+    if lo is None:
+        lo = Layout(f"{LONGEST.version}+", LONGEST.fields
+                    + (("extra", (n - LONGEST.length) // 8),), prefix=True)
+        _PREFIX_CACHE[n] = lo
+    return lo
 
 
 def layout(version: str) -> Layout:
@@ -162,6 +197,11 @@ class RTPacket:
         return self.layout.version
 
     @property
+    def extra_bytes(self) -> int:
+        """Bytes past the known fields (a layout longer than tabled)."""
+        return 8 * self.layout.count("extra") if self.layout.prefix else 0
+
+    @property
     def time(self) -> float:
         return float(self.values["time"])  # type: ignore[arg-type]
 
@@ -177,19 +217,24 @@ class RTPacket:
         return self.values.get(name, default)
 
 
-def parse(data: bytes | bytearray | memoryview, expected: Layout | None = None) -> RTPacket:
+def parse(data: bytes | bytearray | memoryview, expected: Layout | None = None,
+          strict: bool = True) -> RTPacket:
     """Parse one whole packet; the layout is chosen by its length header.
 
-    Raises :class:`PacketError` if the length is unknown, differs from ``expected``, does
-    not match ``len(data)``, or if a field the backend relies on is not finite.
+    Raises :class:`PacketError` if the length is unknown (with ``strict=False``: unless it
+    can be a longer layout, :func:`prefix_layout`), differs from ``expected``, does not
+    match ``len(data)``, or if a field the backend relies on is not finite.
     """
     mv = memoryview(data)
     if len(mv) < 4:
         raise PacketError(f"packet of {len(mv)} bytes: shorter than its length header")
     (n,) = struct.unpack_from(">i", mv, 0)
     lo = BY_LENGTH.get(n)
+    if lo is None and not strict:
+        lo = prefix_layout(n)
     if lo is None:
-        raise PacketError(f"unknown packet length {n}: expected one of {sorted(BY_LENGTH)}")
+        raise PacketError(f"unknown packet length {n}: expected one of {sorted(BY_LENGTH)}"
+                          + ("" if strict else f" or a longer one (<= {MAX_PACKET})"))
     if expected is not None and lo is not expected:
         raise PacketError(f"packet length {n} (version {lo.version}), expected "
                           f"{expected.length} (version {expected.version})")
@@ -247,6 +292,7 @@ class StreamStats:
     resyncs: int = 0        # times the parser lost the packet boundary
     malformed: int = 0      # packets with a valid length but bad contents
     last_bad_header: int | None = None  # the length field last seen where no packet began
+    prefix_packets: int = 0  # packets of an untabled longer layout, read by their prefix
 
     def as_dict(self) -> dict[str, int | None]:
         return dict(self.__dict__)
@@ -262,8 +308,9 @@ class RTStreamParser:
     length.  The buffer never holds more than one packet plus a header.
     """
 
-    def __init__(self, expected: Layout | None = None) -> None:
+    def __init__(self, expected: Layout | None = None, strict: bool = False) -> None:
         self.expected = expected
+        self.strict = strict
         self.locked: Layout | None = expected
         self.stats = StreamStats()
         self._buf = bytearray()
@@ -279,8 +326,20 @@ class RTStreamParser:
     def buffered(self) -> int:
         return len(self._buf)
 
-    def _header_ok(self, pos: int) -> Layout | None:
-        lo = _HEADERS.get(bytes(self._buf[pos:pos + 4]))
+    def _header_ok(self, pos: int) -> Layout | None | bool:
+        """The layout whose header starts at ``pos``; None if none; False if it may be an
+        untabled longer layout but the next header is not in the buffer yet."""
+        head = bytes(self._buf[pos:pos + 4])
+        lo = _HEADERS.get(head)
+        if lo is None and not self.strict and len(head) == 4:
+            lo = prefix_layout(struct.unpack(">i", head)[0])
+            if lo is not None and self.locked is not lo:
+                # taken only when the packet after it has the same header
+                nxt = bytes(self._buf[pos + lo.length:pos + lo.length + 4])
+                if len(nxt) < 4:
+                    return False
+                if nxt != head:
+                    return None
         if lo is None or (self.locked is not None and lo is not self.locked):
             return None
         return lo
@@ -298,7 +357,7 @@ class RTStreamParser:
         buf = self._buf
         start = 1
         while start + 4 <= len(buf):
-            if self._header_ok(start) is not None:
+            if self._header_ok(start) is not None:  # a header, or maybe one (False)
                 self._drop(start)
                 return
             start += 1
@@ -311,14 +370,18 @@ class RTStreamParser:
         out: list[RTPacket] = []
         while len(self._buf) >= 4:
             lo = self._header_ok(0)
+            if lo is False:
+                break  # wait for the next header
             if lo is None:
                 (self.stats.last_bad_header,) = struct.unpack_from(">i", self._buf, 0)
                 self._resync()
                 continue
+            assert isinstance(lo, Layout)
             if len(self._buf) < lo.length:
                 break
             try:
-                pkt = parse(bytes(self._buf[:lo.length]), self.locked)
+                pkt = parse(bytes(self._buf[:lo.length]), self.locked or lo,
+                            strict=self.strict)
             except PacketError:
                 # A header-looking prefix with non-finite contents: treat as garbage.
                 self.stats.malformed += 1
@@ -328,5 +391,6 @@ class RTStreamParser:
             self._in_sync = True
             self.locked = lo
             self.stats.packets += 1
+            self.stats.prefix_packets += lo.prefix
             out.append(pkt)
         return out

@@ -465,6 +465,23 @@ def test_rtde_status_has_tcp_speed_and_currents() -> None:
     assert st["tcp_speed_m_s"] is None and st["i_actual"] is None
 
 
+def test_lockstep_untabled_longer_layout_is_read_by_its_prefix_and_streams() -> None:
+    ls = LockStep("3.10")
+    base = [ls.model.packet((i + 1) * DT) for i in range(3)]
+    # a controller newer than the tables: 3 more doubles after the 3.10 fields
+    longer = [struct.pack(">i", len(b) + 24) + b[4:] + bytes(24) for b in base]
+    ls.t = DT
+    out = ls.core.on_bytes(longer[0] + longer[1], 2 * DT)
+    assert [s["ur_version"] for s in out.states] == ["3.10+", "3.10+"]
+    assert out.states[-1]["motion_allowed"] is True
+    assert ls.core.on_command({"v": 1, "seq": 0, "t_pub": 2 * DT, "qd": [0.1] + [0.0] * 5,
+                               "algorithm": "x", "mode": "run", "reason": "",
+                               "t_state": out.states[-1]["t_meas"]}, 2 * DT + 0.001)
+    out = ls.core.on_bytes(longer[2], 3 * DT)
+    assert out.lines[0].startswith("speedj([0.100000")
+    assert ls.core.status(3 * DT)["stream"]["prefix_packets"] == 3
+
+
 # ---------------------------------------------------------------------------
 # Robot safety state: protective / emergency stops, modes, re-arm
 

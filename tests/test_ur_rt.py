@@ -56,8 +56,8 @@ def test_common_prefix_and_version_specific_offsets() -> None:
 
 
 def test_unknown_version_names_the_known_ones() -> None:
-    with pytest.raises(ValueError, match=r"unknown UR realtime version '5\.9'.*1\.8"):
-        ur_rt.layout("5.9")
+    with pytest.raises(ValueError, match=r"unknown UR realtime version '9\.9'.*1\.8"):
+        ur_rt.layout("9.9")
 
 
 # -- build and parse --------------------------------------------------------------------
@@ -422,3 +422,75 @@ def test_cb3_packet_sample_from_the_published_table(version: str, length: int,
         want = tuple(float(offset + 8 * k) for k in range(count))
         got = p.values[name]
         assert (got if isinstance(got, tuple) else (got,)) == want, name
+
+
+# -- CB3 3.5+ and e-Series: longer layouts, read by their documented prefix ---------------
+
+# software version -> packet length, from UR's tables (written out, not from ur_rt)
+SOFTWARE_LENGTHS = {"1.8": 812, "3.0": 1044, "3.1": 1044, "3.2": 1060, "3.3": 1060,
+                    "3.4": 1060, "3.5": 1108, "3.9": 1108, "3.10": 1116, "3.15": 1116,
+                    "5.0": 1108, "5.3": 1108, "5.4": 1116, "5.8": 1116}
+
+
+@pytest.mark.parametrize("software, length", sorted(SOFTWARE_LENGTHS.items()))
+def test_software_versions_map_to_their_packet_length(software: str, length: int) -> None:
+    assert ur_rt.layout(software).length == length
+
+
+def test_longer_layouts_begin_with_the_3_2_layout_and_add_the_documented_fields() -> None:
+    base = ur_rt.layout("3.2")
+    for v in ("3.5", "3.10"):
+        lo = ur_rt.layout(v)
+        assert lo.fields[:len(base.fields)] == base.fields
+    # byte offsets (header included) of the fields after program_state (1052)
+    assert 4 + 8 * ur_rt.layout("3.5").offsets["elbow_position"] == 1060
+    assert 4 + 8 * ur_rt.layout("3.5").offsets["elbow_velocity"] == 1084
+    assert 4 + 8 * ur_rt.layout("3.10").offsets["safety_status"] == 1108
+
+
+def untabled(n_extra: int, t: float = 1.0, safety_mode: float = 1.0) -> bytes:
+    """A packet of a layout longer than 3.10: 3.10's fields, then n_extra doubles."""
+    base = ur_rt.build("3.10", {"time": t, "q_actual": [0.5] * 6, "robot_mode": 7.0,
+                                "safety_mode": safety_mode})
+    n = len(base) + 8 * n_extra
+    return struct.pack(">i", n) + base[4:] + struct.pack(f">{n_extra}d", *[9.0] * n_extra)
+
+
+def test_untabled_longer_packet_strict_refused_lenient_read_by_prefix() -> None:
+    raw = untabled(3)
+    assert len(raw) == 1140
+    with pytest.raises(ur_rt.PacketError, match="unknown packet length 1140"):
+        ur_rt.parse(raw)
+    p = ur_rt.parse(raw, strict=False)
+    assert p.version == "3.10+" and p.extra_bytes == 24
+    assert p.q_actual == (0.5,) * 6 and p.values["robot_mode"] == 7.0
+    assert p.values["safety_mode"] == 1.0
+    for bad in (struct.pack(">i", 1141) + bytes(1137),   # not whole doubles
+                struct.pack(">i", 8196) + bytes(8192)):  # longer than any packet
+        with pytest.raises(ur_rt.PacketError):
+            ur_rt.parse(bad, strict=False)
+
+
+def test_stream_takes_an_untabled_length_only_when_the_next_header_repeats_it() -> None:
+    a, b, c = untabled(3, 1.0), untabled(3, 1.008), untabled(3, 1.016)
+    lenient = ur_rt.RTStreamParser()
+    assert lenient.feed(a) == []  # one packet alone could be garbage: wait for the next
+    got = lenient.feed(b)  # confirmed, and locked: the second one is whole too
+    assert [p.time for p in got] == [1.0, 1.008]
+    got = lenient.feed(c)  # locked: no more waiting
+    assert [p.time for p in got] == [1.016]
+    assert lenient.stats.prefix_packets == 3 and lenient.stats.resyncs == 0
+    strict = ur_rt.RTStreamParser(strict=True)
+    assert strict.feed(a + b + c) == [] and strict.stats.resyncs >= 1
+    # a plausible longer header followed by something else is garbage
+    g = ur_rt.RTStreamParser()
+    out = g.feed(a + b"\x00" * 1200 + ur_rt.build("3.2", {"time": 5.0}))
+    assert [p.version for p in out] == ["3.2"] and g.stats.resyncs == 1
+
+
+def test_stream_garbage_with_plausible_long_headers_keeps_memory_bounded() -> None:
+    p = ur_rt.RTStreamParser()
+    junk = struct.pack(">i", 1140) + b"\x01" * 60
+    for _ in range(500):
+        p.feed(junk)
+        assert p.buffered <= ur_rt.MAX_PACKET + 4 + len(junk)
