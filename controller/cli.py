@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from common import bus, sdnotify, topics
+from common import bus, realtime, sdnotify, topics
 from common.config import ALGORITHMS, Config
 from common.process import StopFlag, add_config_args, load_config
 
@@ -256,6 +256,9 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
              f"router {cfg.zenoh.router}")
         gc.collect()
         gc.freeze()  # start-up objects out of the collector's way: shorter GC pauses
+        rt = realtime.make_this_thread_realtime("control loop")  # zenoh's threads stay
+        if rt:
+            _log(rt)
         sdnotify.ready(f"{cfg.controller.algorithm} at {cfg.controller.rate_hz:g} Hz")
 
         overflow_seen = [0]

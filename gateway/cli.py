@@ -16,7 +16,7 @@ from typing import Any
 
 import zenoh
 
-from common import bus, sdnotify, topics
+from common import bus, realtime, sdnotify, topics
 from common.config import Config
 from common.process import StopFlag, add_config_args, load_config
 from gateway.canio import PythonCanIO, SocketCanIO, open_can
@@ -124,6 +124,9 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str) -> int:
                   file=sys.stderr, flush=True)
         t_start = time.time()
         gw = Gateway(cfg, t0=t_start)
+        rt = realtime.make_this_thread_realtime("gateway receive loop")  # not zenoh's
+        if rt:
+            print(f"proxgate gateway: {rt}", file=sys.stderr, flush=True)
         sdnotify.ready(f"CAN {io.describe()}, zenoh {cfg.zenoh.router}")
         print(f"proxgate gateway: up, {len(cfg.boards)} boards, publishing "
               f"{topics.proximity(robot)}", file=sys.stderr, flush=True)

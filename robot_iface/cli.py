@@ -20,7 +20,7 @@ import sys
 import time
 from typing import Any
 
-from common import sdnotify, topics
+from common import realtime, sdnotify, topics
 from common.config import Config, ConfigError
 from common.process import StopFlag, add_config_args, load_config
 
@@ -170,6 +170,9 @@ def run_pybullet(cfg: Config, scenario: Any, gui: bool = False,
             k = 0
             pub_state.put(topics.dumps(arm.joint_state(time.time())))
             pub_truth.put(topics.dumps(arm.truth(time.time())))
+            rt = realtime.make_this_thread_realtime("robot loop")  # after zenoh's threads
+            if rt:
+                _log(rt)
             sdnotify.ready(f"pybullet UR10, {scenario.name if scenario else 'no obstacles'}")
             while not stop.is_set():
                 deadline = mono0 + (k + 1) * dt

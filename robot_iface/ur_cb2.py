@@ -39,7 +39,7 @@ import sys
 import time
 from typing import Any
 
-from common import sdnotify
+from common import realtime, sdnotify
 from common.config import Config, ConfigError
 from common.process import StopFlag
 from robot_iface import ur_modes, ur_rt, ur_script
@@ -194,6 +194,9 @@ def run_cb2(cfg: Config, args: argparse.Namespace) -> int:
         _log(f"controller {where}; speedj t={core_s.speedj_t:g} s, a={core_s.accel:g}, "
              f"stopj a={core_s.stop_accel:g}; command timeout "
              f"{cfg.robot_iface.command_timeout_ticks} ticks")
+        rt = realtime.make_this_thread_realtime("robot loop")  # after zenoh's threads
+        if rt:
+            _log(rt)
         sdnotify.ready(f"connecting to {where}")
         try:
             while not stop.is_set():

@@ -25,7 +25,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from common import sdnotify
+from common import realtime, sdnotify
 from common.config import Config
 from common.process import StopFlag
 from robot_iface import ur_modes
@@ -165,6 +165,9 @@ def run_rtde(cfg: Config, args: argparse.Namespace) -> int:
 
     with RobotBus(cfg) as rb:
         _log(f"controller {host} via ur_rtde at {hz:g} Hz (UNTESTED backend)", SOURCE)
+        rt = realtime.make_this_thread_realtime("robot loop")
+        if rt:
+            _log(rt, SOURCE)
         sdnotify.ready(f"connecting to {host}")
         try:
             while not stop.is_set():

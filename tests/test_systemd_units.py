@@ -18,13 +18,16 @@ from pathlib import Path
 
 import pytest
 
-from common import bus, config
+from common import bus, config, realtime
 from proxgate import cli
 
 REPO = Path(__file__).resolve().parent.parent
 INSTALL = REPO / "scripts" / "install-robot-pc"
 ORDER = ("router", "gateway", "controller", "robot")
 SERVICES = tuple(f"proxgate-{n}.service" for n in ORDER)
+OPTIONAL = ("record",)  # shipped and installed, started with the target once enabled
+ALL = ORDER + OPTIONAL
+MAX_EXPOSURE = 4.5  # systemd-analyze security's "overall exposure level" per unit
 TARGET = "proxgate.target"
 SYSTEMD_ANALYZE = shutil.which("systemd-analyze") or "/usr/bin/systemd-analyze"
 
@@ -87,11 +90,12 @@ def seconds(span: str) -> float:
 
 def test_every_unit_is_shipped():
     shipped = {p.name for p in (REPO / "deploy" / "systemd").iterdir()}
-    assert set(SERVICES) | {TARGET} <= shipped, sorted(shipped)
+    assert {f"proxgate-{n}.service" for n in ALL} | {TARGET} <= shipped, sorted(shipped)
 
 
 def test_systemd_analyze_verify_is_clean(root):
-    paths = [str(unitdir(root) / n) for n in (TARGET, *SERVICES)]
+    paths = [str(unitdir(root) / n) for n in (TARGET, *SERVICES,
+                                                *(f"proxgate-{n}.service" for n in OPTIONAL))]
     r = subprocess.run([SYSTEMD_ANALYZE, "verify", "--man=no", *paths],
                        capture_output=True, text=True, timeout=120)
     ours = [line for line in (r.stdout + r.stderr).splitlines()
@@ -118,7 +122,7 @@ def test_start_order_is_router_gateway_controller_robot(root):
         assert f"proxgate-{later}.service" not in after(earlier), "ordering cycle"
 
 
-@pytest.mark.parametrize("name", ORDER)
+@pytest.mark.parametrize("name", ALL)
 def test_service_is_notify_watchdog_restart_and_configured_under_etc(root, name):
     u = parse(unitdir(root) / f"proxgate-{name}.service")
     svc = u["Service"]
@@ -141,11 +145,11 @@ def test_service_is_notify_watchdog_restart_and_configured_under_etc(root, name)
 
 def test_journald_identifiers_are_distinct(root):
     ids = []
-    for n in ORDER:
+    for n in ALL:
         u = parse(unitdir(root) / f"proxgate-{n}.service")
         ids.append((u["Service"].get("SyslogIdentifier") or [f"(default: {n}?)"])[-1])
-    # all four run the same `proxgate` executable: without this journald names them alike
-    assert len(set(ids)) == 4 and all("proxgate" in i for i in ids), ids
+    # all run the same `proxgate` executable: without this journald names them alike
+    assert len(set(ids)) == len(ALL) and all("proxgate" in i for i in ids), ids
 
 
 def test_target_groups_the_four_services(root):
@@ -163,7 +167,7 @@ def test_acl_dropins_give_each_unit_its_own_identity(root):
         assert (etc / "zenoh" / f"{user}.password").read_text().strip() == pw and len(pw) >= 24
         assert (etc / "zenoh" / f"{user}.password").stat().st_mode & 0o077 == 0
     assert len(set(users.values())) == len(users)
-    for n in ("gateway", "controller", "robot"):
+    for n in ("gateway", "controller", "robot", "record"):
         svc = parse(unitdir(root) / f"proxgate-{n}.service")["Service"]
         env = dict(e.split("=", 1) for v in svc["Environment"] for e in v.split())
         assert env[bus.ENV_USER] == n
@@ -188,17 +192,75 @@ def test_acl_dropins_give_each_unit_its_own_identity(root):
     assert '"default_permission":"deny"' in zc.get_json("access_control")
 
 
-def test_realtime_dropins(root):
+def env_of(svc: dict[str, list[str]]) -> dict[str, str]:
+    return dict(e.split("=", 1) for v in svc.get("Environment", []) for e in v.split())
+
+
+def test_realtime_dropins_give_fifo_to_the_loop_thread_only(root):
     prio = {}
     for n in ("robot", "gateway", "controller"):
         svc = parse(unitdir(root) / f"proxgate-{n}.service")["Service"]
-        assert svc["CPUSchedulingPolicy"][-1] == "fifo"
-        prio[n] = int(svc["CPUSchedulingPriority"][-1])
-        assert int(svc["LimitRTPRIO"][-1]) >= prio[n]
-        assert svc["LimitMEMLOCK"][-1] == "infinity"
+        # not the whole process: zenoh's threads would get FIFO too
+        assert "CPUSchedulingPolicy" not in svc and "CPUSchedulingPriority" not in svc
+        prio[n] = int(env_of(svc)[realtime.ENV])
+        assert realtime.priority_from_env({realtime.ENV: str(prio[n])}) == prio[n]
+        assert int(svc["LimitRTPRIO"][-1]) == prio[n]  # that priority and no higher
+        assert "LimitMEMLOCK" not in svc  # nothing locks memory (common/realtime.py)
+        assert svc["RestrictRealtime"][-1] == "false"
+        allowed = words({"S": svc}, "S", "SystemCallFilter")
+        assert "sched_setscheduler" in allowed
     assert prio["robot"] > prio["gateway"] > prio["controller"] > 0
-    assert "CPUSchedulingPolicy" not in parse(unitdir(root) / "proxgate-router.service").get(
-        "Service", {})
+    for n in ("router", "record"):
+        svc = parse(unitdir(root) / f"proxgate-{n}.service")["Service"]
+        assert realtime.ENV not in env_of(svc) and svc["RestrictRealtime"][-1] == "true"
+
+
+def exposure(*args: str) -> dict[str, float]:
+    r = subprocess.run([SYSTEMD_ANALYZE, "security", "--offline=yes", "--no-pager", *args],
+                       capture_output=True, text=True, timeout=120)
+    found = re.findall(r"Overall exposure level for (\S+): (\d+\.\d+)", r.stdout + r.stderr)
+    assert found, r.stdout + r.stderr
+    return {unit: float(x) for unit, x in found}
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_security_exposure_of_the_shipped_unit(name):
+    assert os.access(SYSTEMD_ANALYZE, os.X_OK), "needs systemd-analyze (apt-get install systemd)"
+    unit = REPO / "deploy" / "systemd" / f"proxgate-{name}.service"
+    score = exposure(str(unit))[unit.name]
+    assert score <= MAX_EXPOSURE, f"{unit.name}: exposure {score} > {MAX_EXPOSURE}"
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_security_exposure_as_installed_with_every_dropin(root, name):
+    # --root: the installed unit with its ACL and real-time drop-ins
+    unit = f"proxgate-{name}.service"
+    score = exposure(f"--root={root}", unit)[unit]
+    assert score <= MAX_EXPOSURE, f"{unit} with drop-ins: exposure {score} > {MAX_EXPOSURE}"
+
+
+def test_sandbox_keeps_what_each_unit_needs(root):
+    """The sandbox must not break the units: what each one uses stays allowed."""
+    for n in ALL:
+        svc = parse(unitdir(root) / f"proxgate-{n}.service")["Service"]
+        fams = set(words({"S": svc}, "S", "RestrictAddressFamilies"))
+        assert {"AF_UNIX", "AF_INET", "AF_INET6"} <= fams, n  # zenoh (tcp, tls), notify
+        assert words({"S": svc}, "S", "SystemCallFilter")[0] == "@system-service", n
+        assert svc["SystemCallErrorNumber"][-1] == "EPERM", n  # a refused call fails, no kill
+        assert svc.get("PrivateNetwork", ["false"])[-1] != "true", n
+        # numba's JIT (controller) and libffi need writable+executable memory
+        assert svc.get("MemoryDenyWriteExecute", ["false"])[-1] != "true", n
+    gw = parse(unitdir(root) / "proxgate-gateway.service")["Service"]
+    assert "AF_CAN" in words({"S": gw}, "S", "RestrictAddressFamilies")  # the boards' bus
+    assert gw["CapabilityBoundingSet"][-1] == "CAP_NET_ADMIN"  # SO_RCVBUFFORCE only
+    rec = parse(unitdir(root) / "proxgate-record.service")["Service"]
+    assert "AF_CAN" in words({"S": rec}, "S", "RestrictAddressFamilies")
+    assert rec["StateDirectory"][-1] == "proxgate"  # -d /var/lib/proxgate/rec is writable
+    ctl = parse(unitdir(root) / "proxgate-controller.service")["Service"]
+    assert ctl["CacheDirectory"][-1] == "proxgate"  # the numba kernel cache
+    for n in ("router", "controller", "robot", "record"):
+        svc = parse(unitdir(root) / f"proxgate-{n}.service")["Service"]
+        assert svc["CapabilityBoundingSet"] == [], n  # empty: no capability at all
 
 
 def test_dry_run_changes_nothing(tmp_path):
