@@ -150,6 +150,34 @@ def test_only_the_controller_gets_a_command_to_the_robot(cell):
             s.close()
 
 
+def test_only_the_operator_tool_can_rearm_the_robot(cell):
+    # robot/rearm lets a UR arm move again after a safety stop: only `calibrate` (the
+    # operator tool's identity, `proxgate robot-rearm`) may put it, and only over loopback
+    ep, files = cell
+    key = topics.robot_rearm("ur10")
+    robot = session(ep, files, "robot")
+    inbox = Inbox()
+    sub = robot.declare_subscriber(key, inbox)
+    others = {u: session(ep, files, u)
+              for u in ("intruder", "monitor", "gateway", "record", "controller", "robot")}
+    operator = session(ep, files, "calibrate")
+    try:
+        for s in [robot, operator, *others.values()]:
+            assert list(s.info.routers_zid()), "session not connected to the router"
+        time.sleep(0.3)
+        for name, s in others.items():
+            s.put(key, topics.dumps({"v": 1, "seq": 0, "t_pub": time.time(), "id": name}))
+        last = topics.dumps({"v": 1, "seq": 0, "t_pub": time.time(), "id": "calibrate"})
+        operator.put(key, last)
+        assert inbox.wait_for(last), "the operator's re-arm did not arrive"
+        time.sleep(0.3)
+        assert [json.loads(p)["id"] for p in inbox.payloads()] == ["calibrate"]
+    finally:
+        sub.undeclare()
+        for s in [operator, robot, *others.values()]:
+            s.close()
+
+
 @pytest.mark.parametrize("user,pw_user", [(None, None), ("controller", "wrong"),
                                           ("nobody", "controller")])
 def test_sessions_without_valid_credentials_cannot_connect_or_command(cell, user, pw_user):
