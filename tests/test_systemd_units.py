@@ -12,14 +12,19 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import pytest
+from conftest import SLOWDOWN, free_port, proxgate_argv
 
 from common import bus, config, realtime
 from proxgate import cli
+from robot_iface.fake_ur import FakeUrServer
 
 REPO = Path(__file__).resolve().parent.parent
 INSTALL = REPO / "scripts" / "install-robot-pc"
@@ -207,12 +212,43 @@ def test_realtime_dropins_give_fifo_to_the_loop_thread_only(root):
         assert int(svc["LimitRTPRIO"][-1]) == prio[n]  # that priority and no higher
         assert "LimitMEMLOCK" not in svc  # nothing locks memory (common/realtime.py)
         assert svc["RestrictRealtime"][-1] == "false"
-        allowed = words({"S": svc}, "S", "SystemCallFilter")
-        assert "sched_setscheduler" in allowed
+        assert "sched_setscheduler" in syscalls_allowed(svc)
     assert prio["robot"] > prio["gateway"] > prio["controller"] > 0
     for n in ("router", "record"):
         svc = parse(unitdir(root) / f"proxgate-{n}.service")["Service"]
         assert realtime.ENV not in env_of(svc) and svc["RestrictRealtime"][-1] == "true"
+
+
+_GROUPS: dict[str, set[str]] = {}
+
+
+def expand(name: str) -> set[str]:
+    """A syscall or a systemd syscall group, expanded by systemd-analyze itself."""
+    if not name.startswith("@"):
+        return {name}
+    if name not in _GROUPS:
+        r = subprocess.run([SYSTEMD_ANALYZE, "syscall-filter", "--no-pager", name],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        out: set[str] = set()
+        for line in r.stdout.splitlines()[1:]:
+            item = line.strip()
+            if item and not item.startswith("#"):
+                out |= expand(item)
+        _GROUPS[name] = out
+    return _GROUPS[name]
+
+
+def syscalls_allowed(svc: dict[str, list[str]]) -> set[str]:
+    """What a unit's SystemCallFilter= assignments allow, in order (allow-list mode)."""
+    values = svc["SystemCallFilter"]
+    assert not values[0].startswith("~"), "expected an allow list first"
+    allowed: set[str] = set()
+    for v in values:
+        deny = v.startswith("~")
+        items = set().union(*(expand(w) for w in v.lstrip("~").split()))
+        allowed = allowed - items if deny else allowed | items
+    return allowed
 
 
 def exposure(*args: str) -> dict[str, float]:
@@ -244,7 +280,9 @@ def test_sandbox_keeps_what_each_unit_needs(root):
     for n in ALL:
         svc = parse(unitdir(root) / f"proxgate-{n}.service")["Service"]
         fams = set(words({"S": svc}, "S", "RestrictAddressFamilies"))
-        assert {"AF_UNIX", "AF_INET", "AF_INET6"} <= fams, n  # zenoh (tcp, tls), notify
+        # zenoh (tcp, tls), sd_notify, and netlink: glibc's getaddrinfo and the interface
+        # list (seen under strace, below)
+        assert {"AF_UNIX", "AF_INET", "AF_INET6", "AF_NETLINK"} <= fams, n
         assert words({"S": svc}, "S", "SystemCallFilter")[0] == "@system-service", n
         assert svc["SystemCallErrorNumber"][-1] == "EPERM", n  # a refused call fails, no kill
         assert svc.get("PrivateNetwork", ["false"])[-1] != "true", n
@@ -302,3 +340,74 @@ def test_reinstall_keeps_config_and_passwords_and_follows_the_flags(tmp_path):
         assert {bus.ENV_USER, bus.ENV_PASSWORD_FILE, bus.ENV_DICTIONARY_FILE} <= set(unset)
         assert "LoadCredential" not in svc
     assert install(prefix, "--bogus").returncode == 2
+
+
+# -- the sandbox against what the daemons really do ---------------------------------------
+
+STRACE = shutil.which("strace")
+SYSCALL_RE = re.compile(r"^\d+\s+([a-z0-9_]+)\(", re.M)
+SOCKET_RE = re.compile(r"^\d+\s+socket\((AF_[A-Z0-9]+)", re.M)
+
+
+def traced_run(argv: list[str], seconds: float, out: Path,
+               before_stop: Any = None) -> tuple[set[str], set[str], str]:
+    """Run ``argv`` under strace -f for ``seconds``, SIGTERM it; (syscalls, families, log)."""
+    log = out.with_suffix(".log")
+    with open(log, "wb") as lf:
+        st = subprocess.Popen([STRACE, "-f", "-qq", "-o", str(out), "--", *argv],
+                              stdout=lf, stderr=subprocess.STDOUT, cwd=REPO,
+                              env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            time.sleep(seconds)
+            if before_stop is not None:
+                before_stop()
+            kids = Path(f"/proc/{st.pid}/task/{st.pid}/children").read_text().split()
+            for k in kids:
+                os.kill(int(k), signal.SIGTERM)
+            st.wait(timeout=60)
+        finally:
+            if st.poll() is None:
+                st.kill()
+                st.wait()
+    text = out.read_text(errors="replace")
+    return set(SYSCALL_RE.findall(text)), set(SOCKET_RE.findall(text)), log.read_text()
+
+
+def daemon_argv(name: str, router: str, tmp: Path, fake_port: int) -> list[str]:
+    base = {
+        "router": ["router", "--router", router.replace("7447", "0"), "--listen",
+                   f"tcp/127.0.0.1:{free_port()}"],
+        "gateway": ["gateway", "--can", "virtual:idle", "--router", router],
+        "controller": ["controller", "--router", router],
+        "robot": ["robot", "--backend", "ur-cb2", "--router", router, "--ur-host",
+                  "127.0.0.1", "--ur-port", str(fake_port)],
+        "robot-pybullet": ["robot", "--backend", "pybullet", "--router", router],
+        "record": ["record", "--router", router, "-o", str(tmp / "rec.mcap")],
+    }[name]
+    return proxgate_argv(*base)
+
+
+@pytest.mark.parametrize("name", ["router", "gateway", "controller", "robot",
+                                  "robot-pybullet", "record"])
+def test_daemons_make_only_the_syscalls_and_sockets_their_sandbox_allows(
+        root, name, zenoh_router, tmp_path):
+    """Each daemon runs a few seconds under strace: every system call it makes is in its
+    unit's SystemCallFilter= (expanded by systemd-analyze) and every socket family in
+    RestrictAddressFamilies=. (A real CAN socket, AF_CAN, is allowed for the gateway and
+    the recorder; here the gateway reads python-can's virtual bus.)"""
+    assert STRACE, "needs strace (scripts/setup installs it)"
+    unit = "robot" if name.startswith("robot") else name
+    svc = parse(unitdir(root) / f"proxgate-{unit}.service")["Service"]
+    allowed = syscalls_allowed(svc)
+    families = set(words({"S": svc}, "S", "RestrictAddressFamilies"))
+    with FakeUrServer(port=0) as fake:
+        calls, fams, log = traced_run(daemon_argv(name, zenoh_router.endpoint, tmp_path,
+                                                  fake.port), 8.0 * SLOWDOWN,
+                                      tmp_path / "trace")
+        if name == "robot":
+            assert fake.connections >= 1, log
+    assert "Traceback" not in log, log[-3000:]
+    assert len(calls) > 20, "nothing traced"
+    refused = calls - allowed
+    assert not refused, f"{name}: system calls the unit's filter refuses: {sorted(refused)}"
+    assert fams <= families, f"{name}: socket families {sorted(fams - families)} not allowed"
