@@ -642,8 +642,12 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(s, lambda *_: stop.set())
     srv = FakeUrServer(version=args.version, rate_hz=args.rate, host=args.host,
                        port=args.port, q0=args.q0).start()
+    # practice the robot-stop path: SIGUSR1 = protective stop, SIGUSR2 = cleared on the pendant
+    signal.signal(signal.SIGUSR1, lambda *_: srv.protective_stop())
+    signal.signal(signal.SIGUSR2, lambda *_: srv.clear_stop())
     print(f"fake UR {args.version} ({srv.model.layout.length}-byte packets, {args.rate:g} Hz) "
-          f"listening on {args.host}:{srv.port}", file=sys.stderr, flush=True)
+          f"listening on {args.host}:{srv.port}; SIGUSR1: protective stop, SIGUSR2: clear it",
+          file=sys.stderr, flush=True)
     try:
         while not stop.wait(1.0):
             pass

@@ -1122,3 +1122,39 @@ def test_backend_stalled_stream_gets_stopj_on_the_open_link(cell: Cell) -> None:
     cell.qd = None
     rc, err = cell.terminate()
     assert rc == 0 and "stalled with the link up: sent stopj" in err
+
+
+def test_rearm_option_errors_name_the_option() -> None:
+    r = subprocess.run(proxgate_argv("robot-rearm", "--timeout", "0"), cwd=REPO,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "--timeout: expected a number of seconds in (0, 60], got 0.0" in r.stderr
+
+
+def test_fake_ur_command_line_protective_stop_on_sigusr1(procs: ProcessManager) -> None:
+    proc = procs.start("fake-ur", [PY, "-m", "robot_iface.fake_ur", "--version", "3.2",
+                                   "--port", "0"])
+    m = proc.wait_for(r"listening on 127\.0\.0\.1:(\d+); SIGUSR1: protective stop", 30)
+    with socket.create_connection(("127.0.0.1", int(m[1])), timeout=5) as s:
+        s.settimeout(5)
+        parser = ur_rt.RTStreamParser()
+
+        def modes() -> set[float]:
+            pkts: list[ur_rt.RTPacket] = []
+            while len(pkts) < 5:
+                pkts += parser.feed(s.recv(65536))
+            return {float(p.values["safety_mode"]) for p in pkts[-3:]}
+
+        assert modes() == {1.0}  # normal
+        proc.signal(signal.SIGUSR1)
+        deadline = time.monotonic() + 5
+        while modes() != {3.0} and time.monotonic() < deadline:
+            pass
+        assert modes() == {3.0}  # protective stop
+        proc.signal(signal.SIGUSR2)
+        deadline = time.monotonic() + 5
+        while modes() != {1.0} and time.monotonic() < deadline:
+            pass
+        assert modes() == {1.0}
+    proc.signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0
