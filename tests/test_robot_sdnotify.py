@@ -6,6 +6,7 @@ SIGTERM; and SCHED_FIFO only on the loop thread when the real-time drop-in asks 
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import socket
 import time
@@ -116,8 +117,8 @@ def thread_names(pid: int) -> dict[int, str]:
     return out
 
 
-@pytest.mark.skipif(os.geteuid() != 0 and os.sched_get_priority_max(os.SCHED_FIFO) < 1,
-                    reason="needs root or LimitRTPRIO to take SCHED_FIFO")
+@pytest.mark.skipif(os.geteuid() != 0 and resource.getrlimit(resource.RLIMIT_RTPRIO)[0] < 1,
+                    reason="taking SCHED_FIFO needs root or an RLIMIT_RTPRIO >= 1")
 @pytest.mark.parametrize("who", ["robot", "gateway"])
 def test_only_the_loop_thread_gets_sched_fifo(who: str, procs: ProcessManager,
                                               zenoh_router: Router) -> None:
