@@ -247,7 +247,9 @@ def run_cb2(cfg: Config, args: argparse.Namespace) -> int:
                                 link.send(core.on_expire(time.time()))
                             bad = core.parser.stats.last_bad_header
                             hint = (f"; last length header {bad}, known lengths "
-                                    f"{sorted(ur_rt.BY_LENGTH)} (see docs/ur.md)"
+                                    f"{sorted(ur_rt.BY_LENGTH)} or longer ones with "
+                                    "--ur-version auto (docs/ur.md); a CB3 3.3+ or "
+                                    "e-Series controller can use --backend ur-rtde"
                                     if bad is not None else "")
                             raise TimeoutError(f"no valid packet for "
                                                f"{core_s.state_timeout_s:g} s{hint}")
