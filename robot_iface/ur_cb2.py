@@ -13,7 +13,11 @@ connection (or ``--ur-script-port``):
 * when commands stop (the guard's watchdog, ``timeout_ticks`` ticks) or say ``stopped``:
   one ``stopj(a)``, so the controller decelerates the arm under its own control; nothing
   more is sent until a new valid command arrives;
-* on shutdown (SIGTERM): ``stopj(a)`` if this connection ever commanded motion.
+* on shutdown (SIGTERM): ``stopj(a)`` if this connection ever commanded motion;
+* when a packet's robot or safety mode is not on the allowlist
+  (:mod:`robot_iface.ur_modes`: a protective or emergency stop, freedrive, power off
+  ...): ``stopj`` in that tick instead of ``speedj``, then nothing until an explicit
+  re-arm (``robot/rearm``, ``proxgate robot-rearm``) once the robot is normal again.
 
 If the connection drops or no valid packet arrives within ``--ur-state-timeout``, no
 joint state is published (so the controller sees stale state and stops too), and the
@@ -30,14 +34,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
 import time
 from typing import Any
 
-from common import sdnotify
+from common import realtime, sdnotify
 from common.config import Config, ConfigError
 from common.process import StopFlag
-from robot_iface import ur_rt, ur_script
+from robot_iface import ur_modes, ur_rt, ur_script
 from robot_iface.command_guard import CommandGuard
 from robot_iface.ur_base import (
     SOURCE,
@@ -89,8 +94,12 @@ class UrCb2Core(UrCoreBase):
         pkts = self.parser.feed(data)
         if not pkts:
             return tick
+        self._stall_stopped = False
         newest = pkts[-1].time
         for p in pkts:
+            # every packet's modes count: a stop seen only in a backlog still latches
+            self.on_modes(ur_modes.evaluate(p.version, p.get("robot_mode"),
+                                            p.get("safety_mode")), t)
             # a backlog of packets read at once keeps the controller's spacing
             t_meas = t - min(max(newest - p.time, 0.0), self.s.state_timeout_s)
             tick.states.append(self._state(p.q_actual, p.qd_actual, p.time, p.version,
@@ -102,6 +111,14 @@ class UrCb2Core(UrCoreBase):
             tick.lines.append(self._line(a))
         return tick
 
+    def on_idle(self, t: float) -> list[str]:  # type: ignore[override]
+        """Lines to send when no packet came by ``t``: stopj if the stream stalled."""
+        return [self._line(a) for a in super().on_idle(t)]
+
+    def on_expire(self, t: float) -> list[str]:  # type: ignore[override]
+        """Lines to send on the still-open link before it is closed for a stall."""
+        return [self._line(a) for a in super().on_expire(t)]
+
     def on_shutdown(self, t: float) -> list[str]:
         """Lines to send before closing: ``stopj`` if motion may be in force."""
         return [self._line(a) for a in self._shutdown()]
@@ -109,7 +126,39 @@ class UrCb2Core(UrCoreBase):
     def status(self, t: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
         msg = super().status(t, extra)
         msg["stream"] = self.parser.stats.as_dict()
+        msg.update(packet_measurements(self.last_packet))
         return msg
+
+
+# Fields of the newest packet published in robot/status (where its layout has them):
+# the realtime interface has joint currents and target moments, no measured torques.
+STATUS_FIELDS = ("qd", "i_actual", "i_target", "m_target", "i_control",
+                 "tcp_speed_actual", "tcp_force", "motor_temperatures", "speed_scaling",
+                 "joint_modes")
+
+
+def _clean(v: object) -> object:
+    """A packet value as JSON: tuples as lists, non-finite numbers as null."""
+    if isinstance(v, tuple):
+        return [_clean(x) for x in v]
+    return v if isinstance(v, float) and math.isfinite(v) else None
+
+
+def packet_measurements(p: ur_rt.RTPacket | None) -> dict[str, Any]:
+    """robot/status fields from a packet: ``tcp_speed_m_s`` (norm of the TCP's linear
+    speed), and the :data:`STATUS_FIELDS` it has (null where it has not)."""
+    out: dict[str, Any] = {name: None for name in STATUS_FIELDS}
+    out["tcp_speed_m_s"] = None
+    if p is None:
+        return out
+    for name in STATUS_FIELDS:
+        src = "qd_actual" if name == "qd" else name
+        if src in p.values:
+            out[name] = _clean(p.values[src])
+    lin = out["tcp_speed_actual"]
+    if lin is not None and all(x is not None for x in lin[:3]):
+        out["tcp_speed_m_s"] = math.sqrt(sum(x * x for x in lin[:3]))
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -145,6 +194,9 @@ def run_cb2(cfg: Config, args: argparse.Namespace) -> int:
         _log(f"controller {where}; speedj t={core_s.speedj_t:g} s, a={core_s.accel:g}, "
              f"stopj a={core_s.stop_accel:g}; command timeout "
              f"{cfg.robot_iface.command_timeout_ticks} ticks")
+        rt = realtime.make_this_thread_realtime("robot loop")  # after zenoh's threads
+        if rt:
+            _log(rt)
         sdnotify.ready(f"connecting to {where}")
         try:
             while not stop.is_set():
@@ -166,7 +218,11 @@ def run_cb2(cfg: Config, args: argparse.Namespace) -> int:
                             lost(f"send failed: {e}")
                 if core.connected:
                     try:
-                        readable = link.wait_readable(0.02)
+                        wait = 0.02
+                        due = core.stall_due()
+                        if due is not None:  # wake up in time for a stall stop
+                            wait = min(wait, max(0.001, due - time.time()))
+                        readable = link.wait_readable(wait)
                         rb.drain(core)
                         if readable:
                             data = link.recv()
@@ -182,10 +238,18 @@ def run_cb2(cfg: Config, args: argparse.Namespace) -> int:
                                 assert p is not None
                                 _log(f"connected to {where}: realtime version {p.version} "
                                      f"({p.layout.length}-byte packets)")
+                        lines = core.on_idle(time.time())  # no valid packet for a while?
+                        if lines:
+                            link.send(lines)
+                            _log("realtime stream stalled with the link up: sent stopj")
                         if core.expired(time.time()):
+                            with contextlib.suppress(OSError):
+                                link.send(core.on_expire(time.time()))
                             bad = core.parser.stats.last_bad_header
                             hint = (f"; last length header {bad}, known lengths "
-                                    f"{sorted(ur_rt.BY_LENGTH)} (see docs/ur.md)"
+                                    f"{sorted(ur_rt.BY_LENGTH)} or longer ones with "
+                                    "--ur-version auto (docs/ur.md); a CB3 3.3+ or "
+                                    "e-Series controller can use --backend ur-rtde"
                                     if bad is not None else "")
                             raise TimeoutError(f"no valid packet for "
                                                f"{core_s.state_timeout_s:g} s{hint}")

@@ -5,7 +5,7 @@ OPTIONAL and UNTESTED against a robot or URSim: it needs the ur_rtde library
 proxgate's development environment.  The logic it shares with ``ur-cb2`` (command guard,
 connection epoch, stream/stop rule, payloads) is :class:`robot_iface.ur_base.UrCoreBase`
 and is tested there; :class:`UrRtdeCore` is tested in lock-step; the calls into ur_rtde
-(``RTDEReceiveInterface.getActualQ/getActualQd/getTimestamp``,
+(``RTDEReceiveInterface.getActualQ/getActualQd/getTimestamp/getRobotMode/getSafetyMode``,
 ``RTDEControlInterface.speedJ/speedStop/setWatchdog/kickWatchdog/initPeriod/waitPeriod``)
 are not.
 
@@ -25,9 +25,10 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from common import sdnotify
+from common import realtime, sdnotify
 from common.config import Config
 from common.process import StopFlag
+from robot_iface import ur_modes
 from robot_iface.command_guard import CommandGuard
 from robot_iface.ur_base import (
     Action,
@@ -54,14 +55,22 @@ class UrRtdeCore(UrCoreBase):
         self.counts["malformed_samples"] = 0
         self.counts["stale_samples"] = 0
         self._t_robot: float | None = None
+        self.measurements: dict[str, Any] = {"qd": None, "tcp_speed_actual": None,
+                                             "i_actual": None, "tcp_speed_m_s": None}
 
     def on_connect(self, t: float) -> list[Action]:
         self._t_robot = None
         return self._connect(t)
 
-    def on_sample(self, q: Sequence[float], qd: Sequence[float], t_robot: float, t: float
+    def on_sample(self, q: Sequence[float], qd: Sequence[float], t_robot: float, t: float,
+                  robot_mode: object = None, safety_mode: object = None,
+                  tcp_speed: Sequence[float] | None = None,
+                  currents: Sequence[float] | None = None,
                   ) -> tuple[dict[str, Any] | None, Action | None]:
-        """One joint sample read at ``t``: the state to publish and the action to take."""
+        """One joint sample read at ``t``: the state to publish and the action to take.
+
+        ``robot_mode``/``safety_mode``: ``getRobotMode()``/``getSafetyMode()`` (CB3
+        codes); missing ones do not allow motion (:mod:`robot_iface.ur_modes`)."""
         if not self.connected:
             return None, None
         try:
@@ -82,10 +91,29 @@ class UrRtdeCore(UrCoreBase):
             return None, None
         self._t_robot = tr
         self.counts["packets"] += 1
+        self.measurements = {"qd": list(qdt), "tcp_speed_actual": _finite_list(tcp_speed, 6),
+                             "i_actual": _finite_list(currents, 6)}
+        lin = self.measurements["tcp_speed_actual"]
+        self.measurements["tcp_speed_m_s"] = (None if lin is None else
+                                              math.sqrt(sum(x * x for x in lin[:3])))
+        self.on_modes(ur_modes.evaluate("rtde", robot_mode, safety_mode), t)
         return self._state(qt, qdt, tr, "rtde", t, t), self._decide(t)
 
     def on_shutdown(self, t: float) -> list[Action]:
         return self._shutdown()
+
+    def status(self, t: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        msg = super().status(t, extra)
+        msg.update(self.measurements)
+        return msg
+
+
+def _finite_list(x: Sequence[float] | None, n: int) -> list[float] | None:
+    try:
+        v = [float(a) for a in x]  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        return None
+    return v if len(v) == n and all(math.isfinite(a) for a in v) else None
 
 
 def _import_rtde() -> tuple[Any, Any] | None:
@@ -137,6 +165,9 @@ def run_rtde(cfg: Config, args: argparse.Namespace) -> int:
 
     with RobotBus(cfg) as rb:
         _log(f"controller {host} via ur_rtde at {hz:g} Hz (UNTESTED backend)", SOURCE)
+        rt = realtime.make_this_thread_realtime("robot loop")
+        if rt:
+            _log(rt, SOURCE)
         sdnotify.ready(f"connecting to {host}")
         try:
             while not stop.is_set():
@@ -165,19 +196,24 @@ def run_rtde(cfg: Config, args: argparse.Namespace) -> int:
                     if not (rcv.isConnected() and ctl.isConnected()):
                         raise ConnectionError("ur_rtde reports the connection lost")
                     q, qd, ts = rcv.getActualQ(), rcv.getActualQd(), rcv.getTimestamp()
+                    modes = rcv.getRobotMode(), rcv.getSafetyMode()
+                    meas = rcv.getActualTCPSpeed(), rcv.getActualCurrent()
                     now = time.time()
                     rb.drain(core)
-                    state, action = core.on_sample(q, qd, ts, now)
+                    state, action = core.on_sample(q, qd, ts, now, *modes, *meas)
                     if state is not None:
                         rb.publish_states([state])
                     if action is not None:
                         act([action])
+                    act(core.on_idle(now))  # samples stopped coming: speedStop
                     if core.expired(now):
                         raise TimeoutError(f"no fresh sample for {core_s.state_timeout_s:g} s")
                     ctl.kickWatchdog()
                     rb.housekeeping(core, extra)
                     ctl.waitPeriod(t_start)
                 except Exception as e:
+                    with contextlib.suppress(Exception):  # a link still up gets its stop
+                        act(core.on_expire(time.time()))
                     core.on_disconnect(time.time(), str(e) or type(e).__name__)
                     close()
                     delay = backoff.next()
