@@ -9,13 +9,9 @@ import sys
 import pytest
 
 from proxgate.sim import table
-from proxgate.sim.cli import _import_pybullet_quietly
+from proxgate.sim.lockstep import run_lockstep
 from proxgate.sim.metrics import RunLog, outcome_of, summarise
-
-_import_pybullet_quietly()
-
-from proxgate.sim.lockstep import run_lockstep  # noqa: E402
-from robot_iface.world import load_scenario, scenario_config, scenario_names  # noqa: E402
+from robot_iface.world import load_scenario, scenario_config, scenario_names
 
 SCENARIOS = ["static-metal", "dynamic-human", "two-metals-one-link", "two-humans-one-link",
              "two-hands-two-links", "hand-touch"]
