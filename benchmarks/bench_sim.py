@@ -37,9 +37,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from proxgate.sim.cli import _import_pybullet_quietly  # noqa: E402
+from robot_iface.quiet_import import import_quietly  # noqa: E402
 
-_import_pybullet_quietly()
+import_quietly("pybullet")
 
 from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
