@@ -130,6 +130,11 @@ class ControllerCore:
         self.q_upper = np.asarray(self.kin.q_upper, float)
         self.qd_max = np.asarray(self.kin.qd_max, float)
         self._neg_qd_max = -self.qd_max
+        # The last stage's position estimate (``_limit_command``) and its result.
+        self._q_est = np.zeros(6)
+        self._q_est_src: float | None = None     # t_meas the estimate started from
+        self._no_limit = np.full(6, np.inf)
+        self._braking = 0                        # bit mask of joints held by eq. 15
 
         # Inputs (latest accepted).
         self._q: np.ndarray | None = None
@@ -390,6 +395,7 @@ class ControllerCore:
         self.tick += 1
         self._status_extra = dict(_NO_RUN_STATUS)
         probs = self.input_problems(t)
+        qd_prev = self.qd_cmd
         qp_info: dict[str, Any] = {"qp_status": "idle", "qp_ok": True, "qp_relaxed": False,
                                    "qp_iterations": 0, "qp_active": []}
         if probs:
@@ -405,7 +411,33 @@ class ControllerCore:
                 self.vac.reset()
                 self._plan(self._q)
             qp_info = self._run(dt)
+        self._limit_command(qd_prev, t, dt)
         return self._cmd_payload(t), self._status_payload(t, qp_info)
+
+    def _limit_command(self, qd_prev: np.ndarray, t: float, dt: float) -> None:
+        """The last stage of every tick, whatever the law or the stop produced: each
+        joint into its URDF velocity limit, eq. 15's position box with the braking bound,
+        and eq. 18's acceleration box (``kernels.command_limits_into``, per joint: a
+        joint braking for its position limit always gets the deceleration it needs, see
+        docs/controller.md, "The last stage").  The position is the arm's predicted
+        position at ``t``: the latest joint state advanced by the commands since."""
+        if self._q is None:
+            q, lo, hi = self._q_est, -self._no_limit, self._no_limit
+        else:
+            if self._t_meas != self._q_est_src:
+                self._q_est_src = self._t_meas
+                assert self._t_meas is not None
+                h = min(max(t - self._t_meas, 0.0), self.js_max_age)
+                self._q_est = self._q + qd_prev * h
+            else:
+                self._q_est = self._q_est + qd_prev * dt
+            q, lo, hi = self._q_est, self.q_lower, self.q_upper
+        out = np.empty(6)
+        self._braking = K.command_limits_into(q, qd_prev, self.qd_cmd, lo, hi, self.qd_max,
+                                              self._a_joint, dt, out)
+        self.qd_cmd = out
+        if self.mode != "run":
+            self.mode = "stopping" if np.any(out) else "stopped"
 
     def _stop(self, dt: float) -> None:
         self.qd_cmd = qpmod.controlled_stop(self.qd_cmd, self.a_joint, dt)
@@ -600,6 +632,7 @@ class ControllerCore:
             "boards_bad": bad,
             "malformed": dict(self.malformed), "dropped": dict(self.dropped),
             "passivity_violations": self.passivity_violations,
+            "braking_joints": [j for j in range(6) if self._braking >> j & 1],
         }
         msg.update(qp_info)
         vs = self._last_vac

@@ -91,6 +91,44 @@ def cartesian_accel_limit(qd_prev: np.ndarray, qd: np.ndarray, J: np.ndarray,
             qd[j] = qd_prev[j] + s * (qd[j] - qd_prev[j])
 
 
+# ------------------------------------------------------ the last stage of every tick
+
+
+@njit
+def command_limits_into(q: np.ndarray, qd_prev: np.ndarray, qd: np.ndarray,
+                        q_lower: np.ndarray, q_upper: np.ndarray, qd_max: np.ndarray,
+                        a_max: np.ndarray, dt: float, out: np.ndarray) -> int:
+    """Per joint, the command nearest to ``qd`` inside the box of eq. 15 with its braking
+    bound (``joint_limit_bounds_into``: velocity and position limits) and of eq. 18
+    (``|out - qd_prev| <= a dt``); a non-finite ``qd`` counts as 0.  When the two boxes do
+    not meet (``qd_prev`` already past the braking curve), the acceleration box wins:
+    the joint brakes at ``a``.  The velocity limit always holds.
+
+    Returns a bit mask of the joints whose braking (position) bound cut the command.
+    """
+    held = 0
+    for j in range(q.shape[0]):
+        qj, lo, hi, v, a = q[j], q_lower[j], q_upper[j], abs(qd_max[j]), abs(a_max[j])
+        half = 0.5 * a * dt
+        ub = min(0.0 if qj >= hi else v, max(math.sqrt(2.0 * a * max(hi - qj, 0.0)) - half,
+                                              0.0))
+        lb = max(0.0 if qj <= lo else -v, min(half - math.sqrt(2.0 * a * max(qj - lo, 0.0)),
+                                              0.0))
+        x = qd[j] if math.isfinite(qd[j]) else 0.0
+        if x > ub:
+            if ub < v:
+                held |= 1 << j
+            x = ub
+        elif x < lb:
+            if lb > -v:
+                held |= 1 << j
+            x = lb
+        p = qd_prev[j]
+        x = min(max(x, p - a * dt), p + a * dt)
+        out[j] = min(max(x, -v), v)
+    return held
+
+
 # --------------------------------------------------------------------- eqs. 16-17, 19
 
 
@@ -528,6 +566,8 @@ def warm_up() -> None:
                             f6.copy(), f6.copy())
     acceleration_limit_into(f6, f6, f6 + 1.0, 0.008, f6.copy())
     cartesian_accel_limit(f6, f6.copy(), np.zeros((3, 6)), 1.0)
+    command_limits_into(f6, f6, f6, f6 - 1.0, f6 + 1.0, f6 + 1.0, f6 + 1.0, 0.008,
+                        f6.copy())
     G, hh = np.zeros((40, 6)), np.zeros(40)
     cartesian_rows_into(np.zeros((3, 6)), 1.0, np.zeros((14, 3)), np.zeros(14), G, hh, 0)
     N, Js = np.zeros((n, 3)), np.zeros((n, 3, 6))

@@ -1,0 +1,139 @@
+"""Every command leaving ControllerCore respects the joint limits, in every variant.
+
+The loops below run the real ``ControllerCore.step`` and integrate its commands as a
+velocity-controlled robot does (q += qd dt, the joint state reported back at once).
+Limits are checked against numbers that do not come from the code under test: the
+URDF's velocity limits (NOTES.md section 7: 2.16, 2.16, 3.15, 3.2, 3.2, 3.2 rad/s), the
+config's joint acceleration, and the position box the test itself sets.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from common import config
+from common.config import ALGORITHMS
+from controller.core import ControllerCore
+from controller.kinematics import Kinematics
+
+HOME = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
+URDF_QD_MAX = np.array([2.16, 2.16, 3.15, 3.2, 3.2, 3.2])
+_CFG = config.load()
+DT = 1.0 / _CFG.controller.rate_hz
+A_JOINT = _CFG.controller.max_joint_acceleration_rad_s2
+
+
+def _joints(q: np.ndarray, qd: np.ndarray, t: float) -> dict[str, Any]:
+    return {"v": 1, "seq": 0, "t_pub": t, "t_meas": t, "q": q.tolist(), "qd": qd.tolist(),
+            "source": "test"}
+
+
+def _prox(board: int, d: float | None, mat: str, app: float, t: float) -> dict[str, Any]:
+    return {"v": 1, "seq": 0, "t_pub": t, "board": board, "t_rx": t, "counter": 0,
+            "distance_mm": d, "material": mat if d is not None else "none",
+            "approach_speed_mm_s": app, "cap_ff": 0.0, "ind_shift_ppm": 0.0,
+            "sensor_flags": [], "health": "ok"}
+
+
+def _assert_rate_limits(qd: np.ndarray, prev: np.ndarray) -> None:
+    assert np.all(np.isfinite(qd))
+    assert np.all(np.abs(qd) <= URDF_QD_MAX + 1e-9), qd
+    assert np.abs(qd - prev).max() <= A_JOINT * DT * (1 + 1e-9) + 1e-12, (qd, prev)
+
+
+# --- position limits: eq. 18 must not defeat eq. 15's braking ----------------------
+
+reading = st.one_of(st.none(), st.tuples(st.floats(5.0, 190.0),
+                                         st.sampled_from(["human", "metal"]),
+                                         st.floats(-300.0, 300.0)))
+
+
+@st.composite
+def scenario(draw: st.DrawFn) -> dict[str, Any]:
+    """A position box around HOME, joint targets beyond it that reverse, and obstacle
+    readings that flip every few ticks (sudden large changes of the desired motion)."""
+    margin = np.array(draw(st.lists(st.floats(0.05, 0.4), min_size=6, max_size=6)))
+    lo = HOME - margin
+    hi = HOME + np.array(draw(st.lists(st.floats(0.05, 0.4), min_size=6, max_size=6)))
+    sign = np.array(draw(st.lists(st.sampled_from([-1.0, 1.0]), min_size=6, max_size=6)))
+    reach = np.array(draw(st.lists(st.floats(0.3, 1.5), min_size=6, max_size=6)))
+    n_wp = draw(st.integers(2, 4))
+    wps = [HOME.tolist()] + [(HOME + sign * reach * (1 if k % 2 == 0 else -1)).tolist()
+                            for k in range(n_wp)]
+    flips = draw(st.lists(st.tuples(st.integers(2, 15),
+                                    st.lists(reading, min_size=11, max_size=11)),
+                          min_size=1, max_size=8))
+    return {"lo": lo, "hi": hi, "wps": wps, "flips": flips,
+            "speed": draw(st.sampled_from([0.3, 1.0]))}
+
+
+def _overshoot(algorithm: str, sc: dict[str, Any], ticks: int) -> tuple[float, int]:
+    """(largest excursion past a position limit [rad], <= 0 when none; ticks on which
+    the controller reported a joint braking for its limit)."""
+    cfg = config.load(overrides={"trajectory": {"waypoints": sc["wps"],
+                                                "max_tcp_speed_m_s": sc["speed"]}})
+    kin = Kinematics(cfg)
+    # A cell's configured joint position limits (UR safety settings allow tighter ones
+    # than the URDF's +-2 pi): the box the test drew.
+    kin.q_lower = sc["lo"].copy()
+    kin.q_upper = sc["hi"].copy()
+    core = ControllerCore(cfg, kin=kin, algorithm=algorithm)
+    q, qd, prev = HOME.copy(), np.zeros(6), np.zeros(6)
+    schedule = [r for n, readings in sc["flips"] for r in [readings] * n]
+    worst, braking = -np.inf, 0
+    for k in range(ticks):
+        t = k * DT
+        core.on_joint_state(_joints(q, qd, t), t)
+        readings = schedule[k % len(schedule)]
+        for b, r in zip(cfg.board_ids, readings, strict=True):
+            core.on_proximity(_prox(b, *(r or (None, "none", 0.0)), t), t)
+        cmd, status = core.step(t)
+        braking += bool(status["braking_joints"])
+        qd = np.array(cmd["qd"])
+        _assert_rate_limits(qd, prev)
+        prev = qd
+        q = q + qd * DT
+        worst = max(worst, float(np.max(q - sc["hi"])), float(np.max(sc["lo"] - q)))
+    return worst, braking
+
+
+def _check_no_overshoot(algorithm: str) -> None:
+    braked: list[int] = []
+
+    @settings(max_examples=6, deadline=None, database=None,
+              suppress_health_check=[HealthCheck.too_slow])
+    @given(sc=scenario())
+    def run(sc: dict[str, Any]) -> None:
+        worst, braking = _overshoot(algorithm, sc, 150)
+        assert worst <= 1e-9, f"a joint went {worst} rad past its position limit"
+        braked.append(braking)
+    run()
+    # the runs did drive joints into their limits (else the property says nothing)
+    assert sum(b > 0 for b in braked) >= len(braked) // 2, braked
+
+
+def test_no_joint_overshoots_its_position_limit_vac() -> None:
+    _check_no_overshoot("vac")
+
+
+def test_no_joint_overshoots_its_position_limit_vac_fuzzy() -> None:
+    _check_no_overshoot("vac+fuzzy")
+
+
+def test_no_joint_overshoots_its_position_limit_vac_qp() -> None:
+    _check_no_overshoot("vac+qp")
+
+
+def test_no_joint_overshoots_its_position_limit_vac_qp_fuzzy() -> None:
+    _check_no_overshoot("vac+qp+fuzzy")
+
+
+def test_no_joint_overshoots_its_position_limit_vac_qp_fuzzy_vlim() -> None:
+    _check_no_overshoot("vac+qp+fuzzy+vlim")
+
+
+assert len(ALGORITHMS) == 5  # one test per variant above
