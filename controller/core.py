@@ -419,7 +419,8 @@ class ControllerCore:
         joint into its URDF velocity limit, eq. 15's position box with the braking bound,
         and eq. 18's acceleration box (``kernels.command_limits_into``, per joint: a
         joint braking for its position limit always gets the deceleration it needs, see
-        docs/controller.md, "The last stage").  The position is the arm's predicted
+        docs/controller.md, "The last stage"); on a running tick also the TCP's
+        acceleration (``controller.max_acceleration_m_s2``).  The position is the arm's predicted
         position at ``t``: the latest joint state advanced by the commands since."""
         if self._q is None:
             q, lo, hi = self._q_est, -self._no_limit, self._no_limit
@@ -432,9 +433,13 @@ class ControllerCore:
             else:
                 self._q_est = self._q_est + qd_prev * dt
             q, lo, hi = self._q_est, self.q_lower, self.q_upper
+        if self.mode == "run":  # kin was updated at self._q by _run
+            J_tcp, dv = self.kin.arrays()[2][0], self.a_cart * dt
+        else:  # a stop brakes at the joint limit: the shortest stop eq. 18 allows
+            J_tcp, dv = self._J[:3], math.inf
         out = np.empty(6)
         self._braking = K.command_limits_into(q, qd_prev, self.qd_cmd, lo, hi, self.qd_max,
-                                              self._a_joint, dt, out)
+                                              self._a_joint, dt, J_tcp, dv, out)
         self.qd_cmd = out
         if self.mode != "run":
             self.mode = "stopping" if np.any(out) else "stopped"
@@ -521,11 +526,10 @@ class ControllerCore:
                 return info
             qd[:] = res.qd
 
-        # Eq. 18, then the TCP's Cartesian acceleration (Table I) on the same segment.
+        # Eq. 18 (the TCP's acceleration: in the last stage, _limit_command).
         qd_prev = self.qd_cmd
         out = np.empty(6)
         K.acceleration_limit_into(qd_prev, qd, self._a_joint, dt, out)
-        K.cartesian_accel_limit(qd_prev, out, J_tcp, self.a_cart * dt)
         if not math.isfinite(float(out @ out)):
             self._stop(dt)
             self.reason = "non-finite command"

@@ -74,39 +74,29 @@ def acceleration_limit_into(qd_prev: np.ndarray, qd: np.ndarray, a_max: np.ndarr
     return s
 
 
-@njit
-def cartesian_accel_limit(qd_prev: np.ndarray, qd: np.ndarray, J: np.ndarray,
-                          dv_max: float) -> None:
-    """Shrink ``qd`` toward ``qd_prev`` in place so that |J (qd - qd_prev)| <= dv_max."""
-    dv2 = 0.0
-    for r in range(3):
-        acc = 0.0
-        for j in range(qd.shape[0]):
-            acc += J[r, j] * (qd[j] - qd_prev[j])
-        dv2 += acc * acc
-    dv = math.sqrt(dv2)
-    if dv > dv_max:
-        s = dv_max / dv
-        for j in range(qd.shape[0]):
-            qd[j] = qd_prev[j] + s * (qd[j] - qd_prev[j])
-
-
 # ------------------------------------------------------ the last stage of every tick
 
 
 @njit
 def command_limits_into(q: np.ndarray, qd_prev: np.ndarray, qd: np.ndarray,
                         q_lower: np.ndarray, q_upper: np.ndarray, qd_max: np.ndarray,
-                        a_max: np.ndarray, dt: float, out: np.ndarray) -> int:
-    """Per joint, the command nearest to ``qd`` inside the box of eq. 15 with its braking
-    bound (``joint_limit_bounds_into``: velocity and position limits) and of eq. 18
-    (``|out - qd_prev| <= a dt``); a non-finite ``qd`` counts as 0.  When the two boxes do
-    not meet (``qd_prev`` already past the braking curve), the acceleration box wins:
-    the joint brakes at ``a``.  The velocity limit always holds.
+                        a_max: np.ndarray, dt: float, J_tcp: np.ndarray, dv_max: float,
+                        out: np.ndarray) -> int:
+    """The last stage of every tick (``controller.laws.command_limits`` is its readable
+    form).  Per joint, the command nearest to ``qd`` inside eq. 15's box with its braking
+    bound (``joint_limit_bounds_into``: velocity and position limits), then inside eq.
+    18's ``|out - qd_prev| <= a dt``, which wins where the two do not meet (``qd_prev``
+    already past the braking curve: the joint brakes at ``a``); a non-finite ``qd``
+    counts as 0.  Then, if every ``qd_prev_j`` lies inside its eq. 15 box (so that the
+    segment to ``qd_prev`` stays inside the boxes), the change is shrunk toward
+    ``qd_prev`` until ``|J_tcp (out - qd_prev)| <= dv_max`` (the TCP's acceleration;
+    ``inf`` disables it).  The velocity limit always holds.
 
-    Returns a bit mask of the joints whose braking (position) bound cut the command.
+    Returns a bit mask of the joints whose braking (position) bound binds: it cut the
+    command, or the previous command is beyond it (the joint must brake).
     """
     held = 0
+    prev_inside = True
     for j in range(q.shape[0]):
         qj, lo, hi, v, a = q[j], q_lower[j], q_upper[j], abs(qd_max[j]), abs(a_max[j])
         half = 0.5 * a * dt
@@ -124,8 +114,23 @@ def command_limits_into(q: np.ndarray, qd_prev: np.ndarray, qd: np.ndarray,
                 held |= 1 << j
             x = lb
         p = qd_prev[j]
+        if p > ub or p < lb:
+            prev_inside = False
+            held |= 1 << j
         x = min(max(x, p - a * dt), p + a * dt)
         out[j] = min(max(x, -v), v)
+    if prev_inside and dv_max < math.inf:
+        dv2 = 0.0
+        for r in range(3):
+            acc = 0.0
+            for j in range(q.shape[0]):
+                acc += J_tcp[r, j] * (out[j] - qd_prev[j])
+            dv2 += acc * acc
+        dv = math.sqrt(dv2)
+        if dv > dv_max:
+            s = dv_max / dv
+            for j in range(q.shape[0]):
+                out[j] = qd_prev[j] + s * (out[j] - qd_prev[j])
     return held
 
 
@@ -565,9 +570,8 @@ def warm_up() -> None:
     joint_limit_bounds_into(f6, f6 - 1.0, f6 + 1.0, f6 + 1.0, f6 + 1.0, True, 0.008,
                             f6.copy(), f6.copy())
     acceleration_limit_into(f6, f6, f6 + 1.0, 0.008, f6.copy())
-    cartesian_accel_limit(f6, f6.copy(), np.zeros((3, 6)), 1.0)
     command_limits_into(f6, f6, f6, f6 - 1.0, f6 + 1.0, f6 + 1.0, f6 + 1.0, 0.008,
-                        f6.copy())
+                        np.zeros((3, 6)), math.inf, f6.copy())
     G, hh = np.zeros((40, 6)), np.zeros(40)
     cartesian_rows_into(np.zeros((3, 6)), 1.0, np.zeros((14, 3)), np.zeros(14), G, hh, 0)
     N, Js = np.zeros((n, 3)), np.zeros((n, 3, 6))

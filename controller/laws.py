@@ -33,10 +33,14 @@ def braking_bounds(*, q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
 
 def command_limits(*, q: np.ndarray, qd_prev: np.ndarray, qd: np.ndarray,
                    q_lower: np.ndarray, q_upper: np.ndarray, qd_max: np.ndarray,
-                   a_max: np.ndarray, dt: float) -> np.ndarray:
+                   a_max: np.ndarray, dt: float, J_tcp: np.ndarray | None = None,
+                   dv_max: float = np.inf) -> np.ndarray:
     """The last stage of every tick: each joint's command clipped into eq. 15's box
     (``braking_bounds``), then into eq. 18's |qd - qd_prev| <= a dt (which wins if the
-    two do not meet), then into the velocity limit.  Non-finite commands count as 0."""
+    two do not meet), then into the velocity limit; non-finite commands count as 0.
+    Then, only if ``qd_prev`` itself lies in eq. 15's box (so the whole segment back to
+    it does), the change is scaled toward ``qd_prev`` so that the TCP's velocity changes
+    by at most ``dv_max``: |J_tcp (qd - qd_prev)| <= dv_max."""
     lb, ub = braking_bounds(q=q, q_lower=q_lower, q_upper=q_upper, qd_max=qd_max,
                             a_max=a_max, dt=dt)
     x = np.where(np.isfinite(qd), qd, 0.0)
@@ -44,4 +48,10 @@ def command_limits(*, q: np.ndarray, qd_prev: np.ndarray, qd: np.ndarray,
     step = np.abs(np.asarray(a_max, float)) * dt
     x = np.clip(x, qd_prev - step, qd_prev + step)
     v = np.abs(np.asarray(qd_max, float))
-    return np.clip(x, -v, v)
+    x = np.clip(x, -v, v)
+    if J_tcp is not None and np.isfinite(dv_max) and np.all((lb <= qd_prev)
+                                                            & (qd_prev <= ub)):
+        dv = float(np.linalg.norm(J_tcp @ (x - qd_prev)))
+        if dv > dv_max:
+            x = qd_prev + dv_max / dv * (x - qd_prev)
+    return x

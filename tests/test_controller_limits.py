@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from common import config
@@ -22,9 +22,13 @@ from controller.kinematics import Kinematics
 
 HOME = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
 URDF_QD_MAX = np.array([2.16, 2.16, 3.15, 3.2, 3.2, 3.2])
+URDF_Q_UPPER = np.array([2.0, 2.0, 1.0, 2.0, 2.0, 2.0]) * np.pi   # elbow +-pi
+URDF_Q_LOWER = -URDF_Q_UPPER
 _CFG = config.load()
 DT = 1.0 / _CFG.controller.rate_hz
 A_JOINT = _CFG.controller.max_joint_acceleration_rad_s2
+A_TCP = _CFG.controller.max_acceleration_m_s2
+_KIN = Kinematics(_CFG)       # the test's own model of the arm (for the TCP Jacobian)
 
 
 def _joints(q: np.ndarray, qd: np.ndarray, t: float) -> dict[str, Any]:
@@ -137,3 +141,51 @@ def test_no_joint_overshoots_its_position_limit_vac_qp_fuzzy_vlim() -> None:
 
 
 assert len(ALGORITHMS) == 5  # one test per variant above
+
+
+# --- velocity, position and acceleration limits over random sensor inputs ------------
+
+HUMAN_10MM = [[(10.0, "human", 0.0)] * 11] * 40
+
+
+@settings(max_examples=25, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(algorithm=st.sampled_from(ALGORITHMS),
+       q0=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
+       ticks=st.lists(st.lists(reading, min_size=11, max_size=11), min_size=5,
+                      max_size=40))
+@example(algorithm="vac", q0=[0.0] * 6, ticks=HUMAN_10MM)
+@example(algorithm="vac+fuzzy", q0=[0.0] * 6, ticks=HUMAN_10MM)
+@example(algorithm="vac+qp", q0=[0.0] * 6, ticks=HUMAN_10MM)
+@example(algorithm="vac+qp+fuzzy", q0=[0.0] * 6, ticks=HUMAN_10MM)
+@example(algorithm="vac+qp+fuzzy+vlim", q0=[0.0] * 6, ticks=HUMAN_10MM)
+@example(algorithm="vac", q0=[0.999, 0.0, 0.999, 0.0, 0.0, 0.0], ticks=HUMAN_10MM)
+def test_every_command_within_the_urdf_and_acceleration_limits(
+        algorithm: str, q0: list[float], ticks: list[list[Any]]) -> None:
+    """Random poses anywhere in the joint range (fractions of the URDF limits, so also
+    right at them) and random readings on every board, each tick: every command is
+    within the URDF's velocity limits and eq. 18's joint acceleration, the arm never
+    passes a URDF position limit, and while no joint brakes for its position limit the
+    TCP's acceleration is within controller.max_acceleration_m_s2."""
+    cfg = _CFG
+    core = ControllerCore(cfg, kin=Kinematics(cfg), algorithm=algorithm)
+    q = np.array(q0) * URDF_Q_UPPER
+    qd, prev = np.zeros(6), np.zeros(6)
+    ran = False
+    for k, readings in enumerate(ticks):
+        t = k * DT
+        core.on_joint_state(_joints(q, qd, t), t)
+        for b, r in zip(cfg.board_ids, readings, strict=True):
+            core.on_proximity(_prox(b, *(r or (None, "none", 0.0)), t), t)
+        cmd, status = core.step(t)
+        qd = np.array(cmd["qd"])
+        _assert_rate_limits(qd, prev)
+        if cmd["mode"] == "run" and not status["braking_joints"]:
+            _KIN.update(q)
+            dv = float(np.linalg.norm(_KIN.tcp_jacobian() @ (qd - prev)))
+            assert dv <= A_TCP * DT * (1 + 1e-9) + 1e-12, (k, dv / DT)
+        ran |= cmd["mode"] == "run"
+        prev = qd
+        q = q + qd * DT
+        assert np.all(q <= URDF_Q_UPPER + 1e-9) and np.all(q >= URDF_Q_LOWER - 1e-9), q
+    assert ran
