@@ -475,6 +475,9 @@ class ControllerCore:
         else:
             alpha = self.alpha0
         k_des = stiffness_schedule(d_min, f_peak, self.k0, self.d_des, self.d_lim)
+        # A tick that does not execute (solver failure, non-finite command) leaves the
+        # admittance, the tank and the monitor as they were (_undo).
+        snap = (self.vac.snapshot(), self._last_vac, self.passivity_violations)
         vs = self.vac.step(force, k_des, alpha, dt)
         self._last_vac = vs
         if not vs.passive:
@@ -497,6 +500,7 @@ class ControllerCore:
             info = {"qp_status": "dls" if ok else "dls_failed", "qp_ok": ok,
                     "qp_relaxed": False, "qp_iterations": 0, "qp_active": []}
             if not ok:
+                self._undo(snap)
                 self._stop(dt)
                 self.reason = "dls failed"
                 self._status_extra = self._run_status(ref, x_tcp, v_allowed)
@@ -520,6 +524,7 @@ class ControllerCore:
                     "qp_active": [self._row_name(i, n_obs) for i in res.active]
                     + [f"joint:{j}" for j in res.active_bounds]}
             if not res.ok:
+                self._undo(snap)
                 self._stop(dt)
                 self.reason = f"qp {res.status}"
                 self._status_extra = self._run_status(ref, x_tcp, v_allowed)
@@ -531,6 +536,7 @@ class ControllerCore:
         out = np.empty(6)
         K.acceleration_limit_into(qd_prev, qd, self._a_joint, dt, out)
         if not math.isfinite(float(out @ out)):
+            self._undo(snap)
             self._stop(dt)
             self.reason = "non-finite command"
             return info
@@ -543,6 +549,12 @@ class ControllerCore:
             and self.tau >= self.traj.duration
         self._status_extra = self._run_status(ref, x_tcp, v_allowed)
         return info
+
+    def _undo(self, snap: tuple) -> None:
+        """Undo this tick's admittance step (and the sensor rows' clearing): the tick does
+        not execute, so the virtual system pauses for it, as the reference does."""
+        vac_snap, self._last_vac, self.passivity_violations = snap
+        self.vac.restore(vac_snap)
 
     def _row_name(self, i: int, n_obs: int) -> str:
         """The name of G row ``i`` of the last ``_constraints``."""

@@ -173,6 +173,20 @@ class VariableAdmittance:
             self.z[idx] = 0.0
             self.zd[idx] = 0.0
 
+    def snapshot(self) -> tuple:
+        """Everything ``step`` and ``reset`` change, the tank's energy included, for
+        ``restore`` (the core undoes a tick that does not execute)."""
+        return (self.z.copy(), self.zd.copy(), self.k, self.alpha, self.d,
+                self._pending_diss, self._pending_port, self._pending_dt, self._w_prev,
+                self.tank.energy)
+
+    def restore(self, snap: tuple) -> None:
+        """Back to the state of ``snapshot()``: as if nothing had happened since."""
+        z, zd, self.k, self.alpha, self.d, self._pending_diss, self._pending_port, \
+            self._pending_dt, self._w_prev, self.tank.energy = snap
+        self.z[:] = z
+        self.zd[:] = zd
+
     def step(self, force: np.ndarray, k_desired: float, alpha: float, dt: float) -> VacStep:
         """One tick (see the class docstring); ``force`` is eq. 2's F for every component."""
         if not (dt > 0.0 and math.isfinite(dt)):
