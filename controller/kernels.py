@@ -41,7 +41,7 @@ def joint_limit_bounds_into(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndar
                             qd_max: np.ndarray, a_max: np.ndarray, use_accel: bool,
                             dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
     """Eq. 15 per joint, with the braking-distance bound when ``use_accel`` (see
-    ``controller.qp.joint_limit_bounds``)."""
+    ``controller.qp.joint_limit_bounds``; readable form ``controller.laws.braking_bounds``)."""
     for j in range(q.shape[0]):
         qj, lo, hi, v = q[j], q_lower[j], q_upper[j], abs(qd_max[j])
         lbj = 0.0 if qj <= lo else -v
@@ -62,7 +62,7 @@ def joint_limit_bounds_into(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndar
 def acceleration_limit_into(qd_prev: np.ndarray, qd: np.ndarray, a_max: np.ndarray,
                             dt: float, out: np.ndarray) -> float:
     """Eq. 18: ``out`` = qd_prev + s (qd - qd_prev), the largest s <= 1 with every
-    |dqd_j| <= a_j dt.  Returns s."""
+    |dqd_j| <= a_j dt.  Returns s.  Readable form: ``controller.laws.acceleration_limit``."""
     s = 1.0
     for j in range(qd.shape[0]):
         d = abs(qd[j] - qd_prev[j])
@@ -141,7 +141,7 @@ def command_limits_into(q: np.ndarray, qd_prev: np.ndarray, qd: np.ndarray,
 def cartesian_rows_into(Jp: np.ndarray, v: float, faces: np.ndarray, face_b: np.ndarray,
                         G: np.ndarray, h: np.ndarray, row0: int) -> int:
     """Eq. 16's polytope rows ``faces @ Jp qd <= face_b v`` into G, h from ``row0``;
-    returns the next free row."""
+    returns the next free row.  Readable form: ``controller.laws.cartesian_polytope_rows``."""
     n = Jp.shape[1]
     for f in range(faces.shape[0]):
         r = row0 + f
@@ -336,7 +336,8 @@ def admittance_integrate(z: np.ndarray, zd: np.ndarray, f: np.ndarray, m: float,
     """Eq. 2 over dt by the implicit midpoint rule, in place, component-wise:
     zd' = (F - K z + (M/dt - D/2 - K dt/4) zd) / (M/dt + D/2 + K dt/4), z += dt (zd+zd')/2.
 
-    Returns (port energy dt zm.F, dissipated energy dt D |zm|^2) over the tick."""
+    Returns (port energy dt zm.F, dissipated energy dt D |zm|^2) over the tick.  Readable
+    form: ``controller.laws.admittance_midpoint``."""
     a = m / dt + 0.5 * d + 0.25 * k * dt
     b = m / dt - 0.5 * d - 0.25 * k * dt
     port = 0.0
@@ -359,7 +360,8 @@ def obstacle_forces(neg_coupling: np.ndarray, F: np.ndarray, N: np.ndarray,
                     dist: np.ndarray, d_lim: float, J_tcp: np.ndarray,
                     qd_meas: np.ndarray, force: np.ndarray) -> tuple:
     """force = [sum_i c_i F_i u_i, F] (u_i = -n_i, eq. 13's forces on the stacked
-    admittance); returns (nearest sensor or -1, its distance, the peak force, |v_tcp|)."""
+    admittance); returns (nearest sensor or -1, its distance, the peak force, |v_tcp|).
+    ``controller.laws.obstacle_forces`` is the readable form."""
     n = F.shape[0]
     fx = 0.0
     fy = 0.0
@@ -403,6 +405,8 @@ def stack_tasks(gain: float, w_sensor: float, rest_pos: float, rest_speed: float
     posture (6); each commanded point velocity = reference velocity + admittance velocity
     + gain * position error.  A sensor's 1-D admittance takes part while it pushes or is
     not at rest; at rest its state (z, zd: modified in place) is cleared and its weight 0.
+    The constant parts are the caller's, set once: the posture rows' Jacobian (I) and
+    the TCP and posture weights.  ``controller.laws.stacked_tasks`` is the readable form.
 
     Returns the number of active sensor rows.
     """
