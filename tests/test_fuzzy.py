@@ -66,8 +66,8 @@ def test_matches_skfuzzy_on_a_grid(fz: F.FuzzyDamping, reference_grid) -> None:
     pts, ref = reference_grid
     ours = np.array([fz.ratio(*p) for p in pts])
     err = np.abs(ours - ref)
-    assert err.max() <= 0.01, pts[int(np.argmax(err))]
-    assert err.max() <= 1e-4          # in fact exact up to the reference's own grid
+    # exact up to the reference's own 2001-point output grid: 1.2e-6 measured
+    assert err.max() <= 1e-5, pts[int(np.argmax(err))]
     # and the grid really exercises the output range, not one corner of it
     assert ref.min() < 1.2 and ref.max() > 2.8
 
@@ -75,15 +75,89 @@ def test_matches_skfuzzy_on_a_grid(fz: F.FuzzyDamping, reference_grid) -> None:
 def test_batch_matches_scalar_and_skfuzzy(fz: F.FuzzyDamping, reference_grid) -> None:
     pts, ref = reference_grid
     batch = fz.ratios(pts[:, 0], pts[:, 1], pts[:, 2])
-    assert np.abs(batch - ref).max() <= 0.01
-    # the scalar path is exact, the batch path integrates on a 401-point grid
-    assert np.abs(batch - [fz.ratio(*p) for p in pts]).max() <= 1e-3
+    # the scalar path is exact, the batch path integrates on a 401-point grid: 3.3e-5
+    # from either measured
+    assert np.abs(batch - ref).max() <= 5e-5
+    assert np.abs(batch - [fz.ratio(*p) for p in pts]).max() <= 5e-5
 
 
 @settings(max_examples=60, deadline=None)
 @given(st.floats(0, 200), st.floats(0, 1.2), st.floats(-500, 500))
 def test_matches_skfuzzy_anywhere(d: float, r: float, o: float) -> None:
-    assert abs(F.FuzzyDamping().ratio(d, r, o) - skfuzzy_ratio(d, r, o)) <= 0.01
+    assert abs(F.FuzzyDamping().ratio(d, r, o) - skfuzzy_ratio(d, r, o)) <= 1e-5
+
+
+# --- the rule table, written out independently of the module ----------------------
+# Fig. 8 (Sec. III-D): 3 inputs, 18 rules, 9 output terms.  The figure's table is not in
+# the paper's text; its caption and Sec. III-D fix the direction of every rule: damping
+# low when the obstacle is close or approaching or the robot fast, high when the
+# obstacle is far or receding and the robot slow.  The paper names two obstacle-speed
+# terms (approaching, receding) yet counts 18 rules; the project adds "still" (a static
+# obstacle, docs/controller.md "18 rules = 3 x 2 x 3").  The table below is
+# docs/controller.md's, typed in here by hand, not computed from the module's scores.
+
+OUT = ("very low", "low", "slightly low", "mid-", "mid", "mid+", "slightly high", "high",
+       "very high")
+FIG8 = {  # (distance, robot speed): (approaching, still, receding)
+    ("very close", "dangerous"): ("very low", "low", "mid-"),
+    ("very close", "safe"): ("low", "slightly low", "mid"),
+    ("close", "dangerous"): ("slightly low", "mid-", "mid+"),
+    ("close", "safe"): ("mid-", "mid", "slightly high"),
+    ("normal", "dangerous"): ("mid", "mid+", "high"),
+    ("normal", "safe"): ("mid+", "slightly high", "very high"),
+}
+OBSTACLE = ("approaching", "still", "receding")
+# A point inside each term's core (membership 1 there, 0 for every other term of the
+# same input; docs/controller.md's trapezoids), so exactly one rule fires, fully.
+CORE = {"very close": 20.0, "close": 95.0, "normal": 180.0, "safe": 0.1, "dangerous": 0.8,
+        "approaching": 300.0, "still": 0.0, "receding": -300.0}
+# Output terms: triangles peaking at 1.0, 1.25, ..., 3.0 (alpha; "mid" = Table I's 2.0),
+# each reaching 0 at its neighbours' peaks.  One term clipped at 1 alone: its centroid,
+# the peak for the symmetric inner ones, 1 + 0.25/3 and 3 - 0.25/3 for the half
+# triangles at the ends of the universe.
+CENTROID = dict(zip(OUT, [1.0 + 0.25 / 3] + [1.0 + 0.25 * i for i in range(1, 8)]
+                    + [3.0 - 0.25 / 3], strict=True))
+
+
+def _name(term: str) -> str:
+    return term.replace("_", " ").replace("mid minus", "mid-").replace("mid plus", "mid+")
+
+
+def test_rule_base_is_fig8s_table() -> None:
+    table = {(dn, rn, on): out for (dn, rn), outs in FIG8.items()
+             for on, out in zip(OBSTACLE, outs, strict=True)}
+    assert len(table) == 18
+    module = {(_name(dn), _name(rn), _name(on)): _name(out) for dn, rn, on, out in F.rules()}
+    assert module == table
+    assert [_name(t) for t in F.OUTPUT_TERMS] == list(OUT)
+
+
+def test_each_rule_alone_gives_its_output_terms_centroid(fz: F.FuzzyDamping) -> None:
+    # the whole inference (memberships, rule strengths, aggregation, centroid), one rule
+    # at a time, against the table
+    for (dn, rn), outs in FIG8.items():
+        for on, out in zip(OBSTACLE, outs, strict=True):
+            got = fz.ratio(CORE[dn], CORE[rn], CORE[on])
+            assert got == pytest.approx(CENTROID[out], abs=1e-12), (dn, rn, on, out)
+
+
+def test_fig8_table_follows_the_papers_rules() -> None:
+    # Sec. III-D / Fig. 8's caption, checked on the typed-in table: a closer obstacle, a
+    # faster robot or a faster approaching obstacle never raises the damping, and each
+    # strictly lowers it somewhere; the extremes are very low and very high.
+    rank = {(dn, rn, on): OUT.index(out) for (dn, rn), outs in FIG8.items()
+            for on, out in zip(OBSTACLE, outs, strict=True)}
+    dist, robot = ("very close", "close", "normal"), ("dangerous", "safe")
+    for (dn, rn, on), r in rank.items():
+        i, j, k = dist.index(dn), robot.index(rn), OBSTACLE.index(on)
+        if i + 1 < 3:
+            assert r < rank[(dist[i + 1], rn, on)]
+        if j + 1 < 2:
+            assert r < rank[(dn, robot[j + 1], on)]
+        if k + 1 < 3:
+            assert r < rank[(dn, rn, OBSTACLE[k + 1])]
+    assert rank[("very close", "dangerous", "approaching")] == 0
+    assert rank[("normal", "safe", "receding")] == 8
 
 
 # --- hand-computed cases ----------------------------------------------------------

@@ -129,8 +129,8 @@ def test_eq16_kernel_matches_the_readable_law(J, v) -> None:
 
 
 def test_eq16_polytope_by_hand() -> None:
-    # J = I on the first three joints: along x the speed allowed is c v = 0.807 v, along
-    # (1, 1, 1)/sqrt 3 exactly v (a vertex direction of the octahedron faces... inside)
+    # J = I on the first three joints: along x the speed allowed is c v = 0.807 v (a cube
+    # face, active); (c, c, c), of length sqrt(3) c = 1.4 v, is outside the ball and cut
     J = np.hstack([np.eye(3), np.zeros((3, 3))])
     G, h = laws.cartesian_polytope_rows(J=J, v=1.0)
     c = 1.0 / np.sqrt(1.0 + (np.sqrt(3.0) - 1.0) ** 2)
@@ -139,7 +139,7 @@ def test_eq16_polytope_by_hand() -> None:
     x[0] = c
     assert np.all(G @ x <= h + 1e-12) and np.max(G @ x - h) == pytest.approx(0.0, abs=1e-12)
     diag = np.zeros(6)
-    diag[:3] = c                       # (c, c, c): |v| = sqrt(3) c = 1.4 > 1: outside
+    diag[:3] = c
     assert np.any(G @ diag > h)
 
 
