@@ -238,8 +238,6 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
     def on_sample(sample: zenoh.Sample) -> None:  # zenoh thread: parse, stamp, store only
         inbox.put(str(sample.key_expr), sample.payload.to_bytes(), clock())
 
-    from controller.qp import controlled_stop
-
     with bus.open_session(cfg.zenoh) as session:
         token = session.liveliness().declare_token(topics.alive(robot, "controller"))
         pub_cmd = session.declare_publisher(
@@ -300,7 +298,6 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
             # Shutdown: decelerate from the last command within the acceleration limit
             # (eq. 18), on the same deadlines, then the final zero command.
             qd = np.asarray(cmd["qd"] if cmd else np.zeros(6), dtype=float)
-            a = cfg.controller.max_joint_acceleration_rad_s2
             t_stop = time.monotonic()
             while np.any(qd) and time.monotonic() - t_stop < STOP_TIMEOUT_S:
                 k += 1
@@ -308,7 +305,7 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
                 now = time.monotonic()
                 if now < deadline:
                     time.sleep(deadline - now)
-                qd = controlled_stop(qd, a, period)
+                qd = core.stop_tick(clock(), period)   # through the core's last stage
                 cmd = _stop_command(cmd, qd.tolist(), clock(), "stopping", algorithm)
                 pub_cmd.put(topics.dumps(cmd))
         finally:

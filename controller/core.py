@@ -444,6 +444,14 @@ class ControllerCore:
         if self.mode != "run":
             self.mode = "stopping" if np.any(out) else "stopped"
 
+    def stop_tick(self, t: float, dt: float) -> np.ndarray:
+        """One controlled-stop tick outside ``step`` (the shell's shutdown stop at ``t``):
+        toward zero under eq. 18, through the last stage; returns the command."""
+        qd_prev = self.qd_cmd
+        self._stop(dt)
+        self._limit_command(qd_prev, t, dt)
+        return self.qd_cmd.copy()
+
     def _stop(self, dt: float) -> None:
         self.qd_cmd = qpmod.controlled_stop(self.qd_cmd, self.a_joint, dt)
         self.mode = "stopping" if np.any(self.qd_cmd) else "stopped"

@@ -36,11 +36,12 @@ def _joints(q: np.ndarray, qd: np.ndarray, t: float) -> dict[str, Any]:
             "source": "test"}
 
 
-def _prox(board: int, d: float | None, mat: str, app: float, t: float) -> dict[str, Any]:
+def _prox(board: int, d: float | None, mat: str, app: float, t: float,
+          health: str = "ok") -> dict[str, Any]:
     return {"v": 1, "seq": 0, "t_pub": t, "board": board, "t_rx": t, "counter": 0,
             "distance_mm": d, "material": mat if d is not None else "none",
             "approach_speed_mm_s": app, "cap_ff": 0.0, "ind_shift_ppm": 0.0,
-            "sensor_flags": [], "health": "ok"}
+            "sensor_flags": [], "health": health}
 
 
 def _assert_rate_limits(qd: np.ndarray, prev: np.ndarray) -> None:
@@ -58,8 +59,11 @@ reading = st.one_of(st.none(), st.tuples(st.floats(5.0, 190.0),
 
 @st.composite
 def scenario(draw: st.DrawFn) -> dict[str, Any]:
-    """A position box around HOME, joint targets beyond it that reverse, and obstacle
-    readings that flip every few ticks (sudden large changes of the desired motion)."""
+    """A position box around HOME, joint targets beyond it that reverse, obstacle
+    readings that flip every few ticks (sudden large changes of the desired motion), and
+    from some tick on perhaps a fault that stops the arm: a board lost, the joint state
+    silent (the core brakes on its own estimate of where the arm is), or the shell's
+    shutdown stop."""
     margin = np.array(draw(st.lists(st.floats(0.05, 0.4), min_size=6, max_size=6)))
     lo = HOME - margin
     hi = HOME + np.array(draw(st.lists(st.floats(0.05, 0.4), min_size=6, max_size=6)))
@@ -72,7 +76,9 @@ def scenario(draw: st.DrawFn) -> dict[str, Any]:
                                     st.lists(reading, min_size=11, max_size=11)),
                           min_size=1, max_size=8))
     return {"lo": lo, "hi": hi, "wps": wps, "flips": flips,
-            "speed": draw(st.sampled_from([0.3, 1.0]))}
+            "speed": draw(st.sampled_from([0.3, 1.0])),
+            "fault": (draw(st.sampled_from(["none", "lost", "silent", "shutdown"])),
+                      draw(st.integers(20, 140)))}
 
 
 def _overshoot(algorithm: str, sc: dict[str, Any], ticks: int) -> tuple[float, int]:
@@ -89,15 +95,25 @@ def _overshoot(algorithm: str, sc: dict[str, Any], ticks: int) -> tuple[float, i
     q, qd, prev = HOME.copy(), np.zeros(6), np.zeros(6)
     schedule = [r for n, readings in sc["flips"] for r in [readings] * n]
     worst, braking = -np.inf, 0
+    kind, k_fault = sc["fault"]
     for k in range(ticks):
         t = k * DT
-        core.on_joint_state(_joints(q, qd, t), t)
-        readings = schedule[k % len(schedule)]
-        for b, r in zip(cfg.board_ids, readings, strict=True):
-            core.on_proximity(_prox(b, *(r or (None, "none", 0.0)), t), t)
-        cmd, status = core.step(t)
-        braking += bool(status["braking_joints"])
-        qd = np.array(cmd["qd"])
+        faulty = k >= k_fault
+        if faulty and kind == "shutdown":
+            qd = core.stop_tick(t, DT)
+        else:
+            if not (faulty and kind == "silent"):
+                core.on_joint_state(_joints(q, qd, t), t)
+            readings = schedule[k % len(schedule)]
+            for b, r in zip(cfg.board_ids, readings, strict=True):
+                health = "lost" if faulty and kind == "lost" and b == cfg.board_ids[0] \
+                    else "ok"
+                core.on_proximity(_prox(b, *(r or (None, "none", 0.0)), t, health), t)
+            cmd, status = core.step(t)
+            braking += bool(status["braking_joints"])
+            qd = np.array(cmd["qd"])
+            assert not faulty or cmd["mode"] in ("stopping", "stopped") or kind == "none" \
+                or (kind == "silent" and k < k_fault + 3)
         _assert_rate_limits(qd, prev)
         prev = qd
         q = q + qd * DT
