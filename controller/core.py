@@ -134,6 +134,7 @@ class ControllerCore:
         self._q_est = np.zeros(6)
         self._q_est_src: float | None = None     # t_meas the estimate started from
         self._no_limit = np.full(6, np.inf)
+        self._no_jacobian = np.zeros((3, 6))
         self._braking = 0                        # bit mask of joints held by eq. 15
 
         # Inputs (latest accepted).
@@ -420,8 +421,9 @@ class ControllerCore:
         and eq. 18's acceleration box (``kernels.command_limits_into``, per joint: a
         joint braking for its position limit always gets the deceleration it needs, see
         docs/controller.md, "The last stage"); on a running tick also the TCP's
-        acceleration (``controller.max_acceleration_m_s2``).  The position is the arm's predicted
-        position at ``t``: the latest joint state advanced by the commands since."""
+        acceleration (``controller.max_acceleration_m_s2``).  The position used is the
+        arm's predicted position at ``t``: the latest joint state advanced by the
+        commands since."""
         if self._q is None:
             q, lo, hi = self._q_est, -self._no_limit, self._no_limit
         else:
@@ -436,7 +438,7 @@ class ControllerCore:
         if self.mode == "run":  # kin was updated at self._q by _run
             J_tcp, dv = self.kin.arrays()[2][0], self.a_cart * dt
         else:  # a stop brakes at the joint limit: the shortest stop eq. 18 allows
-            J_tcp, dv = self._J[:3], math.inf
+            J_tcp, dv = self._no_jacobian, math.inf
         out = np.empty(6)
         self._braking = K.command_limits_into(q, qd_prev, self.qd_cmd, lo, hi, self.qd_max,
                                               self._a_joint, dt, J_tcp, dv, out)
