@@ -130,6 +130,12 @@ class ControllerCore:
         self.q_upper = np.asarray(self.kin.q_upper, float)
         self.qd_max = np.asarray(self.kin.qd_max, float)
         self._neg_qd_max = -self.qd_max
+        # The last stage's position estimate (``_limit_command``) and its result.
+        self._q_est = np.zeros(6)
+        self._q_est_src: float | None = None     # t_meas the estimate started from
+        self._no_limit = np.full(6, np.inf)
+        self._no_jacobian = np.zeros((3, 6))
+        self._braking = 0                        # bit mask of joints held by eq. 15
 
         # Inputs (latest accepted).
         self._q: np.ndarray | None = None
@@ -400,6 +406,7 @@ class ControllerCore:
         self.tick += 1
         self._status_extra = dict(_NO_RUN_STATUS)
         probs = self.input_problems(t)
+        qd_prev = self.qd_cmd
         qp_info: dict[str, Any] = {"qp_status": "idle", "qp_ok": True, "qp_relaxed": False,
                                    "qp_iterations": 0, "qp_active": []}
         if probs:
@@ -415,7 +422,47 @@ class ControllerCore:
                 self.vac.reset()
                 self._plan(self._q)
             qp_info = self._run(dt)
+        self._limit_command(qd_prev, t, dt)
         return self._cmd_payload(t), self._status_payload(t, qp_info)
+
+    def _limit_command(self, qd_prev: np.ndarray, t: float, dt: float) -> None:
+        """The last stage of every tick, whatever the law or the stop produced: each
+        joint into its URDF velocity limit, eq. 15's position box with the braking bound,
+        and eq. 18's acceleration box (``kernels.command_limits_into``, per joint: a
+        joint braking for its position limit always gets the deceleration it needs, see
+        docs/controller.md, "The last stage"); on a running tick also the TCP's
+        acceleration (``controller.max_acceleration_m_s2``).  The position used is the
+        arm's predicted position at ``t``: the latest joint state advanced by the
+        commands since."""
+        if self._q is None:
+            q, lo, hi = self._q_est, -self._no_limit, self._no_limit
+        else:
+            if self._t_meas != self._q_est_src:
+                self._q_est_src = self._t_meas
+                assert self._t_meas is not None
+                h = min(max(t - self._t_meas, 0.0), self.js_max_age)
+                self._q_est = self._q + qd_prev * h
+            else:
+                self._q_est = self._q_est + qd_prev * dt
+            q, lo, hi = self._q_est, self.q_lower, self.q_upper
+        if self.mode == "run":  # kin was updated at self._q by _run
+            J_tcp, dv = self.kin.arrays()[2][0], self.a_cart * dt
+        else:  # a stop brakes at the joint limit: the shortest stop eq. 18 allows
+            J_tcp, dv = self._no_jacobian, math.inf
+        out = np.empty(6)
+        self._braking = K.command_limits_into(q, qd_prev, self.qd_cmd, lo, hi, self.qd_max,
+                                              self._a_joint, dt, J_tcp, dv, out)
+        self.qd_cmd = out
+        if self.mode != "run":
+            self.mode = "stopping" if np.any(out) else "stopped"
+
+    def stop_tick(self, t: float, dt: float) -> np.ndarray:
+        """One controlled-stop tick outside ``step`` (the shell's shutdown stop at ``t``):
+        toward zero under eq. 18, through the last stage; returns the command."""
+        qd_prev = self.qd_cmd
+        self._stop(dt)
+        self._limit_command(qd_prev, t, dt)
+        return self.qd_cmd.copy()
 
     def _stop(self, dt: float) -> None:
         self.qd_cmd = qpmod.controlled_stop(self.qd_cmd, self.a_joint, dt)
@@ -448,6 +495,9 @@ class ControllerCore:
         else:
             alpha = self.alpha0
         k_des = stiffness_schedule(d_min, f_peak, self.k0, self.d_des, self.d_lim)
+        # A tick that does not execute (solver failure, non-finite command) leaves the
+        # admittance, the tank and the monitor as they were (_undo).
+        snap = (self.vac.snapshot(), self._last_vac, self.passivity_violations)
         vs = self.vac.step(force, k_des, alpha, dt)
         self._last_vac = vs
         if not vs.passive:
@@ -470,6 +520,7 @@ class ControllerCore:
             info = {"qp_status": "dls" if ok else "dls_failed", "qp_ok": ok,
                     "qp_relaxed": False, "qp_iterations": 0, "qp_active": []}
             if not ok:
+                self._undo(snap)
                 self._stop(dt)
                 self.reason = "dls failed"
                 self._status_extra = self._run_status(ref, x_tcp, v_allowed)
@@ -493,18 +544,19 @@ class ControllerCore:
                     "qp_active": [self._row_name(i, n_obs) for i in res.active]
                     + [f"joint:{j}" for j in res.active_bounds]}
             if not res.ok:
+                self._undo(snap)
                 self._stop(dt)
                 self.reason = f"qp {res.status}"
                 self._status_extra = self._run_status(ref, x_tcp, v_allowed)
                 return info
             qd[:] = res.qd
 
-        # Eq. 18, then the TCP's Cartesian acceleration (Table I) on the same segment.
+        # Eq. 18 (the TCP's acceleration: in the last stage, _limit_command).
         qd_prev = self.qd_cmd
         out = np.empty(6)
         K.acceleration_limit_into(qd_prev, qd, self._a_joint, dt, out)
-        K.cartesian_accel_limit(qd_prev, out, J_tcp, self.a_cart * dt)
         if not math.isfinite(float(out @ out)):
+            self._undo(snap)
             self._stop(dt)
             self.reason = "non-finite command"
             return info
@@ -517,6 +569,12 @@ class ControllerCore:
             and self.tau >= self.traj.duration
         self._status_extra = self._run_status(ref, x_tcp, v_allowed)
         return info
+
+    def _undo(self, snap: tuple) -> None:
+        """Undo this tick's admittance step (and the sensor rows' clearing): the tick does
+        not execute, so the virtual system pauses for it, as the reference does."""
+        vac_snap, self._last_vac, self.passivity_violations = snap
+        self.vac.restore(vac_snap)
 
     def _row_name(self, i: int, n_obs: int) -> str:
         """The name of G row ``i`` of the last ``_constraints``."""
@@ -610,6 +668,7 @@ class ControllerCore:
             "boards_bad": bad,
             "malformed": dict(self.malformed), "dropped": dict(self.dropped),
             "passivity_violations": self.passivity_violations,
+            "braking_joints": [j for j in range(6) if self._braking >> j & 1],
         }
         msg.update(qp_info)
         vs = self._last_vac

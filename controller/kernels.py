@@ -41,7 +41,7 @@ def joint_limit_bounds_into(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndar
                             qd_max: np.ndarray, a_max: np.ndarray, use_accel: bool,
                             dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
     """Eq. 15 per joint, with the braking-distance bound when ``use_accel`` (see
-    ``controller.qp.joint_limit_bounds``)."""
+    ``controller.qp.joint_limit_bounds``; readable form ``controller.laws.braking_bounds``)."""
     for j in range(q.shape[0]):
         qj, lo, hi, v = q[j], q_lower[j], q_upper[j], abs(qd_max[j])
         lbj = 0.0 if qj <= lo else -v
@@ -62,7 +62,7 @@ def joint_limit_bounds_into(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndar
 def acceleration_limit_into(qd_prev: np.ndarray, qd: np.ndarray, a_max: np.ndarray,
                             dt: float, out: np.ndarray) -> float:
     """Eq. 18: ``out`` = qd_prev + s (qd - qd_prev), the largest s <= 1 with every
-    |dqd_j| <= a_j dt.  Returns s."""
+    |dqd_j| <= a_j dt.  Returns s.  Readable form: ``controller.laws.acceleration_limit``."""
     s = 1.0
     for j in range(qd.shape[0]):
         d = abs(qd[j] - qd_prev[j])
@@ -74,21 +74,64 @@ def acceleration_limit_into(qd_prev: np.ndarray, qd: np.ndarray, a_max: np.ndarr
     return s
 
 
+# ------------------------------------------------------ the last stage of every tick
+
+
 @njit
-def cartesian_accel_limit(qd_prev: np.ndarray, qd: np.ndarray, J: np.ndarray,
-                          dv_max: float) -> None:
-    """Shrink ``qd`` toward ``qd_prev`` in place so that |J (qd - qd_prev)| <= dv_max."""
-    dv2 = 0.0
-    for r in range(3):
-        acc = 0.0
-        for j in range(qd.shape[0]):
-            acc += J[r, j] * (qd[j] - qd_prev[j])
-        dv2 += acc * acc
-    dv = math.sqrt(dv2)
-    if dv > dv_max:
-        s = dv_max / dv
-        for j in range(qd.shape[0]):
-            qd[j] = qd_prev[j] + s * (qd[j] - qd_prev[j])
+def command_limits_into(q: np.ndarray, qd_prev: np.ndarray, qd: np.ndarray,
+                        q_lower: np.ndarray, q_upper: np.ndarray, qd_max: np.ndarray,
+                        a_max: np.ndarray, dt: float, J_tcp: np.ndarray, dv_max: float,
+                        out: np.ndarray) -> int:
+    """The last stage of every tick (``controller.laws.command_limits`` is its readable
+    form).  Per joint, the command nearest to ``qd`` inside eq. 15's box with its braking
+    bound (``joint_limit_bounds_into``: velocity and position limits), then inside eq.
+    18's ``|out - qd_prev| <= a dt``, which wins where the two do not meet (``qd_prev``
+    already past the braking curve: the joint brakes at ``a``); a non-finite ``qd``
+    counts as 0.  Then, if every ``qd_prev_j`` lies inside its eq. 15 box (so that the
+    segment to ``qd_prev`` stays inside the boxes), the change is shrunk toward
+    ``qd_prev`` until ``|J_tcp (out - qd_prev)| <= dv_max`` (the TCP's acceleration;
+    ``inf`` disables it).  The velocity limit always holds.
+
+    Returns a bit mask of the joints whose braking (position) bound binds: it cut the
+    command, or the previous command is beyond it (the joint must brake).
+    """
+    held = 0
+    prev_inside = True
+    for j in range(q.shape[0]):
+        qj, lo, hi, v, a = q[j], q_lower[j], q_upper[j], abs(qd_max[j]), abs(a_max[j])
+        half = 0.5 * a * dt
+        ub = min(0.0 if qj >= hi else v, max(math.sqrt(2.0 * a * max(hi - qj, 0.0)) - half,
+                                              0.0))
+        lb = max(0.0 if qj <= lo else -v, min(half - math.sqrt(2.0 * a * max(qj - lo, 0.0)),
+                                              0.0))
+        x = qd[j] if math.isfinite(qd[j]) else 0.0
+        if x > ub:
+            if ub < v:
+                held |= 1 << j
+            x = ub
+        elif x < lb:
+            if lb > -v:
+                held |= 1 << j
+            x = lb
+        p = qd_prev[j]
+        if p > ub or p < lb:
+            prev_inside = False
+            held |= 1 << j
+        x = min(max(x, p - a * dt), p + a * dt)
+        out[j] = min(max(x, -v), v)
+    if prev_inside and dv_max < math.inf:
+        dv2 = 0.0
+        for r in range(3):
+            acc = 0.0
+            for j in range(q.shape[0]):
+                acc += J_tcp[r, j] * (out[j] - qd_prev[j])
+            dv2 += acc * acc
+        dv = math.sqrt(dv2)
+        if dv > dv_max:
+            s = dv_max / dv
+            for j in range(q.shape[0]):
+                out[j] = qd_prev[j] + s * (out[j] - qd_prev[j])
+    return held
 
 
 # --------------------------------------------------------------------- eqs. 16-17, 19
@@ -98,7 +141,7 @@ def cartesian_accel_limit(qd_prev: np.ndarray, qd: np.ndarray, J: np.ndarray,
 def cartesian_rows_into(Jp: np.ndarray, v: float, faces: np.ndarray, face_b: np.ndarray,
                         G: np.ndarray, h: np.ndarray, row0: int) -> int:
     """Eq. 16's polytope rows ``faces @ Jp qd <= face_b v`` into G, h from ``row0``;
-    returns the next free row."""
+    returns the next free row.  Readable form: ``controller.laws.cartesian_polytope_rows``."""
     n = Jp.shape[1]
     for f in range(faces.shape[0]):
         r = row0 + f
@@ -293,7 +336,8 @@ def admittance_integrate(z: np.ndarray, zd: np.ndarray, f: np.ndarray, m: float,
     """Eq. 2 over dt by the implicit midpoint rule, in place, component-wise:
     zd' = (F - K z + (M/dt - D/2 - K dt/4) zd) / (M/dt + D/2 + K dt/4), z += dt (zd+zd')/2.
 
-    Returns (port energy dt zm.F, dissipated energy dt D |zm|^2) over the tick."""
+    Returns (port energy dt zm.F, dissipated energy dt D |zm|^2) over the tick.  Readable
+    form: ``controller.laws.admittance_midpoint``."""
     a = m / dt + 0.5 * d + 0.25 * k * dt
     b = m / dt - 0.5 * d - 0.25 * k * dt
     port = 0.0
@@ -316,7 +360,8 @@ def obstacle_forces(neg_coupling: np.ndarray, F: np.ndarray, N: np.ndarray,
                     dist: np.ndarray, d_lim: float, J_tcp: np.ndarray,
                     qd_meas: np.ndarray, force: np.ndarray) -> tuple:
     """force = [sum_i c_i F_i u_i, F] (u_i = -n_i, eq. 13's forces on the stacked
-    admittance); returns (nearest sensor or -1, its distance, the peak force, |v_tcp|)."""
+    admittance); returns (nearest sensor or -1, its distance, the peak force, |v_tcp|).
+    ``controller.laws.obstacle_forces`` is the readable form."""
     n = F.shape[0]
     fx = 0.0
     fy = 0.0
@@ -360,6 +405,8 @@ def stack_tasks(gain: float, w_sensor: float, rest_pos: float, rest_speed: float
     posture (6); each commanded point velocity = reference velocity + admittance velocity
     + gain * position error.  A sensor's 1-D admittance takes part while it pushes or is
     not at rest; at rest its state (z, zd: modified in place) is cleared and its weight 0.
+    The constant parts are the caller's, set once: the posture rows' Jacobian (I) and
+    the TCP and posture weights.  ``controller.laws.stacked_tasks`` is the readable form.
 
     Returns the number of active sensor rows.
     """
@@ -527,7 +574,8 @@ def warm_up() -> None:
     joint_limit_bounds_into(f6, f6 - 1.0, f6 + 1.0, f6 + 1.0, f6 + 1.0, True, 0.008,
                             f6.copy(), f6.copy())
     acceleration_limit_into(f6, f6, f6 + 1.0, 0.008, f6.copy())
-    cartesian_accel_limit(f6, f6.copy(), np.zeros((3, 6)), 1.0)
+    command_limits_into(f6, f6, f6, f6 - 1.0, f6 + 1.0, f6 + 1.0, f6 + 1.0, 0.008,
+                        np.zeros((3, 6)), math.inf, f6.copy())
     G, hh = np.zeros((40, 6)), np.zeros(40)
     cartesian_rows_into(np.zeros((3, 6)), 1.0, np.zeros((14, 3)), np.zeros(14), G, hh, 0)
     N, Js = np.zeros((n, 3)), np.zeros((n, 3, 6))
