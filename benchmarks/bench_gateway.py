@@ -59,7 +59,7 @@ from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
 from common import config, topics  # noqa: E402
 from gateway.cli import Publishers  # noqa: E402
-from gateway.core import Gateway, fast_data_fields  # noqa: E402
+from gateway.core import Gateway  # noqa: E402
 from protocol import codec, units  # noqa: E402
 
 TARGET_FPS = 100_000
@@ -175,10 +175,11 @@ def bench_cantools(frames: list[can.Message], repeat: int) -> list[float]:
 
 
 def bench_decoders(frames: list[can.Message], repeat: int) -> tuple[list[float], list[float]]:
-    """protocol.codec.decode (the general decoder) and the gateway's fast data-frame path
-    (gateway.core.fast_data_fields, the same checks as its inline path), decode only."""
+    """protocol.codec.decode (the general decoder) and protocol.codec.decode_data (the one
+    fast data-frame decode, the gateway's path), decode only."""
     sub = [(m.arbitration_id, bytes(m.data)) for m in frames]
     dec = codec.decode
+    fast = codec.decode_data
     out_codec, out_fast = [], []
     for _ in range(repeat):
         t = time.perf_counter()
@@ -187,7 +188,7 @@ def bench_decoders(frames: list[can.Message], repeat: int) -> tuple[list[float],
         out_codec.append(rate(len(sub), time.perf_counter() - t))
         t = time.perf_counter()
         for aid, data in sub:
-            fast_data_fields(aid, data)
+            fast(aid, data)
         out_fast.append(rate(len(sub), time.perf_counter() - t))
     return out_codec, out_fast
 
@@ -492,7 +493,7 @@ def main() -> int:
 
     print(line("cantools decode_message (baseline)", ct))
     print(line("protocol.codec.decode (decode only)", dec_codec))
-    print(line("gateway data-frame checks (decode only)", dec_fast))
+    print(line("protocol.codec.decode_data (the gateway's path)", dec_fast))
     print(line("gateway core, dict payloads (on_message)", core))
     print(line("gateway core + JSON (on_message_encoded)", core_json))
     print(line("gateway core + JSON + zenoh put (full)", full))

@@ -89,14 +89,13 @@ class _Board:
     __slots__ = ("id", "k_prox", "k_health", "k_ack", "cal", "clf", "speed", "health",
                  "last_counter", "tokens", "tok_t", "rate_limit", "burst", "prox_seq",
                  "health_seq", "ack_seq", "frames", "frames_at_stats", "bad", "gaps",
-                 "ind_cache", "ind_base", "ind_k", "rate_hz", "stale_periods", "crc_seed",
+                 "ind_cache", "ind_base", "ind_k", "rate_hz", "stale_periods",
                  "learning")
 
     def __init__(self, cfg: Config, bid: int, p: GatewayParams, t0: float):
         robot = cfg.robot
         s = cfg.sensors
         self.id = bid
-        self.crc_seed = _crc_seed(codec.data_id(codec.DATA_BASE + bid))
         self.k_prox = topics.proximity(robot, bid)
         self.k_health = topics.health(robot, bid)
         self.k_ack = topics.key(robot, "gateway", "command_ack", bid)
@@ -179,47 +178,7 @@ for _f in range(codec.FLAGS_MASK + 1):
 
 
 
-def _field(name: str) -> tuple[int, int]:
-    f = codec.LAYOUT["data"][name]
-    return f.start, f.mask
-
-
-# The data frame's layout, from the DBC via codec.LAYOUT (the fast path must agree with
-# codec.decode: tests/test_gateway_core.py checks it on random frames).
-_CNT_SH, _CNT_MASK = _field("Counter")
-_M_SH, _M_MASK = _field("Mode")
-_CAP_SH, _CAP_MASK = _field("CapRaw")
-_IND_SH, _IND_MASK = _field("IndRaw")
-_FL_SH = min(codec.LAYOUT["data"][n].start for n in (
-    "CapWatchdog", "CapAmplitude", "IndUnderRange", "IndOverRange", "IndWatchdog",
-    "IndAmplitude"))
-_FL_MASK = codec.FLAGS_MASK
-assert _CNT_MASK == 15, "the alive counter is 4 bits"
-_DATA_MODES = frozenset(k for k, v in codec.MODES.items() if v != "standby")
-_CRC_TABLE = codec.CRC_TABLE
-_from_bytes = int.from_bytes
-
-
-def _crc_seed(data_id: int) -> int:
-    """CRC state after the 2-byte Data ID (codec.crc8's first two steps)."""
-    t = _CRC_TABLE
-    return t[t[0xFF ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)]
-
-
-def fast_data_fields(aid: int, data: bytes) -> tuple[int, int, int, int] | None:
-    """(cap_raw, ind_raw, flags, counter) if the gateway's fast path accepts this data
-    frame, else None (it then asks codec.decode).  For tests of the fast path."""
-    if not codec.DATA_BASE < aid <= codec.DATA_BASE + codec.BOARD_MAX or len(data) != 8:
-        return None
-    if codec.crc8(bytes(data[1:8]), codec.data_id(aid)) != data[0]:
-        return None
-    v = _from_bytes(data, "little")
-    if (v >> _M_SH) & _M_MASK not in _DATA_MODES:
-        return None
-    return ((v >> _CAP_SH) & _CAP_MASK, (v >> _IND_SH) & _IND_MASK, (v >> _FL_SH) & _FL_MASK,
-            (v >> _CNT_SH) & 15)
-
-
+_decode_data = codec.decode_data
 
 
 def _closed_forms() -> tuple[float, float, bool]:
@@ -370,24 +329,11 @@ class Gateway:
         bd = self._by_data_id.get(aid)
         if bd is not None and not (msg.is_error_frame or msg.is_remote_frame
                                    or msg.is_extended_id):
-            # fast path for the 100 Hz data frames (see _fast_data_fields); anything it
+            # the 100 Hz data frames: codec.decode_data, the one fast decode; anything it
             # does not accept goes through codec.decode for the verdict
-            d = msg.data
-            if len(d) == 8:
-                tb = _CRC_TABLE
-                c = tb[bd.crc_seed ^ d[1]]
-                c = tb[c ^ d[2]]
-                c = tb[c ^ d[3]]
-                c = tb[c ^ d[4]]
-                c = tb[c ^ d[5]]
-                c = tb[c ^ d[6]]
-                if tb[c ^ d[7]] ^ 0xFF == d[0]:
-                    v = _from_bytes(d, "little")
-                    if (v >> _M_SH) & _M_MASK in _DATA_MODES:
-                        return self._on_data(bd, (v >> _CAP_SH) & _CAP_MASK,
-                                             (v >> _IND_SH) & _IND_MASK,
-                                             (v >> _FL_SH) & _FL_MASK, (v >> _CNT_SH) & 15,
-                                             t_rx, t)
+            f = _decode_data(aid, msg.data)
+            if f is not None:
+                return self._on_data(bd, f[1], f[2], f[3], f[4], t_rx, t)
         try:
             fr = codec.decode(aid, msg.data, is_extended_id=msg.is_extended_id,
                               is_remote_frame=msg.is_remote_frame,

@@ -159,6 +159,8 @@ def _crc_table() -> tuple[int, ...]:
 
 
 CRC_TABLE = _crc_table()
+_CRC_INIT = 0xFF
+_CRC_XOR_OUT = 0xFF
 
 
 def crc8(data: bytes, data_id: int) -> int:
@@ -167,11 +169,11 @@ def crc8(data: bytes, data_id: int) -> int:
     ``data`` is the frame without its CRC byte (bytes 1..7 for proxgate frames).
     """
     t = CRC_TABLE
-    c = t[0xFF ^ (data_id & 0xFF)]
+    c = t[_CRC_INIT ^ (data_id & 0xFF)]
     c = t[c ^ ((data_id >> 8) & 0xFF)]
     for b in data:
         c = t[c ^ b]
-    return c ^ 0xFF
+    return c ^ _CRC_XOR_OUT
 
 
 def data_id(arbitration_id: int) -> int:
@@ -185,7 +187,7 @@ _CRC_SEED: dict[int, int] = {}
 for _b in range(BOARD_MIN, BOARD_MAX + 1):
     for _base in (DATA_BASE, STATUS_BASE, CMD_BASE, ACK_BASE):
         _did = data_id(_base + _b)
-        _CRC_SEED[_base + _b] = CRC_TABLE[CRC_TABLE[0xFF ^ (_did & 0xFF)] ^ (_did >> 8)]
+        _CRC_SEED[_base + _b] = CRC_TABLE[CRC_TABLE[_CRC_INIT ^ (_did & 0xFF)] ^ (_did >> 8)]
 
 
 def _crc_frame(arbitration_id: int, d: bytes) -> int:
@@ -197,7 +199,7 @@ def _crc_frame(arbitration_id: int, d: bytes) -> int:
     c = t[c ^ d[5]]
     c = t[c ^ d[6]]
     c = t[c ^ d[7]]
-    return c ^ 0xFF
+    return c ^ _CRC_XOR_OUT
 
 
 # ---------------------------------------------------------------------------
@@ -324,6 +326,37 @@ _DATA_MODES = {k: v for k, v in MODES.items() if v != "standby"}  # standby send
 _from_bytes = int.from_bytes
 
 
+def decode_data(arbitration_id: int,
+                data: bytes | bytearray) -> tuple[int, int, int, int, int] | None:
+    """``(board, cap_raw, ind_raw, flags, counter)`` of a valid data frame, else ``None``.
+
+    The one fast decode of the 100 Hz data frames: ``decode`` builds its ``DataFrame``
+    from it and the gateway calls it directly (tests/test_protocol.py checks it against
+    cantools' reading of the DBC on random frames). ``None`` for anything that is not a
+    data frame of a board 1..15 with DLC 8, a correct CRC and a mode that sends data;
+    ``decode`` then says why. The alive counter's continuity is the receiver's (``E2E``).
+    """
+    if not _DATA_LO <= arbitration_id <= _DATA_HI or len(data) != 8:
+        return None
+    t = CRC_TABLE
+    c = t[_CRC_SEED[arbitration_id] ^ data[1]]
+    c = t[c ^ data[2]]
+    c = t[c ^ data[3]]
+    c = t[c ^ data[4]]
+    c = t[c ^ data[5]]
+    c = t[c ^ data[6]]
+    if t[c ^ data[7]] ^ _CRC_XOR_OUT != data[0]:
+        return None
+    v = _from_bytes(data, "little")
+    if (v >> _DM_SH) & _DM_MASK not in _DATA_MODES:
+        return None
+    return (arbitration_id - DATA_BASE, (v >> _DC_SH) & _DC_MASK, (v >> _DI_SH) & _DI_MASK,
+            (v >> _FLAGS_START) & FLAGS_MASK, (v >> _DN_SH) & _DN_MASK)
+
+
+_DATA_LO, _DATA_HI = DATA_BASE + BOARD_MIN, DATA_BASE + BOARD_MAX
+
+
 def decode(arbitration_id: int, data: bytes | bytearray, *, is_extended_id: bool = False,
            is_remote_frame: bool = False, is_error_frame: bool = False) -> Frame:
     """Decode one frame, checking id, DLC, CRC and field values; raise ``DecodeError``.
@@ -339,6 +372,11 @@ def decode(arbitration_id: int, data: bytes | bytearray, *, is_extended_id: bool
     k = _KIND_BY_ID.get(arbitration_id)
     if k is None:
         raise DecodeError("unknown_id", f"{arbitration_id:#x}")
+    if k[0] == _K_DATA:
+        f = decode_data(arbitration_id, data)
+        if f is not None:
+            mode = _DATA_MODES[(_from_bytes(data, "little") >> _DM_SH) & _DM_MASK]
+            return _mk_data(f[0], f[1], f[2], f[3], f[4], mode)
     if len(data) != 8:
         raise DecodeError("dlc", f"{arbitration_id:#x}: {len(data)} bytes, expected 8")
     t = CRC_TABLE
@@ -348,16 +386,13 @@ def decode(arbitration_id: int, data: bytes | bytearray, *, is_extended_id: bool
     c = t[c ^ data[4]]
     c = t[c ^ data[5]]
     c = t[c ^ data[6]]
-    if t[c ^ data[7]] ^ 0xFF != data[0]:
+    if t[c ^ data[7]] ^ _CRC_XOR_OUT != data[0]:
         raise DecodeError("crc", f"{arbitration_id:#x}")
     v = _from_bytes(data, "little")
     kind, board = k
     if kind == _K_DATA:
-        mode = _DATA_MODES.get((v >> _DM_SH) & _DM_MASK)
-        if mode is None:
-            raise DecodeError("bad_value", f"{arbitration_id:#x}: mode")
-        return _mk_data(board, (v >> _DC_SH) & _DC_MASK, (v >> _DI_SH) & _DI_MASK,
-                        (v >> _FLAGS_START) & FLAGS_MASK, (v >> _DN_SH) & _DN_MASK, mode)
+        # decode_data accepted neither: id, DLC and CRC are fine, so the mode is not
+        raise DecodeError("bad_value", f"{arbitration_id:#x}: mode")
     if kind == _K_STATUS:
         state = STATES.get((v >> _S_STATE[0]) & _S_STATE[1])
         if state is None:
@@ -446,7 +481,7 @@ def encode_data(board: int, cap_raw: int, ind_raw: int, flags: int, counter: int
     c = t[c ^ body[4]]
     c = t[c ^ body[5]]
     c = t[c ^ body[6]]
-    c = t[c ^ body[7]] ^ 0xFF
+    c = t[c ^ body[7]] ^ _CRC_XOR_OUT
     return arb, bytes((c,)) + body[1:]
 
 

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common import config, topics
-from gateway.core import DROP_REASONS, Gateway, GatewayParams, fast_data_fields
+from gateway.core import DROP_REASONS, Gateway, GatewayParams
 from protocol import codec, units
 
 CFG = config.load()
@@ -81,29 +81,25 @@ def started(boards: tuple[int, ...] = (3,), learn: bool = True) -> tuple[Gateway
 # --------------------------------------------------------------------------- decoding
 
 
-@settings(max_examples=300, deadline=None)
-@given(board=st.integers(0, 16), raw=st.binary(min_size=0, max_size=9),
-       fix_crc=st.booleans(), mode=st.integers(0, 3))
-def test_fast_path_agrees_with_codec_decode(board: int, raw: bytes, fix_crc: bool,
-                                            mode: int) -> None:
-    aid = codec.DATA_BASE + board
-    data = bytearray(raw)
-    if len(data) == 8:
-        v = int.from_bytes(data, "little")
-        f = codec.LAYOUT["data"]["Mode"]
-        v = (v & ~(f.mask << f.start)) | (mode << f.start)
-        data = bytearray(v.to_bytes(8, "little"))
-        if fix_crc and 1 <= board <= 15:
-            data[0] = codec.crc8(bytes(data[1:]), codec.data_id(aid))
-    try:
-        fr = codec.decode(aid, bytes(data))
-    except codec.DecodeError:
-        fr = None
-    fast = fast_data_fields(aid, bytes(data))
-    if isinstance(fr, codec.DataFrame):
-        assert fast == (fr.cap_raw, fr.ind_raw, fr.flags, fr.counter)
-    else:
-        assert fast is None
+def test_the_gateway_decodes_data_frames_with_the_codecs_one_fast_path(monkeypatch) -> None:
+    # the property test against cantools runs on codec.decode_data
+    # (tests/test_protocol.py::test_decode_data_matches_cantools_on_random_frames); this
+    # checks that the gateway's data frames really go through it
+    import gateway.core as core
+
+    seen: list[tuple[int, bytes]] = []
+
+    def spy(aid: int, data: bytes) -> tuple[int, int, int, int, int] | None:
+        seen.append((aid, bytes(data)))
+        return codec.decode_data(aid, data)
+
+    monkeypatch.setattr(core, "_decode_data", spy)
+    gw = Gateway(CFG, t0=T0)
+    aid, data = codec.encode_data(3, 600000, 1900000, 0, 0)
+    out = gw.on_message(msg(aid, data, T0 + 0.01))
+    assert seen == [(aid, data)]
+    (p,) = by_key(out, "proximity")
+    assert p["counter"] == 0
 
 
 @settings(max_examples=200, deadline=None)

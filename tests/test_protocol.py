@@ -272,6 +272,36 @@ def test_fast_decode_matches_cantools_on_random_frames(kind, board, body):
     assert got == _expected_from_cantools(kind, board, s)
 
 
+@settings(max_examples=600)
+@given(st.integers(codec.DATA_BASE - 2, codec.DATA_BASE + 17), st.binary(min_size=0, max_size=9),
+       st.booleans(), st.integers(0, 3))
+def test_decode_data_matches_cantools_on_random_frames(arb, raw, seal, mode):
+    """codec.decode_data (the gateway's data-frame path) against cantools' reading of the
+    DBC and an independent bitwise CRC: same fields when valid, None otherwise."""
+    data = bytearray(raw)
+    if len(data) == 8:
+        f = codec.LAYOUT["data"]["Mode"]
+        v = int.from_bytes(data, "little")
+        data = bytearray(((v & ~(f.mask << f.start)) | (mode << f.start)).to_bytes(8, "little"))
+        if seal:
+            data[0] = crc8_bitwise(bytes(data[1:]), (arb - codec.DATA_BASE) & 0xFFFF)
+    data = bytes(data)
+    got = codec.decode_data(arb, data)
+    board = arb - codec.DATA_BASE
+    if not (codec.BOARD_MIN <= board <= codec.BOARD_MAX and len(data) == 8
+            and crc8_bitwise(data[1:], board & 0xFFFF) == data[0]):
+        assert got is None
+        return
+    s = _cantools_fields("data", data)
+    if s["Mode"] == 3:  # standby sends no data: not a data frame a receiver may use
+        assert got is None
+        return
+    flags = sum(codec.FLAG_BITS[n] for sig, n in codec._FLAG_SIGNALS if s[sig])
+    assert got == (board, s["CapRaw"], s["IndRaw"], flags, s["Counter"])
+    # and codec.decode builds its DataFrame from the same function
+    assert codec.decode(arb, data) == codec.DataFrame(*got, codec.MODES[s["Mode"]])
+
+
 @given(boards, st.integers(0, codec.CAP_RAW_MAX), st.integers(0, codec.IND_RAW_MAX),
        st.integers(0, codec.FLAGS_MASK), counters, st.integers(0, 2))
 def test_fast_encode_matches_cantools_encode(board, cap, ind, flags, cnt, mode):
