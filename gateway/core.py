@@ -244,6 +244,7 @@ class Gateway:
         self.commands_sent = 0
         self.commands_rejected = 0
         self.acks_unmatched = 0
+        self.rebaseline_acks_ignored = 0
         self._stats_seq = 0
         self._token = 0
         # (board, token) -> (command, value, t_sent, request seq, deadline)
@@ -510,11 +511,23 @@ class Gateway:
         return []
 
     def _on_ack(self, bd: _Board, fr: codec.AckFrame, t_rx: float, t: float) -> Output:
-        pend = self._pending.pop((bd.id, fr.token), None)
-        late = False
-        if pend is None:
-            pend = self._expired.pop((bd.id, fr.token), None)
-            late = pend is not None
+        # Only this gateway's own pending request, matched by board, token and command and
+        # answered before its deadline, may change a baseline: another tool's re-baseline
+        # (or a late answer) would make whatever is in front of the board part of it.
+        key = (bd.id, fr.token)
+        pend = self._pending.get(key)
+        own = late = False
+        if pend is not None and pend[0] == fr.command:
+            del self._pending[key]
+            own = t_rx <= pend[4]
+            late = not own
+        else:
+            pend = self._expired.get(key)
+            if pend is not None and pend[0] == fr.command:
+                del self._expired[key]
+                late = True
+            else:
+                pend = None
         if pend is None:
             self.acks_unmatched += 1
             req_seq = None
@@ -524,13 +537,16 @@ class Gateway:
             latency = t_rx - pend[2]
         out: Output = []
         if fr.command == "rebaseline" and fr.result == "ok":
-            cap = _safe(units.cap_raw_to_ff, fr.value)
-            ind = float(fr.value2) if fr.value2 > 0 else None
-            bd.cal.set_baseline(cap, ind)
-            bd.reset_tracking()
-            h = bd.health
-            if h.evaluate(t_rx):
-                out.append(self._health_msg(bd, t))
+            if own:
+                cap = _safe(units.cap_raw_to_ff, fr.value)
+                ind = float(fr.value2) if fr.value2 > 0 else None
+                bd.cal.set_baseline(cap, ind)
+                bd.reset_tracking()
+                h = bd.health
+                if h.evaluate(t_rx):
+                    out.append(self._health_msg(bd, t))
+            else:
+                self.rebaseline_acks_ignored += 1
         out.append(self._ack_msg(bd, t, fr.command, fr.result, fr.value, fr.value2, fr.token,
                                  req_seq, latency, late=late))
         return out
@@ -686,7 +702,8 @@ class Gateway:
             "bad_frames": {str(b): dict(bd.bad) for b, bd in self._boards.items() if bd.bad},
             "counter_gaps": {str(b): bd.gaps for b, bd in self._boards.items() if bd.gaps},
             "commands": {"sent": self.commands_sent, "rejected": self.commands_rejected,
-                         "pending": len(self._pending), "acks_unmatched": self.acks_unmatched},
+                         "pending": len(self._pending), "acks_unmatched": self.acks_unmatched,
+                         "rebaseline_acks_ignored": self.rebaseline_acks_ignored},
         }
 
     def encode(self, key: str, payload: dict[str, Any]) -> bytes:

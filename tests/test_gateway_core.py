@@ -380,6 +380,56 @@ def test_command_frame_and_ack_and_rebaseline() -> None:
     assert p["distance_mm"] is None
 
 
+def test_only_the_gateways_own_pending_rebaseline_is_adopted() -> None:
+    """A human at 60 mm must stay at 60 mm whatever re-baseline acks appear on the bus:
+    another tool's (token not pending), one for another command, a late one."""
+    gw, sims, t = started()
+    b = sims[3]
+    key_ack = topics.key(ROBOT, "gateway", "command_ack", 3)
+
+    def reading(tk: float) -> dict:
+        (p,) = by_key(gw.on_message(b.data(tk, 60.0, "human", 200.0)), "proximity")
+        return p
+
+    for k in range(5):
+        p = reading(t + 0.01 * (k + 1))
+    assert (round(p["distance_mm"]), p["material"], p["health"]) == (60, "human", "ok")
+    t += 0.05
+    # what a board averaging with the human in front would answer
+    here_c = BASE_C + A_H * math.exp(-60.0 / LAM)
+    cap_raw, ind_l = units.cap_ff_to_raw(here_c), ind_raw_for_ppm(200.0)
+
+    def ack(tok: int, tk: float, command: str = "rebaseline") -> list[dict]:
+        aid, data = codec.encode_ack(3, command, "ok", cap_raw, tok, ind_l)
+        return [p for k, p in gw.on_message(msg(aid, data, tk)) if k == key_ack]
+
+    # 1) unrequested: no request of ours pending
+    ack(200, t + 0.01)
+    assert reading(t + 0.02)["distance_mm"] == pytest.approx(60.0, abs=0.5)
+    # 2) a pending set_rate answered by a rebaseline ack with its token: not ours either
+    fr = codec.decode(*_aid_data(gw.command(3, "set_rate", 50, t + 0.02)))
+    ack(fr.token, t + 0.03)
+    assert reading(t + 0.04)["distance_mm"] == pytest.approx(60.0, abs=0.5)
+    # 3) our own rebaseline, answered after its deadline (1 s + 16 samples): late
+    fr = codec.decode(*_aid_data(gw.command(3, "rebaseline", 0, t + 0.04)))
+    for k in range(5, 130):
+        reading(t + 0.01 * k)
+    (late,) = ack(fr.token, t + 1.31)
+    assert late.get("late") is True
+    p = reading(t + 1.32)
+    assert p["distance_mm"] == pytest.approx(60.0, abs=0.5) and p["health"] == "ok"
+    assert gw.stats(t + 1.32)["commands"]["rebaseline_acks_ignored"] == 3
+    # 4) our own, in time: adopted (the operator asked for it)
+    fr = codec.decode(*_aid_data(gw.command(3, "rebaseline", 0, t + 1.33)))
+    (a,) = ack(fr.token, t + 1.5)
+    assert a["result"] == "ok" and "late" not in a
+    assert gw.calibration(3).cap_baseline_ff == pytest.approx(units.cap_raw_to_ff(cap_raw))
+
+
+def _aid_data(m: can.Message) -> tuple[int, bytes]:
+    return m.arbitration_id, bytes(m.data)
+
+
 def test_command_timeout_and_rejections() -> None:
     gw, sims, t = started()
     frame = gw.command(3, "set_rate", 50, t, request_seq=9)
