@@ -20,7 +20,7 @@ from common import bus, sdnotify, topics
 from common.config import Config
 from common.process import StopFlag, add_config_args, load_config
 from gateway.canio import PythonCanIO, SocketCanIO, open_can
-from gateway.core import Gateway
+from gateway.core import FrameClock, Gateway
 from protocol import codec
 
 CanIO = SocketCanIO | PythonCanIO
@@ -122,8 +122,9 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str) -> int:
         if stale:
             print(f"proxgate gateway: discarded {stale} frames received before zenoh was up",
                   file=sys.stderr, flush=True)
-        t_start = time.time()
+        t_start = time.monotonic()
         gw = Gateway(cfg, t0=t_start)
+        gw.wall_offset = time.time() - t_start
         sdnotify.ready(f"CAN {io.describe()}, zenoh {cfg.zenoh.router}")
         print(f"proxgate gateway: up, {len(cfg.boards)} boards, publishing "
               f"{topics.proximity(robot)}", file=sys.stderr, flush=True)
@@ -139,10 +140,14 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str) -> int:
 
 
 def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
-          requests: queue.SimpleQueue, stop: StopFlag, t_start: float) -> None:
+          requests: queue.SimpleQueue, stop: StopFlag, t_start: float,
+          clock: Any = time.monotonic, wall: Any = time.time) -> None:
+    """The receive loop. Every timeout runs on ``clock`` (monotonic); ``wall`` only gives
+    the payloads' epoch times and maps the kernel's (wall-clock) receive stamps onto
+    ``clock`` (``FrameClock``), so a step of the wall clock hides nothing."""
     wd = sdnotify.watchdog_period()
-    clock = time.time
     now = clock()
+    frame_clock = FrameClock()
     next_wd = now
     end = t_start + args.duration if args.duration is not None else float("inf")
     every = args.status_every
@@ -166,17 +171,21 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
             wait = 0.0
         msgs = io.recv(wait)
         if msgs:
+            t_now = clock()
+            off = wall() - t_now
+            gw.wall_offset = off
             for m in msgs:
-                for key, raw in on_message(m, clock()):
+                for key, raw in on_message(m, frame_clock(m.timestamp, off, t_now)):
                     pub = cache.get(key)
                     if pub is None:
                         pub = cache[key] = get_pub(key)
                     pub.put(raw)
-            t_last_rx = msgs[-1].timestamp
+            t_last_rx = frame_clock.last
             drained = False
         else:
             drained = True
         now = clock()
+        gw.wall_offset = wall() - now
         while True:
             try:
                 key, raw = requests.get_nowait()

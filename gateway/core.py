@@ -1,10 +1,11 @@
 """The gateway's pure core: CAN frames in, (zenoh key, payload) pairs out.
 
 ``Gateway(cfg)`` holds every board's calibration, classifier, speed estimator, alive
-counter check and health state machine.  It never reads a clock: ``on_message`` stamps
-``t_rx`` from the frame's (kernel) receive timestamp, ``poll(t)`` runs the timeouts and
-the 1 Hz publications, and the shell (``gateway.cli``) or a lock-step simulation passes the
-time.  Nothing raises on bad input: every frame is counted as decoded (by kind) or as
+counter check and health state machine.  It never reads a clock: the shell
+(``gateway.cli``) or a lock-step simulation passes the time, on a monotonic clock, to
+``on_message`` and ``poll`` (which runs the timeouts and the 1 Hz publications).  The
+frames' kernel stamps (wall clock) are data only (``t_rx``): no timeout compares them.
+Nothing raises on bad input: every frame is counted as decoded (by kind) or as
 dropped (by reason), see ``counts()``.
 
 Payloads are documented in docs/topics.md; ``encode(key, payload)`` renders them as JSON
@@ -90,7 +91,7 @@ class _Board:
                  "last_counter", "tokens", "tok_t", "rate_limit", "burst", "prox_seq",
                  "health_seq", "ack_seq", "frames", "frames_at_stats", "bad", "gaps",
                  "ind_cache", "ind_base", "ind_k", "rate_hz", "stale_periods",
-                 "learning")
+                 "learning", "t_last_rx")
 
     def __init__(self, cfg: Config, bid: int, p: GatewayParams, t0: float):
         robot = cfg.robot
@@ -130,6 +131,7 @@ class _Board:
         self.ind_base = self.cal.ind_baseline_raw
         self.ind_k = (self.ind_base + 0.5) ** 2 if self.ind_base is not None else 0.0
         self.learning = not self.cal.ready
+        self.t_last_rx: float | None = None
 
     def set_rate(self, rate_hz: float, factor: float, max_gap_s: float) -> None:
         """The board's data rate in effect: every per-period threshold follows it."""
@@ -255,6 +257,9 @@ class Gateway:
         self._t_stats: float | None = t0
         self._t_last = 0.0 if t0 is None else t0
         self._render = False
+        #: wall clock minus the core's clock, for the payloads' ``t_pub`` and ``since``
+        #: (the shell sets it; 0 in lock-step simulations, where both are one clock)
+        self.wall_offset = 0.0
 
     # ------------------------------------------------------------------ helpers
 
@@ -286,7 +291,7 @@ class Gateway:
         return {"total": self.frames_total, "decoded": dict(self.decoded),
                 "dropped": dict(self.dropped)}
 
-    def _drop(self, reason: str, aid: int, t: float, t_pub: float) -> Output:
+    def _drop(self, reason: str, aid: int, t: float) -> Output:
         self.dropped[reason] += 1
         if reason in BOARD_FAULT_REASONS:
             kind = codec.frame_kind(aid)
@@ -296,7 +301,7 @@ class Gateway:
                 h = bd.health
                 h.on_bad_frame(t, reason)
                 if h.evaluate(t):
-                    return [self._health_msg(bd, t_pub)]
+                    return [self._health_msg(bd, t)]
         return []
 
     # ------------------------------------------------------------------ frames
@@ -317,14 +322,18 @@ class Gateway:
     def on_message(self, msg: can.Message, t: float | None = None) -> Output:
         """Check and decode one frame; return what to publish.
 
-        ``t`` is the publish time (``t_pub``); default: the frame's receive timestamp.
+        ``t`` is the core's clock (monotonic seconds) when the frame was received; every
+        timeout, rate and speed runs on it. Default: the frame's timestamp (lock-step
+        simulations have one clock). ``msg.timestamp`` (the kernel's receive stamp, wall
+        clock) is data only: ``t_rx`` in the payloads; a step of the wall clock cannot hide
+        a stale or lost board.
         """
         t_rx = msg.timestamp
         if t is None:
             t = t_rx
         self._t_last = t
         if self._t0 is None:
-            self._start(t_rx)
+            self._start(t)
         self.frames_total += 1
         aid = msg.arbitration_id
         bd = self._by_data_id.get(aid)
@@ -340,13 +349,13 @@ class Gateway:
                               is_remote_frame=msg.is_remote_frame,
                               is_error_frame=msg.is_error_frame)
         except codec.DecodeError as e:
-            return self._drop(e.reason, aid, t_rx, t)
+            return self._drop(e.reason, aid, t)
         except Exception:  # noqa: BLE001 - a frame must never crash the gateway
-            return self._drop("bad_value", aid, t_rx, t)
+            return self._drop("bad_value", aid, t)
         if type(fr) is codec.DataFrame:
             bd = self._by_data_id.get(aid)
             if bd is None:
-                return self._drop("unknown_board", aid, t_rx, t)
+                return self._drop("unknown_board", aid, t)
             return self._on_data(bd, fr.cap_raw, fr.ind_raw, fr.flags, fr.counter, t_rx, t)
         bd = self._boards.get(fr.board)
         if type(fr) is codec.CommandFrame:
@@ -354,7 +363,7 @@ class Gateway:
             self.decoded["command"] += 1
             return []
         if bd is None:
-            return self._drop("unknown_board", aid, t_rx, t)
+            return self._drop("unknown_board", aid, t)
         if type(fr) is codec.StatusFrame:
             self.decoded["status"] += 1
             return self._on_status(bd, fr, t_rx, t)
@@ -369,20 +378,20 @@ class Gateway:
         if last is not None:
             delta = (cnt - last) & 15
             if delta == 0:
-                return self._drop("counter", codec.DATA_BASE + bd.id, t_rx, t)
+                return self._drop("counter", codec.DATA_BASE + bd.id, t)
             if delta != 1:
                 bd.gaps += delta - 1
         bd.last_counter = cnt
         # babble guard: token bucket on the receive stamps
         tt = bd.tok_t
         if tt is None:
-            bd.tok_t = t_rx
-        elif t_rx > tt:
-            tok = bd.tokens + (t_rx - tt) * bd.rate_limit
+            bd.tok_t = t
+        elif t > tt:
+            tok = bd.tokens + (t - tt) * bd.rate_limit
             bd.tokens = tok if tok < bd.burst else bd.burst
-            bd.tok_t = t_rx
+            bd.tok_t = t
         if bd.tokens < 1.0:
-            return self._drop("rate", codec.DATA_BASE + bd.id, t_rx, t)
+            return self._drop("rate", codec.DATA_BASE + bd.id, t)
         bd.tokens -= 1.0
         self.decoded["data"] += 1
         bd.frames += 1
@@ -438,7 +447,7 @@ class Gateway:
         mat = clf.update(present, ppm)
         if mat == NONE:
             dist = None
-            if errs is None and cal.track(t_rx, cap_ff, ind_raw):
+            if errs is None and cal.track(t, cap_ff, ind_raw):
                 bd.baselines_changed()
         else:
             cal.track_pause()
@@ -446,26 +455,28 @@ class Gateway:
             if prev != mat and prev != NONE:
                 # a new curve moves the distance scale: not a motion of the object
                 bd.speed.shift(dist - cal.distance(shift, prev))
-        speed = bd.speed.update(t_rx, dist)
+        speed = bd.speed.update(t, dist)
         h = bd.health
         if errs is not None or h.state != "ok":
             return self._publish(bd, cnt, cap_ff, ppm, dist, mat, clf.confirmed, speed,
                                  flag_names, errs, t_rx, t)
         # the common case, inline (the per-frame budget is a few microseconds)
-        if h.t_last_data is None or t_rx > h.t_last_data:
-            h.t_last_data = t_rx
+        if h.t_last_data is None or t > h.t_last_data:
+            h.t_last_data = t
+        bd.t_last_rx = t_rx
         seq = bd.prox_seq
         bd.prox_seq = seq + 1
-        if self._render and _isfinite(t + t_rx + speed + cap_ff + ppm):
+        tp = t + self.wall_offset
+        if self._render and _isfinite(tp + t_rx + speed + cap_ff + ppm):
             # on_message_encoded: the JSON straight from the values (what encode renders)
             if dist is None:
-                return [(bd.k_prox, _PROX_NULL_T % (seq, t, bd.id, t_rx, cnt, _MAT_B[mat],
+                return [(bd.k_prox, _PROX_NULL_T % (seq, tp, bd.id, t_rx, cnt, _MAT_B[mat],
                                                     _BOOL_B[clf.confirmed], speed, cap_ff,
                                                     ppm))]
-            return [(bd.k_prox, _PROX_D_T % (seq, t, bd.id, t_rx, cnt, dist, _MAT_B[mat],
+            return [(bd.k_prox, _PROX_D_T % (seq, tp, bd.id, t_rx, cnt, dist, _MAT_B[mat],
                                              _BOOL_B[clf.confirmed], speed, cap_ff, ppm))]
         return [(bd.k_prox, {
-            "v": 1, "seq": seq, "t_pub": t, "board": bd.id, "t_rx": t_rx, "counter": cnt,
+            "v": 1, "seq": seq, "t_pub": tp, "board": bd.id, "t_rx": t_rx, "counter": cnt,
             "distance_mm": dist, "material": mat, "material_confirmed": clf.confirmed,
             "approach_speed_mm_s": speed, "cap_ff": cap_ff, "ind_shift_ppm": ppm,
             "sensor_flags": flag_names, "health": "ok",
@@ -478,16 +489,18 @@ class Gateway:
         h = bd.health
         out: Output = []
         if errs is None and h.state == "ok":
-            if h.t_last_data is None or t_rx > h.t_last_data:
-                h.t_last_data = t_rx
+            if h.t_last_data is None or t > h.t_last_data:
+                h.t_last_data = t
         else:
-            h.on_data(t_rx, errs)
-            if h.evaluate(t_rx):
+            h.on_data(t, errs)
+            if h.evaluate(t):
                 out.append(self._health_msg(bd, t))
+        bd.t_last_rx = t_rx
         seq = bd.prox_seq
         bd.prox_seq = seq + 1
         out.append((bd.k_prox, {
-            "v": 1, "seq": seq, "t_pub": t, "board": bd.id, "t_rx": t_rx, "counter": cnt,
+            "v": 1, "seq": seq, "t_pub": t + self.wall_offset, "board": bd.id, "t_rx": t_rx,
+            "counter": cnt,
             "distance_mm": dist, "material": mat, "material_confirmed": confirmed,
             "approach_speed_mm_s": speed, "cap_ff": cap_ff,
             "ind_shift_ppm": ppm, "sensor_flags": flag_names, "health": h.state,
@@ -497,7 +510,7 @@ class Gateway:
     def _on_status(self, bd: _Board, fr: codec.StatusFrame, t_rx: float, t: float) -> Output:
         h = bd.health
         was_rebooting = h.rebooting
-        h.on_status(t_rx, fr.state, fr.fw_version, fr.temperature_c, fr.error_count)
+        h.on_status(t, fr.state, fr.fw_version, fr.temperature_c, fr.error_count)
         if h.rebooting and not was_rebooting:
             # counters restart at boot; the obstacle track restarts with them
             bd.last_counter = None
@@ -506,7 +519,7 @@ class Gateway:
         if fr.rate_hz:
             bd.set_rate(float(fr.rate_hz), self.params.rate_limit_factor,
                         self.params.speed_max_gap_s)
-        if h.evaluate(t_rx):
+        if h.evaluate(t):
             return [self._health_msg(bd, t)]
         return []
 
@@ -519,7 +532,7 @@ class Gateway:
         own = late = False
         if pend is not None and pend[0] == fr.command:
             del self._pending[key]
-            own = t_rx <= pend[4]
+            own = t <= pend[4]
             late = not own
         else:
             pend = self._expired.get(key)
@@ -534,7 +547,7 @@ class Gateway:
             latency = None
         else:
             req_seq = pend[3]
-            latency = t_rx - pend[2]
+            latency = t - pend[2]
         out: Output = []
         if fr.command == "rebaseline" and fr.result == "ok":
             if own:
@@ -543,7 +556,7 @@ class Gateway:
                 bd.cal.set_baseline(cap, ind)
                 bd.reset_tracking()
                 h = bd.health
-                if h.evaluate(t_rx):
+                if h.evaluate(t):
                     out.append(self._health_msg(bd, t))
             else:
                 self.rebaseline_acks_ignored += 1
@@ -655,8 +668,9 @@ class Gateway:
         bd.health_seq = seq + 1
         cal = bd.cal
         return bd.k_health, {
-            "v": 1, "seq": seq, "t_pub": t, "board": bd.id, "state": h.state,
-            "reason": h.reason, "since": h.since, "t_last_frame": h.t_last_data,
+            "v": 1, "seq": seq, "t_pub": t + self.wall_offset, "board": bd.id,
+            "state": h.state, "reason": h.reason, "since": h.since + self.wall_offset,
+            "t_last_frame": bd.t_last_rx,
             "board_state": h.board_state, "fw_version": h.fw_version,
             "temperature_c": h.temperature_c, "board_errors": h.board_errors,
             "reboots": h.reboots, "bad_frames": h.bad_frames,
@@ -669,7 +683,8 @@ class Gateway:
                  late: bool = False) -> tuple[str, dict]:
         seq = bd.ack_seq
         bd.ack_seq = seq + 1
-        p: dict[str, Any] = {"v": 1, "seq": seq, "t_pub": t, "board": bd.id,
+        p: dict[str, Any] = {"v": 1, "seq": seq, "t_pub": t + self.wall_offset,
+                             "board": bd.id,
                              "command": command, "result": result, "value": value,
                              "value2": value2, "token": token, "request_seq": req_seq,
                              "latency_s": latency}
@@ -691,7 +706,7 @@ class Gateway:
         seq = self._stats_seq
         self._stats_seq = seq + 1
         return {
-            "v": 1, "seq": seq, "t_pub": t,
+            "v": 1, "seq": seq, "t_pub": t + self.wall_offset,
             "uptime_s": t - self._t0 if self._t0 is not None else 0.0,
             "frames_total": self.frames_total,
             "decoded": dict(self.decoded),
@@ -777,3 +792,27 @@ def _safe(f: Any, x: Any) -> float | None:
     except (ValueError, ZeroDivisionError, OverflowError):
         return None
     return v if math.isfinite(v) else None
+
+
+class FrameClock:
+    """Kernel receive stamps (wall clock) onto the core's monotonic clock.
+
+    ``t = stamp - (wall - monotonic)``, clamped to ``[previous t, now]``: the intervals
+    between frames stay the kernel's (exact for the speed and rate estimates), and a step of
+    the wall clock between a frame's stamping and its reading can neither put it in the
+    future nor reorder it (a forward step makes it look older: the careful side).
+    """
+
+    __slots__ = ("last",)
+
+    def __init__(self) -> None:
+        self.last = -math.inf
+
+    def __call__(self, stamp: float, wall_minus_mono: float, now: float) -> float:
+        t = stamp - wall_minus_mono
+        if t > now:
+            t = now
+        if t < self.last:
+            t = self.last
+        self.last = t
+        return t
