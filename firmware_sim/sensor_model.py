@@ -18,6 +18,9 @@ Inductive channel (LDC1614-like coil tank)::
     metal:  L = L0(T) (1 - K_metal exp(-d / lambda_metal))     eddy currents, short range
     human:  L = L0(T) (1 + C_stray exp(-d / lambda) / C_tank)   stray capacitance across the
                                                                  tank, read as a slightly higher L
+    human+metal (a hand holding a tool): A = A_human + s_C A_metal, and
+            L = L0(T) (1 - s_L K_metal exp(-d / lambda_metal))
+                      (1 + C_stray exp(-d / lambda) / C_tank)
     L0(T) = L0 (1 + k_L (T - 25 degC)),  noise N(0, 1 ppm of L)
 
 Beyond ``max_range_mm`` (200 mm) or with no object, the sensor reads its baseline: the
@@ -34,7 +37,11 @@ import numpy as np
 from common.config import Calibration
 from protocol import codec, units
 
-MATERIALS = ("human", "metal", "plastic")
+#: ``human+metal``: a hand holding a metal tool (or wearing a watch), both at the distance
+#: given: the hand's capacitance plus the tool's share of a metal plate's, and the tool's
+#: eddy currents in the coil (with the hand's stray capacitance).
+MATERIALS = ("human", "metal", "plastic", "human+metal")
+MIXED = "human+metal"
 
 T_REF_C = 25.0
 CAP_TEMPCO_FF_PER_C = 1.6  # electrode parasitic: FR4 permittivity ~ +200 ppm/degC of 8 pF
@@ -43,6 +50,11 @@ COIL_DIAMETER_MM = 40.0
 IND_METAL_K = 0.25  # relative L drop, flat metal at contact
 IND_METAL_DECAY_MM = 0.2 * COIL_DIAMETER_MM  # eddy coupling gone beyond ~20 % of the diameter
 IND_HUMAN_STRAY_PF = 0.05  # a hand at contact: stray capacitance across the coil tank
+# A hand-held tool (a spanner, a screwdriver, a watch case) against the flat plate the
+# metal curve is calibrated with: a quarter of its capacitive coupling and half its
+# inductive one (smaller area over the electrode, but metal close to the coil).
+TOOL_CAP_SHARE = 0.25
+TOOL_IND_SHARE = 0.5
 PARASITIC_SPREAD = 0.02  # board-to-board spread (1 sigma) of C_par and L0 when not given
 IND_L0_SPREAD = 0.005
 
@@ -90,6 +102,9 @@ class SensorModel:
         self._k_ind = 1.0 / (2.0 * math.pi * math.sqrt(units.IND_TANK_F * 1e-6))
         self._data_per_hz = units.DATA_FULL / units.F_REF_HZ
         self._human_ratio = IND_HUMAN_STRAY_PF / (units.IND_TANK_F * 1e12)
+        amp = dict(params.cap_amplitude_ff)
+        amp[MIXED] = amp["human"] + TOOL_CAP_SHARE * amp["metal"]
+        self._amp = amp
 
     def _n(self) -> float:
         i = self._i
@@ -111,7 +126,7 @@ class SensorModel:
         c = self.p.cap_parasitic_ff + CAP_TEMPCO_FF_PER_C * (temperature_c - T_REF_C)
         if self.in_field(distance_mm, material):
             d = max(distance_mm, 0.0)  # type: ignore[type-var]
-            c += self.p.cap_amplitude_ff[material] * math.exp(-d / self.p.cap_decay_mm)
+            c += self._amp[material] * math.exp(-d / self.p.cap_decay_mm)
         return c
 
     def ind_uh(self, distance_mm: float | None, material: str,
@@ -126,6 +141,10 @@ class SensorModel:
         if material == "human":
             stray = IND_HUMAN_STRAY_PF * math.exp(-d / self.p.cap_decay_mm)
             return l0 * (1.0 + stray / (units.IND_TANK_F * 1e12))
+        if material == MIXED:
+            stray = IND_HUMAN_STRAY_PF * math.exp(-d / self.p.cap_decay_mm)
+            return (l0 * (1.0 - TOOL_IND_SHARE * IND_METAL_K * math.exp(-d / IND_METAL_DECAY_MM))
+                    * (1.0 + stray / (units.IND_TANK_F * 1e12)))
         return l0
 
     # --- converters -----------------------------------------------------------
@@ -141,7 +160,7 @@ class SensorModel:
         c = p.cap_parasitic_ff + CAP_TEMPCO_FF_PER_C * dt
         l_uh = p.ind_l0_uh * (1.0 + IND_TEMPCO_PPM_PER_C * 1e-6 * dt)
         if distance_mm is not None and distance_mm <= p.max_range_mm:
-            amp = p.cap_amplitude_ff.get(material) if material in MATERIALS else None
+            amp = self._amp.get(material)
             if amp is not None:
                 d = distance_mm if distance_mm > 0.0 else 0.0
                 e = math.exp(-d / p.cap_decay_mm)
@@ -150,6 +169,10 @@ class SensorModel:
                     l_uh *= 1.0 - IND_METAL_K * math.exp(-d / IND_METAL_DECAY_MM)
                 elif material == "human":
                     l_uh *= 1.0 + self._human_ratio * e
+                elif material == MIXED:
+                    l_uh *= ((1.0 - TOOL_IND_SHARE * IND_METAL_K
+                              * math.exp(-d / IND_METAL_DECAY_MM))
+                             * (1.0 + self._human_ratio * e))
         c += p.cap_noise_ff * self._n()
         l_uh *= 1.0 + p.ind_noise_ppm * 1e-6 * self._n()
         flags = 0

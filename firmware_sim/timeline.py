@@ -37,7 +37,7 @@ from common.topics import PayloadError
 from firmware_sim.faults import FAULT_KINDS, Fault
 from protocol import codec
 
-MATERIALS = ("human", "metal", "plastic", "none")
+MATERIALS = ("human", "metal", "plastic", "human+metal", "none")
 NOTHING: tuple[float | None, str] = (None, "none")
 
 

@@ -38,6 +38,9 @@ DEFAULT_LEARN_SAMPLES = 16
 DEFAULT_TRACK_TAU_S = 30.0
 #: The curve used when the inductive channel cannot tell the material.
 DEFAULT_MATERIAL = "human"
+#: Materials whose distance is never read farther than it is (docs/gateway.md, "Which
+#: curve"); plastic (a tiny amplitude) is seen close up only and is not among them.
+CONTRACT_MATERIALS = ("human", "metal")
 
 
 def capacitance_shift_ff(d_mm: float, amplitude_ff: float, decay_mm: float) -> float:
@@ -67,7 +70,7 @@ class BoardCalibration:
     __slots__ = ("cap_baseline_ff", "ind_baseline_raw", "amplitude_ff", "decay_mm",
                  "max_range_mm", "noise_ff", "threshold_ff", "exit_threshold_ff",
                  "learn_samples", "_cap_samples", "_ind_samples", "_cfg_cap", "_cfg_ind",
-                 "track_tau_s", "track_max_gap_s", "_t_track", "_ind_track")
+                 "track_tau_s", "track_max_gap_s", "_t_track", "_ind_track", "conservative")
 
     def __init__(self, cal: Calibration, max_range_mm: float,
                  noise_ff: float = DEFAULT_NOISE_FF,
@@ -88,6 +91,11 @@ class BoardCalibration:
         # seen close up, and then reads as a human farther away (docs/gateway.md).
         a_min = min(self.amplitude_ff.get("human", math.inf), self.amplitude_ff.get("metal",
                                                                                     math.inf))
+        #: The curve every distance is read with: of the materials the distance contract
+        #: covers (a human, metal, and both at once: a hand holding a tool), the one with
+        #: the smallest amplitude, which reads any shift as the nearest object. The
+        #: inductive channel can show that metal is there, never that no human is.
+        self.conservative = min(CONTRACT_MATERIALS, key=lambda m: self.amplitude_ff[m])
         at_range = capacitance_shift_ff(self.max_range_mm, a_min, self.decay_mm)
         self.threshold_ff = max(self.noise_ff, at_range)
         # Hysteresis on presence: an object already seen stays until the shift falls below

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -229,13 +230,20 @@ class Gateway:
     """The gateway's state for one robot's boards.  Not thread-safe: one caller."""
 
     def __init__(self, cfg: Config, params: GatewayParams | None = None,
-                 t0: float | None = None):
+                 t0: float | None = None,
+                 baselines: Mapping[int, tuple[float, float]] | None = None):
+        """``baselines``: board -> (capacitive fF, inductive raw word), the stored ones."""
         self.cfg = cfg
         self.params = p = params or GatewayParams()
         self.robot = cfg.robot
         self._t0 = t0
         self._boards: dict[int, _Board] = {
             b.id: _Board(cfg, b.id, p, 0.0 if t0 is None else t0) for b in cfg.boards}
+        for bid, (cap_ff, ind_raw) in (baselines or {}).items():
+            bd = self._boards.get(bid)
+            if bd is not None:
+                bd.cal.set_baseline(cap_ff, ind_raw)
+                bd.baselines_changed()
         self._by_data_id = {codec.DATA_BASE + b: bd for b, bd in self._boards.items()}
         self._prox_keys = frozenset(bd.k_prox for bd in self._boards.values())
         self.k_stats = topics.gateway_stats(cfg.robot)
@@ -451,10 +459,10 @@ class Gateway:
                 bd.baselines_changed()
         else:
             cal.track_pause()
-            dist = cal.distance(shift, mat)
-            if prev != mat and prev != NONE:
-                # a new curve moves the distance scale: not a motion of the object
-                bd.speed.shift(dist - cal.distance(shift, prev))
+            # the material is a hint (for the controller's velocity limits): the distance
+            # is read with the most conservative curve whatever the class, since a metal
+            # verdict cannot rule out a hand holding the metal
+            dist = cal.distance(shift, cal.conservative)
         speed = bd.speed.update(t, dist)
         h = bd.health
         if errs is not None or h.state != "ok":

@@ -195,20 +195,22 @@ def test_distance_of_a_human_matches_the_curve(d: float) -> None:
     assert p["health"] == "ok"
 
 
-def test_metal_close_up_is_metal_with_the_metal_curve_after_debounce() -> None:
+def test_metal_close_up_is_metal_as_a_hint_and_read_with_the_conservative_curve() -> None:
     gw, sims, t = started()
     outs = []
     for k in range(6):
-        (p,) = by_key(gw.on_message(sims[3].data(t + 0.01 * (k + 1), 20.0, "metal", -5000.0)),
+        (p,) = by_key(gw.on_message(sims[3].data(t + 0.01 * (k + 1), 50.0, "metal", -5000.0)),
                       "proximity")
         outs.append(p)
     mats = [p["material"] for p in outs]
     assert mats[0] == "human"  # at once, as the safe class
     assert mats[-1] == "metal"
     assert mats.index("metal") == GatewayParams().debounce - 1
-    assert outs[-1]["distance_mm"] == pytest.approx(20.0, abs=0.1)
-    # read with the human curve before the verdict: nearer than it is (conservative)
-    assert outs[0]["distance_mm"] < 20.0
+    # metal is a hint for the velocity limits; the distance stays on the human curve (a
+    # metal verdict cannot rule out the hand holding it): nearer than it is, before and
+    # after the verdict
+    for p in outs:
+        assert p["distance_mm"] == pytest.approx(50.0 - LAM * math.log(A_M / A_H), abs=0.1)
 
 
 def test_metal_far_away_reads_as_human_nearer_than_it_is() -> None:
