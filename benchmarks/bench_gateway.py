@@ -133,16 +133,21 @@ def heartbeats(cfg: config.Config, t: float) -> list[can.Message]:
 
 
 def fresh_gateway(cfg: config.Config, frames: list[can.Message]) -> Gateway:
-    """A gateway past start-up: heartbeats seen, baselines learned (learning frames are
-    not part of the measurement)."""
-    gw = Gateway(cfg, t0=frames[0].timestamp - 1.0)
-    for m in heartbeats(cfg, frames[0].timestamp - 1.0):
+    """A gateway past start-up: heartbeats seen, the frames' baselines given (as stored)
+    and verified (those frames are not part of the measurement)."""
+    base = (units.cap_raw_to_ff(units.cap_ff_to_raw(units.CAP_PARASITIC_FF)),
+            float(units.ind_uh_to_raw(units.IND_L_H * 1e6)))
+    t0 = frames[0].timestamp
+    gw = Gateway(cfg, t0=t0 - 1.0, baselines=dict.fromkeys(cfg.board_ids, base))
+    for m in heartbeats(cfg, t0 - 1.0):
         gw.on_message(m)
-    learn = make_frames(cfg, 11 * 20, frames[0].timestamp - 0.5)
-    for m in learn:
-        m2 = can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
-                         data=m.data, is_extended_id=False)
-        gw.on_message(m2)
+    cap, ind = units.cap_ff_to_raw(base[0]), int(base[1])
+    for k in range(20):  # nothing in front: the stored baselines are verified
+        for b in cfg.board_ids:
+            aid, data = codec.encode_data(b, cap, ind, 0, (k + 1) % 15)
+            gw.on_message(can.Message(timestamp=t0 - 0.5 + 0.01 * k, arbitration_id=aid,
+                                      data=data, is_extended_id=False))
+    assert all(gw.baseline_state(b) == "ok" for b in cfg.board_ids)
     return gw
 
 

@@ -123,6 +123,19 @@ class SensorsConfig:
 
 
 @dataclass(frozen=True)
+class GatewayConfig:
+    """The gateway's own settings (docs/gateway.md)."""
+
+    # where the stored baselines live (baselines.json); "" = $STATE_DIRECTORY (systemd's
+    # StateDirectory=), else /var/lib/proxgate
+    state_dir: str = ""
+    # a stored baseline the readings at start-up disagree with by more than this is not
+    # used (health fault, reason baseline) until an operator re-baselines
+    baseline_tolerance_ff: float = 2.0
+    baseline_tolerance_ppm: float = 100.0
+
+
+@dataclass(frozen=True)
 class TrajectoryConfig:
     waypoints: tuple[tuple[float, ...], ...] = (
         (0.0, -1.9, 1.9, -1.571, -1.571, 0.0),
@@ -168,6 +181,7 @@ class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
     boards: tuple[BoardConfig, ...] = ()
+    gateway: GatewayConfig = field(default_factory=GatewayConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     robot_iface: RobotConfig = field(default_factory=RobotConfig)
@@ -311,7 +325,7 @@ def _parse(file: str, data: Any) -> Config:
     v = _V(file)
     top = v.mapping("", data, {
         "schema", "robot", "can", "zenoh", "sensors", "boards", "controller", "trajectory",
-        "robot_iface",
+        "robot_iface", "gateway",
     })
     if "schema" in top and top["schema"] != SCHEMA_VERSION:
         raise v.err("schema", f"schema version {SCHEMA_VERSION}", top["schema"])
@@ -365,6 +379,11 @@ def _parse(file: str, data: Any) -> Config:
         raise v.err("sensors.heartbeat_timeout_s",
                     f"a timeout longer than the heartbeat period {1.0 / sensors.heartbeat_hz} s",
                     sensors.heartbeat_timeout_s)
+    g_kw = _dc_kwargs(v, "gateway", top.get("gateway"), GatewayConfig, {
+        "state_dir": lambda k, x: "" if x in (None, "") else v.str_(k, x),
+        "baseline_tolerance_ff": pos,
+        "baseline_tolerance_ppm": pos,
+    })
     c_kw = _dc_kwargs(v, "controller", top.get("controller"), ControllerConfig, {
         "rate_hz": lambda k, x: v.num(k, x, 10.0, 500.0),
         "algorithm": lambda k, x: v.str_(k, x, ALGORITHMS),
@@ -412,6 +431,7 @@ def _parse(file: str, data: Any) -> Config:
         controller=ctrl,
         trajectory=_parse_trajectory(v, "trajectory", top.get("trajectory")),
         robot_iface=RobotConfig(**r_kw),
+        gateway=GatewayConfig(**g_kw),
     )
 
 

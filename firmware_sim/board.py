@@ -10,6 +10,7 @@ due (one comparison against ``next_wake``). Deterministic for a given seed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable, Mapping
 
@@ -19,7 +20,7 @@ import numpy as np
 from common.config import BoardConfig, Config, SensorsConfig
 from firmware_sim.faults import BABBLE_HZ, Fault
 from firmware_sim.sensor_model import SensorModel, SensorParams
-from protocol import codec
+from protocol import codec, units
 
 FW_VERSION = "1.0.0"
 BOOT_S = 0.1  # from reset to the first data frame
@@ -101,6 +102,13 @@ class Board:
 
     def set_truth(self, distance_mm: float | None, material: str) -> None:
         self.truth = (distance_mm, material)
+
+    def factory_baseline(self) -> tuple[float, float]:
+        """(capacitance fF, inductive raw word) this board reads with nothing in front at
+        its ambient temperature, noise-free: the baseline a calibration of the simulated
+        board stores. What the simulated stack gives the gateway explicitly."""
+        cap_raw, ind_raw = self.model.baseline_raw(self.ambient_c)
+        return units.cap_raw_to_ff(cap_raw), float(ind_raw)
 
     # --- state ---------------------------------------------------------------
 
@@ -381,6 +389,10 @@ class Firmware:
                      faults=[f for f in faults if f.board == b]) for b in ids}
         self._list = list(self.boards.values())
 
+    def factory_baselines(self) -> dict[int, tuple[float, float]]:
+        """``Board.factory_baseline`` of every simulated board."""
+        return {b: board.factory_baseline() for b, board in self.boards.items()}
+
     def set_truth(self, truth: Mapping[int, Truth]) -> None:
         """Truth per board id; boards not in the mapping keep theirs."""
         for b, tr in truth.items():
@@ -406,3 +418,22 @@ class Firmware:
             if b._wake < w:
                 w = b._wake
         return w
+
+
+def with_factory_baselines(cfg: Config, seed: int = 0) -> Config:
+    """``cfg`` with every board's baseline that is 0 in it (none given) replaced by the
+    simulated board's ``factory_baseline`` for ``seed``: the simulated stack hands the
+    gateway its boards' baselines explicitly, as a calibration would, instead of letting it
+    read them off the bus. The boards simulated from the result are the same boards (a
+    given baseline is what the simulator uses as the board's parasitic capacitance)."""
+    boards = []
+    for b in cfg.boards:
+        cal = b.calibration
+        if cal.cap_baseline_ff > 0 and cal.ind_baseline > 0:
+            boards.append(b)
+            continue
+        cap, ind = Board(b, cfg.sensors, seed).factory_baseline()
+        boards.append(dataclasses.replace(b, calibration=dataclasses.replace(
+            cal, cap_baseline_ff=cal.cap_baseline_ff or round(cap, 6),
+            ind_baseline=cal.ind_baseline or ind)))
+    return dataclasses.replace(cfg, boards=tuple(boards))

@@ -14,9 +14,11 @@ nothing is within range: the distance is ``None``.  Which amplitude ``A_m`` to u
 classifier's call; the human curve is the conservative one (it has the smaller amplitude,
 so the same shift reads as a *nearer* object).
 
-The baseline comes from the config when it is non-zero, else it is learned as the median
-of the first samples after start-up, and it is replaced when the board acknowledges a
-re-baseline command.  Until it exists no distance can be computed.  While nothing is in
+The baseline is given: stored by the gateway (``gateway.baselines``) or in the config;
+it is replaced when the board acknowledges the gateway's own re-baseline command.  It is
+never learned from readings the gateway took on its own: ``verify`` only compares the
+median of the first samples after start-up with it.  Until it exists no distance can be
+computed.  While nothing is in
 range it follows slow drift (temperature: ~1.6 fF and ~25 ppm per degC) with a long time
 constant (``track``); while an object is seen it is frozen.
 """
@@ -32,8 +34,8 @@ _log = math.log
 
 #: Capacitive noise threshold (fF): about 5 sigma of the 0.3 fF RMS front-end noise.
 DEFAULT_NOISE_FF = 1.5
-#: Samples whose median becomes the learned baseline at start-up.
-DEFAULT_LEARN_SAMPLES = 16
+#: Samples whose median is compared with the stored baseline at start-up.
+DEFAULT_VERIFY_SAMPLES = 16
 #: Time constant (s) of the baseline tracking while nothing is near; 0 disables it.
 DEFAULT_TRACK_TAU_S = 30.0
 #: The curve used when the inductive channel cannot tell the material.
@@ -65,19 +67,19 @@ def distance_mm(shift_ff: float, amplitude_ff: float, decay_mm: float, max_range
 
 
 class BoardCalibration:
-    """One board's baselines and curves; learns the baselines when the config has none."""
+    """One board's baselines and curves."""
 
     __slots__ = ("cap_baseline_ff", "ind_baseline_raw", "amplitude_ff", "decay_mm",
                  "max_range_mm", "noise_ff", "threshold_ff", "exit_threshold_ff",
-                 "learn_samples", "_cap_samples", "_ind_samples", "_cfg_cap", "_cfg_ind",
+                 "verify_samples", "_cap_samples", "_ind_samples",
                  "track_tau_s", "track_max_gap_s", "_t_track", "_ind_track", "conservative")
 
     def __init__(self, cal: Calibration, max_range_mm: float,
                  noise_ff: float = DEFAULT_NOISE_FF,
-                 learn_samples: int = DEFAULT_LEARN_SAMPLES,
+                 verify_samples: int = DEFAULT_VERIFY_SAMPLES,
                  exit_ratio: float = 0.8, track_tau_s: float = DEFAULT_TRACK_TAU_S):
-        if learn_samples < 1:
-            raise ValueError("learn_samples must be >= 1")
+        if verify_samples < 1:
+            raise ValueError("verify_samples must be >= 1")
         if not 0.0 < exit_ratio <= 1.0:
             raise ValueError("exit_ratio must be in (0, 1]")
         self.amplitude_ff = dict(cal.cap_amplitude_ff)
@@ -101,11 +103,9 @@ class BoardCalibration:
         # Hysteresis on presence: an object already seen stays until the shift falls below
         # this lower threshold (it then reads as at max range, the conservative side).
         self.exit_threshold_ff = max(self.noise_ff * exit_ratio, self.threshold_ff * exit_ratio)
-        self.learn_samples = learn_samples
-        self._cfg_cap = float(cal.cap_baseline_ff) or None
-        self._cfg_ind = float(cal.ind_baseline) or None
-        self.cap_baseline_ff: float | None = self._cfg_cap
-        self.ind_baseline_raw: float | None = self._cfg_ind
+        self.verify_samples = verify_samples
+        self.cap_baseline_ff: float | None = float(cal.cap_baseline_ff) or None
+        self.ind_baseline_raw: float | None = float(cal.ind_baseline) or None
         self._cap_samples: list[float] = []
         self._ind_samples: list[float] = []
         self.track_tau_s = float(track_tau_s)
@@ -115,40 +115,35 @@ class BoardCalibration:
 
     @property
     def ready(self) -> bool:
-        """True once both baselines exist (configured, learned or re-baselined)."""
+        """True once both baselines exist (stored, configured or re-baselined)."""
         return self.cap_baseline_ff is not None and self.ind_baseline_raw is not None
 
-    def learn(self, cap_ff: float, ind_raw: int) -> bool:
-        """Feed a start-up sample; return True when this sample completed the baselines."""
-        done = False
-        if self.cap_baseline_ff is None:
-            self._cap_samples.append(cap_ff)
-            if len(self._cap_samples) >= self.learn_samples:
-                self.cap_baseline_ff = float(median(self._cap_samples))
-                self._cap_samples = []
-                done = True
-        if self.ind_baseline_raw is None and ind_raw > 0:
-            self._ind_samples.append(float(ind_raw))
-            if len(self._ind_samples) >= self.learn_samples:
-                self.ind_baseline_raw = self._ind_track = float(median(self._ind_samples))
-                self._ind_samples = []
-                done = True
-        return done and self.ready
+    def verify(self, cap_ff: float, ind_raw: int, tol_ff: float,
+               tol_ppm: float) -> bool | None:
+        """Feed a start-up sample (both words valid). After ``verify_samples`` of them:
+        True if their medians agree with the baselines within ``tol_ff`` (capacitance) and
+        ``tol_ppm`` (inductance), else False; None while collecting. Nothing is adopted."""
+        if not self.ready:
+            return None
+        self._cap_samples.append(cap_ff)
+        self._ind_samples.append(float(ind_raw))
+        if len(self._cap_samples) < self.verify_samples:
+            return None
+        c = float(median(self._cap_samples))
+        i = float(median(self._ind_samples))
+        self._cap_samples = []
+        self._ind_samples = []
+        ib = self.ind_baseline_raw
+        ppm = ((ib + 0.5) ** 2 / (i + 0.5) ** 2 - 1.0) * 1e6  # as units.ind_shift_ppm
+        return abs(c - self.cap_baseline_ff) <= tol_ff and abs(ppm) <= tol_ppm  # type: ignore[operator]
 
     def set_baseline(self, cap_ff: float | None, ind_raw: float | None) -> None:
-        """Adopt a new baseline (re-baseline acknowledgement); ``None`` keeps that one."""
+        """Adopt a new baseline (stored, or a re-baseline acknowledgement); ``None`` keeps
+        that one."""
         if cap_ff is not None and math.isfinite(cap_ff):
             self.cap_baseline_ff = float(cap_ff)
-            self._cap_samples = []
         if ind_raw is not None and math.isfinite(ind_raw) and ind_raw > 0:
             self.ind_baseline_raw = self._ind_track = float(ind_raw)
-            self._ind_samples = []
-        self._t_track = None
-
-    def relearn(self) -> None:
-        """Forget the learned baselines (back to the config's, else learn again)."""
-        self.cap_baseline_ff = self._cfg_cap
-        self.ind_baseline_raw = self._ind_track = self._cfg_ind
         self._cap_samples = []
         self._ind_samples = []
         self._t_track = None

@@ -12,6 +12,7 @@ import argparse
 import queue
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -19,8 +20,9 @@ import zenoh
 from common import bus, sdnotify, topics
 from common.config import Config
 from common.process import StopFlag, add_config_args, load_config
+from gateway import baselines
 from gateway.canio import PythonCanIO, SocketCanIO, open_can
-from gateway.core import FrameClock, Gateway
+from gateway.core import REBASELINE_HOWTO, FrameClock, Gateway
 from protocol import codec
 
 CanIO = SocketCanIO | PythonCanIO
@@ -44,6 +46,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_args(p, can=True)
     p.add_argument("--duration", metavar="S", type=float, default=None,
                    help="exit 0 after S seconds (default: run until SIGTERM/SIGINT)")
+    p.add_argument("--state-dir", metavar="DIR", default=None,
+                   help="where the boards' stored baselines are (baselines.json), overriding "
+                   "gateway.state_dir (default: $STATE_DIRECTORY, else /var/lib/proxgate)")
     p.add_argument("--status-every", metavar="S", type=float, default=10.0,
                    help="print a one-line summary to stderr every S seconds (0: never; "
                    "default 10)")
@@ -86,9 +91,51 @@ class Publishers:
         self._pubs.clear()
 
 
+def load_baselines(cfg: Config, file: Path) -> tuple[dict[int, tuple[float, float]], list[str]]:
+    """The stored baselines for ``Gateway(baselines=...)`` and what to tell the operator.
+    Raises ``BaselineFileError`` for a malformed file."""
+    stored = baselines.load(file, cfg.robot)
+    out = {b: (s.cap_baseline_ff, s.ind_baseline_raw) for b, s in stored.items()
+           if b in cfg.board_ids}
+    notes = []
+    missing = [b for b in cfg.board_ids if b not in out
+               and not (cfg.board(b).calibration.cap_baseline_ff
+                        and cfg.board(b).calibration.ind_baseline)]
+    if missing:
+        notes.append(
+            f"boards {missing} have no stored baseline in {file}: they stay not ok (reason "
+            f"baseline) until re-baselined with nothing within {cfg.sensors.max_range_mm:g} "
+            f"mm of them: {REBASELINE_HOWTO}")
+    return out, notes
+
+
+def store_baseline_updates(gw: Gateway, file: Path, robot: str) -> str | None:
+    """Write what the core adopted from its own re-baselines; a line for the log."""
+    if not gw.baseline_updates:
+        return None
+    changes = dict(gw.baseline_updates)
+    gw.baseline_updates.clear()
+    try:
+        baselines.update(file, robot, changes, source="rebaseline")
+    except (OSError, baselines.BaselineFileError) as e:
+        return (f"cannot store the new baselines of boards {sorted(changes)} in {file}: {e} "
+                f"(in use until the gateway restarts)")
+    return f"stored the new baselines of boards {sorted(changes)} in {file}"
+
+
 def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args)
+    extra = {"gateway": {"state_dir": args.state_dir}} if getattr(args, "state_dir", None) \
+        else None
+    cfg = load_config(args, extra)
     robot = cfg.robot
+    bfile = baselines.path(cfg)
+    try:
+        stored, notes = load_baselines(cfg, bfile)
+    except baselines.BaselineFileError as e:
+        print(f"proxgate gateway: {e}", file=sys.stderr)
+        return 1
+    for n in notes:
+        print(f"proxgate gateway: {n}", file=sys.stderr, flush=True)
     ids = [base + b for b in cfg.board_ids
            for base in (codec.DATA_BASE, codec.STATUS_BASE, codec.ACK_BASE)]
     try:
@@ -98,12 +145,14 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     try:
-        return _serve(args, cfg, io, robot)
+        return _serve(args, cfg, io, robot, stored, bfile)
     finally:
         io.close()
 
 
-def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str) -> int:
+def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str,
+           stored: dict[int, tuple[float, float]] | None = None,
+           bfile: Path | None = None) -> int:
     print(f"proxgate gateway: CAN {io.describe()}; connecting to zenoh {cfg.zenoh.router}",
           file=sys.stderr, flush=True)
     with bus.open_session(cfg.zenoh) as session:  # blocks until the router answers
@@ -123,13 +172,13 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str) -> int:
             print(f"proxgate gateway: discarded {stale} frames received before zenoh was up",
                   file=sys.stderr, flush=True)
         t_start = time.monotonic()
-        gw = Gateway(cfg, t0=t_start)
+        gw = Gateway(cfg, t0=t_start, baselines=stored)
         gw.wall_offset = time.time() - t_start
         sdnotify.ready(f"CAN {io.describe()}, zenoh {cfg.zenoh.router}")
         print(f"proxgate gateway: up, {len(cfg.boards)} boards, publishing "
               f"{topics.proximity(robot)}", file=sys.stderr, flush=True)
         try:
-            _loop(args, gw, io, pubs, requests, stop, t_start)
+            _loop(args, gw, io, pubs, requests, stop, t_start, bfile=bfile)
         finally:
             sdnotify.stopping()
             sub.undeclare()
@@ -141,7 +190,8 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str) -> int:
 
 def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
           requests: queue.SimpleQueue, stop: StopFlag, t_start: float,
-          clock: Any = time.monotonic, wall: Any = time.time) -> None:
+          clock: Any = time.monotonic, wall: Any = time.time,
+          bfile: Path | None = None) -> None:
     """The receive loop. Every timeout runs on ``clock`` (monotonic); ``wall`` only gives
     the payloads' epoch times and maps the kernel's (wall-clock) receive stamps onto
     ``clock`` (``FrameClock``), so a step of the wall clock hides nothing."""
@@ -207,6 +257,13 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
             gw.set_kernel_drops(io.kernel_drops)
             for k, p in gw.poll(t_poll):
                 get_pub(k).put(encode(k, p))
+        if gw.baseline_updates and bfile is not None:
+            line = store_baseline_updates(gw, bfile, gw.robot)
+            print(f"proxgate gateway: {line}", file=sys.stderr, flush=True)
+        if gw.notices:
+            for n in gw.notices:
+                print(f"proxgate gateway: {n}", file=sys.stderr, flush=True)
+            gw.notices.clear()
         if wd is not None and now >= next_wd:
             sdnotify.watchdog()
             next_wd = now + wd

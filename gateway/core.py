@@ -28,9 +28,9 @@ from common import topics
 from common.config import Config
 from gateway import health as hm
 from gateway.calibration import (
-    DEFAULT_LEARN_SAMPLES,
     DEFAULT_NOISE_FF,
     DEFAULT_TRACK_TAU_S,
+    DEFAULT_VERIFY_SAMPLES,
     BoardCalibration,
 )
 from gateway.classifier import (
@@ -57,6 +57,9 @@ BOARD_FAULT_REASONS = frozenset({"remote_frame", "dlc", "crc", "bad_value", "cou
 COMMANDS = tuple(codec.COMMAND_CODES)
 #: Samples a board averages for a re-baseline (protocol/proxgate.dbc, PgAck.Value).
 REBASELINE_SAMPLES = 16
+BASELINE_STATES = ("missing", "verifying", "ok", "mismatch")
+REBASELINE_HOWTO = ("`proxgate calibrate --board N`, whose first step re-baselines, or "
+                    "{\"v\":1,\"command\":\"rebaseline\"} on gateway/command/N")
 
 
 @dataclass(frozen=True)
@@ -64,7 +67,7 @@ class GatewayParams:
     """Tunables of the gateway that are not per-robot config (docs/gateway.md)."""
 
     noise_ff: float = DEFAULT_NOISE_FF
-    learn_samples: int = DEFAULT_LEARN_SAMPLES
+    verify_samples: int = DEFAULT_VERIFY_SAMPLES
     presence_exit_ratio: float = 0.8
     baseline_track_tau_s: float = DEFAULT_TRACK_TAU_S
     metal_enter_ppm: float = METAL_ENTER_PPM
@@ -92,7 +95,7 @@ class _Board:
                  "last_counter", "tokens", "tok_t", "rate_limit", "burst", "prox_seq",
                  "health_seq", "ack_seq", "frames", "frames_at_stats", "bad", "gaps",
                  "ind_cache", "ind_base", "ind_k", "rate_hz", "stale_periods",
-                 "learning", "t_last_rx")
+                 "learning", "t_last_rx", "baseline", "tol_ff", "tol_ppm")
 
     def __init__(self, cfg: Config, bid: int, p: GatewayParams, t0: float):
         robot = cfg.robot
@@ -102,7 +105,7 @@ class _Board:
         self.k_health = topics.health(robot, bid)
         self.k_ack = topics.key(robot, "gateway", "command_ack", bid)
         self.cal = BoardCalibration(cfg.board(bid).calibration, s.max_range_mm,
-                                    noise_ff=p.noise_ff, learn_samples=p.learn_samples,
+                                    noise_ff=p.noise_ff, verify_samples=p.verify_samples,
                                     exit_ratio=p.presence_exit_ratio,
                                     track_tau_s=p.baseline_track_tau_s)
         self.clf = MaterialClassifier(p.metal_enter_ppm, p.metal_exit_ppm, p.human_enter_ppm,
@@ -114,7 +117,12 @@ class _Board:
                                      heartbeat_timeout_s=s.heartbeat_timeout_s,
                                      fault_bad_frames=s.fault_bad_frames,
                                      fault_window_s=s.fault_window_s)
-        self.health.baseline_ready = self.cal.cap_baseline_ff is not None
+        self.tol_ff = cfg.gateway.baseline_tolerance_ff
+        self.tol_ppm = cfg.gateway.baseline_tolerance_ppm
+        #: BASELINE_STATES: missing (none stored: not ok until an operator re-baselines),
+        #: verifying (stored, the first samples are being compared with it), ok, mismatch
+        #: (the readings at start disagreed: not ok until an operator re-baselines)
+        self.baseline = "verifying" if self.cal.ready else "missing"
         self.last_counter: int | None = None
         self.burst = float(p.rate_burst)
         self.tokens = self.burst
@@ -131,8 +139,9 @@ class _Board:
         self.ind_cache: dict[int, float] = {}
         self.ind_base = self.cal.ind_baseline_raw
         self.ind_k = (self.ind_base + 0.5) ** 2 if self.ind_base is not None else 0.0
-        self.learning = not self.cal.ready
         self.t_last_rx: float | None = None
+        self.learning = True
+        self.set_baseline_state(self.baseline)
 
     def set_rate(self, rate_hz: float, factor: float, max_gap_s: float) -> None:
         """The board's data rate in effect: every per-period threshold follows it."""
@@ -156,8 +165,13 @@ class _Board:
             self.ind_base = cal.ind_baseline_raw
             self.ind_cache.clear()
             self.ind_k = (self.ind_base + 0.5) ** 2 if self.ind_base is not None else 0.0
-        self.learning = not cal.ready
-        self.health.baseline_ready = cal.cap_baseline_ff is not None
+
+    def set_baseline_state(self, state: str) -> None:
+        self.baseline = state
+        # every frame goes the checked way until the baseline is known good
+        self.learning = state != "ok"
+        self.health.baseline_ready = state == "ok"
+        self.health.baseline_mismatch = state == "mismatch"
 
     def ind_ppm(self, ind_raw: int) -> float:
         """Inductance shift (ppm) of ``ind_raw`` against the baseline."""
@@ -244,6 +258,12 @@ class Gateway:
             if bd is not None:
                 bd.cal.set_baseline(cap_ff, ind_raw)
                 bd.baselines_changed()
+                bd.set_baseline_state("verifying" if bd.cal.ready else "missing")
+        #: board -> (cap fF, ind raw) adopted from this gateway's own re-baseline, for the
+        #: shell to store (gateway.baselines); the shell empties it
+        self.baseline_updates: dict[int, tuple[float, float]] = {}
+        #: one-line messages for the operator (the shell prints and empties it)
+        self.notices: list[str] = []
         self._by_data_id = {codec.DATA_BASE + b: bd for b, bd in self._boards.items()}
         self._prox_keys = frozenset(bd.k_prox for bd in self._boards.values())
         self.k_stats = topics.gateway_stats(cfg.robot)
@@ -289,6 +309,10 @@ class Gateway:
 
     def calibration(self, board: int) -> BoardCalibration:
         return self._boards[board].cal
+
+    def baseline_state(self, board: int) -> str:
+        """``missing``, ``verifying``, ``ok`` or ``mismatch`` (docs/gateway.md)."""
+        return self._boards[board].baseline
 
     def set_kernel_drops(self, total: int) -> None:
         """The shell's kernel drop count (SO_RXQ_OVFL), reported in the stats."""
@@ -428,11 +452,19 @@ class Gateway:
             # capacitive channel disabled (set_mode ind_only): no distance, a fault
             errs = [*flag_names, "cap_disabled"]
         cap_ff = _cap_ff(cap_raw) if cap_raw > 0 else 0.0
-        if bd.learning and cap_ok:
-            # start-up: learn the baselines (with the inductive channel disabled, cap_only,
-            # the capacitive one suffices: the material is then always the safe default)
-            cal.learn(cap_ff, ind_raw if ind_ok else 0)
-            bd.baselines_changed()
+        if bd.baseline == "verifying" and cap_ok and ind_ok:
+            # start-up: the stored baseline is compared with the first readings, never
+            # replaced by them (someone may stand in front of the board)
+            r = cal.verify(cap_ff, ind_raw, bd.tol_ff, bd.tol_ppm)
+            if r is not None:
+                bd.set_baseline_state("ok" if r else "mismatch")
+                if not r:
+                    self.notices.append(
+                        f"board {bd.id}: the readings at start disagree with its stored "
+                        f"baseline by more than {bd.tol_ff:g} fF / {bd.tol_ppm:g} ppm "
+                        f"(something in front of it, or it changed): not ok (reason "
+                        f"baseline) until re-baselined with nothing within "
+                        f"{cal.max_range_mm:g} mm ({REBASELINE_HOWTO})")
         ppm = bd.ind_ppm(ind_raw) if ind_ok and bd.ind_base is not None else 0.0
         if cap_ok and cal.cap_baseline_ff is not None:
             return self._measure(bd, cnt, cap_ff, ind_raw if ind_ok else 0, ppm, flag_names,
@@ -455,7 +487,7 @@ class Gateway:
         mat = clf.update(present, ppm)
         if mat == NONE:
             dist = None
-            if errs is None and cal.track(t, cap_ff, ind_raw):
+            if errs is None and not bd.learning and cal.track(t, cap_ff, ind_raw):
                 bd.baselines_changed()
         else:
             cal.track_pause()
@@ -561,8 +593,14 @@ class Gateway:
             if own:
                 cap = _safe(units.cap_raw_to_ff, fr.value)
                 ind = float(fr.value2) if fr.value2 > 0 else None
-                bd.cal.set_baseline(cap, ind)
+                cal = bd.cal
+                cal.set_baseline(cap, ind)
                 bd.reset_tracking()
+                if cal.ready:
+                    # an operator's decision: the new baseline is good, and stored
+                    bd.set_baseline_state("ok")
+                    self.baseline_updates[bd.id] = (cal.cap_baseline_ff,  # type: ignore[assignment]
+                                                    cal.ind_baseline_raw)
                 h = bd.health
                 if h.evaluate(t):
                     out.append(self._health_msg(bd, t))
@@ -683,6 +721,7 @@ class Gateway:
             "temperature_c": h.temperature_c, "board_errors": h.board_errors,
             "reboots": h.reboots, "bad_frames": h.bad_frames,
             "cap_baseline_ff": cal.cap_baseline_ff, "ind_baseline_raw": cal.ind_baseline_raw,
+            "baseline": bd.baseline,
         }
 
     def _ack_msg(self, bd: _Board, t: float, command: str, result: str, value: int,

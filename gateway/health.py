@@ -5,10 +5,12 @@ States (docs/gateway.md, docs/topics.md ``health/<board>``), in order of precede
 - ``lost``: no heartbeat for ``heartbeat_timeout_s`` (counted from start-up until the
   first heartbeat, like a CANopen heartbeat consumer);
 - ``fault``: the board reports state fault, a data frame carries sensor error flags
-  (held for ``fault_window_s`` after the last one), or ``fault_bad_frames`` bad frames of
-  this board arrived within ``fault_window_s`` (the newest reason is reported);
+  (held for ``fault_window_s`` after the last one), ``fault_bad_frames`` bad frames of
+  this board arrived within ``fault_window_s`` (the newest reason is reported), or the
+  readings at start disagreed with the stored baseline (``baseline``);
 - ``unknown``: no data frame yet, the board rebooted (a ``boot`` heartbeat after it had
-  been operational, until it is operational again), or no baseline yet;
+  been operational, until it is operational again), or no verified baseline (none
+  stored, or the first samples are still being compared with it);
 - ``stale``: the last valid data frame is older than ``stale_periods`` data periods;
 - ``ok``: otherwise.
 
@@ -38,7 +40,8 @@ class BoardHealth:
     __slots__ = ("board", "stale_s", "heartbeat_timeout_s", "fault_bad_frames",
                  "fault_window_s", "state", "reason", "since", "t_start", "t_last_data",
                  "t_last_heartbeat", "board_state", "fw_version", "temperature_c",
-                 "board_errors", "baseline_ready", "rebooting", "reboots", "bad_frames",
+                 "board_errors", "baseline_ready", "baseline_mismatch", "rebooting",
+                 "reboots", "bad_frames",
                  "_seen_operational", "_bad_times", "_bad_reason", "_sensor_error",
                  "_t_sensor_error")
 
@@ -60,6 +63,7 @@ class BoardHealth:
         self.temperature_c: float | None = None
         self.board_errors: int | None = None
         self.baseline_ready = False
+        self.baseline_mismatch = False
         self.rebooting = False
         self.reboots = 0
         self.bad_frames = 0
@@ -119,6 +123,8 @@ class BoardHealth:
         if len(bt) == self.fault_bad_frames and t - bt[0] <= self.fault_window_s:
             r = self._bad_reason
             return FAULT, (R_BABBLE if r == "rate" else f"{R_BAD_FRAMES}:{r}")
+        if self.baseline_mismatch:
+            return FAULT, R_BASELINE
         if self.rebooting:
             return UNKNOWN, R_REBOOT
         if self.t_last_data is None:

@@ -280,19 +280,20 @@ class ReplayResult:
 def replay(cfg: Config, frames: Sequence[can.Message],
            joint_states: Sequence[tuple[float, bytes]], ticks: Sequence[float],
            algorithm: str | None = None, poll_s: float = POLL_S,
-           on_tick: Callable[[dict[str, Any], dict[str, Any]], None] | None = None
-           ) -> ReplayResult:
+           on_tick: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+           baselines: dict[int, tuple[float, float]] | None = None) -> ReplayResult:
     """Run the gateway and controller cores over the log; one command per tick.
 
     Order of events, as in ``proxgate.sim.lockstep``: frames and gateway polls up to and
     including a tick's time, then the joint states received by then, then the tick.  At
     equal times a frame comes before the poll.  ``frames`` must be in time order.
     ``on_tick(command, status)`` sees each tick's ``controller/status`` too.
+    ``baselines``: the robot's stored ones (``gateway.baselines``), else the config's.
     """
     from controller.core import ControllerCore
     from gateway.core import Gateway
 
-    gw = Gateway(cfg)
+    gw = Gateway(cfg, baselines=baselines)
     ctl = ControllerCore(cfg, algorithm=algorithm)
     prox = topics.key(cfg.robot, "proximity") + "/"
     health = topics.key(cfg.robot, "health") + "/"
@@ -521,6 +522,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="PATH", default=None,
                    help="config file (default: the config attached to the MCAP recording, "
                    "else configs/default.yaml of this checkout)")
+    p.add_argument("--baselines", metavar="FILE", default=None,
+                   help="the robot's stored baselines (<state dir>/baselines.json, "
+                   "docs/gateway.md); default: the config's (the simulated stacks write "
+                   "theirs there)")
     p.add_argument("--algorithm", choices=ALGORITHMS, default=None,
                    help="controller variant (default: that of the recorded commands, else "
                    "the config's controller.algorithm)")
@@ -594,15 +599,27 @@ def _run(args: argparse.Namespace) -> int:
         states = inputs.joint_states
     else:
         raise ReplayError(log, "no state/joints in the log: give --joint-state FILE or --q")
+    stored = None
+    if getattr(args, "baselines", None):
+        from gateway import baselines as bmod
+
+        try:
+            stored = {b: (x.cap_baseline_ff, x.ind_baseline_raw)
+                      for b, x in bmod.load(Path(args.baselines), cfg.robot).items()}
+        except bmod.BaselineFileError as e:
+            raise ReplayError(args.baselines, str(e)) from None
+        if not stored:
+            raise ReplayError(args.baselines, "no such file, or no board in it")
     algorithm = args.algorithm or next(
         (c["algorithm"] for c in reference if c.get("algorithm") in ALGORITHMS), None)
 
     if args.status_out:
         with open(args.status_out, "wb") as sf:
             result = replay(cfg, frames, states, ticks, algorithm,
-                            on_tick=lambda _cmd, st: sf.write(topics.dumps(st) + b"\n"))
+                            on_tick=lambda _cmd, st: sf.write(topics.dumps(st) + b"\n"),
+                            baselines=stored)
     else:
-        result = replay(cfg, frames, states, ticks, algorithm)
+        result = replay(cfg, frames, states, ticks, algorithm, baselines=stored)
     if args.out:
         Path(args.out).write_bytes(b"".join(topics.dumps(c) + b"\n"
                                             for c in result.commands))

@@ -242,6 +242,16 @@ class Bench:
         self.k = 0
         self.t = 0.0
 
+    def rebaseline(self) -> None:
+        """The operator's re-baseline with nothing in front (what calibrate's first step
+        asks the gateway for): the gateway has no other way to get a baseline."""
+        for m in self.fw.receive(self.gw.command(BOARD, "rebaseline", 0, self.t), self.t):
+            self.gw.on_message(m, self.t)
+        end = self.t + 1.0
+        while self.gw.baseline_state(BOARD) != "ok" and self.t < end:
+            self.run(self.t + 0.01)
+        assert self.gw.baseline_state(BOARD) == "ok"
+
     def run(self, until: float, on_prox: Any = None) -> None:
         while self.t < until:
             self.k += 1
@@ -330,6 +340,7 @@ def test_the_gateway_reads_true_distances_with_the_new_calibration(tmp_path: Pat
                  ) -> list[tuple[float, str, float, str]]:
         bench = Bench(true_config(), cfg, seed=9, temperature_c=warm)
         bench.run(1.0)
+        bench.rebaseline()
         out = []
         for d, m in targets:
             bench.truth = (d, m)
@@ -342,9 +353,14 @@ def test_the_gateway_reads_true_distances_with_the_new_calibration(tmp_path: Pat
 
     targets = [(float(d), "human") for d in range(20, 181, 20)] + \
         [(d, "metal") for d in (20.0, 30.0, 40.0)]  # metal is told apart up to ~50 mm
+    a = values["cap_amplitude_ff"]
     for d, m, mean, mat in readings(new_cfg, targets):
         assert mat == m
-        assert mean == pytest.approx(d, abs=3.0), (d, m)
+        # every distance is read with the conservative (human) curve: metal nearer than
+        # it is by lambda ln(A_metal / A_human) (docs/gateway.md, "Which curve")
+        want = d if m == "human" else max(
+            0.0, d - values["cap_decay_mm"] * math.log(a["metal"] / a["human"]))
+        assert mean == pytest.approx(want, abs=3.0), (d, m)
     errors = [abs(mean - d) for d, m, mean, _ in readings(old_cfg, targets)]
     assert max(errors) > 5.0  # the default curve is not this board's
 
@@ -554,7 +570,7 @@ def _serve_gateway(router: Router, conf: Path, fwt: BoardThread, operator: Any) 
 
     args = argparse.Namespace(config=str(conf), router=router.endpoint,
                               can=f"virtual:{fwt.channel}", duration=120.0 * SLOWDOWN,
-                              status_every=0.0)
+                              status_every=0.0, state_dir=str(conf.parent / "state"))
     handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
     lock = threading.Lock()
     serving = [True]
@@ -640,6 +656,9 @@ def test_cli_end_to_end_over_zenoh(zenoh_router: Router, procs: ProcessManager,
     log = proc.log()
     assert len(handled) == 9 and "re-baseline done" in log
     _check_written(log, conf, original, fwt.fw.boards[BOARD].model.p)
+    # calibrate's re-baseline is stored by the gateway, for its next start
+    stored = json.loads((conf.parent / "state" / "baselines.json").read_text())
+    assert stored["boards"][str(BOARD)]["source"] == "rebaseline"
 
 
 def test_cli_end_to_end_as_processes_over_the_can_hub(zenoh_router: Router,
@@ -668,6 +687,7 @@ def test_cli_end_to_end_as_processes_over_the_can_hub(zenoh_router: Router,
         "--boards", str(BOARD), "--seed", str(seed)), env=env)
     gw = procs.start("gateway", proxgate_argv(
         "gateway", "--config", str(conf), "--can", f"hub:{channel}", "--router", ep,
+        "--state-dir", str(tmp_path / "state"),
         "--status-every", "0"), env=env)
     gw.wait_for("proxgate gateway: up", timeout=30 * SLOWDOWN)
     proc = procs.start("calibrate", proxgate_argv(

@@ -14,6 +14,7 @@ from gateway.calibration import (
     capacitance_shift_ff,
     distance_mm,
 )
+from protocol import units
 
 CAL = Calibration(cap_baseline_ff=8000.0, ind_baseline=1_900_000.0)
 amplitudes = st.floats(5.0, 5000.0)
@@ -95,24 +96,28 @@ def test_distance_of_present_object_clamps_to_range() -> None:
     assert bc.distance(1e9, "metal") == 0.0
 
 
-def test_baseline_learned_as_median_of_first_samples() -> None:
-    bc = BoardCalibration(Calibration(), 200.0, learn_samples=5)
-    assert not bc.ready
-    samples = [(8000.0, 100), (8001.0, 104), (9999.0, 103), (7999.0, 101), (8000.5, 102)]
-    done = [bc.learn(c, i) for c, i in samples]
-    assert done == [False, False, False, False, True]
-    assert bc.cap_baseline_ff == 8000.5  # the outlier 9999 does not move the median
-    assert bc.ind_baseline_raw == 102.0
-    assert bc.ready
+def test_verify_compares_the_median_of_the_first_samples_and_adopts_nothing() -> None:
+    base_ind = 1_900_000.0
+    bc = BoardCalibration(Calibration(cap_baseline_ff=8000.0, ind_baseline=base_ind), 200.0,
+                          verify_samples=5)
+    samples = [(8000.0, 1_900_000), (8001.0, 1_900_010), (9999.0, 1_900_005),
+               (7999.0, 1_899_990), (8000.5, 1_900_002)]
+    got = [bc.verify(c, i, 2.0, 100.0) for c, i in samples]
+    assert got == [None, None, None, None, True]  # the outlier 9999 does not move the median
+    assert (bc.cap_baseline_ff, bc.ind_baseline_raw) == (8000.0, base_ind)
+    # a median 2.5 fF above (a person at ~200 mm): disagrees
+    assert [bc.verify(8002.5, 1_900_000, 2.0, 100.0) for _ in range(5)][-1] is False
+    # inductance 1 per mille lower (metal near the coil): disagrees; ppm as units computes it
+    lower = int(base_ind * (1 + 0.5e-3))  # a higher word is a lower inductance
+    assert units.ind_shift_ppm(lower, base_ind) < -100.0
+    assert [bc.verify(8000.0, lower, 2.0, 100.0) for _ in range(5)][-1] is False
+    assert (bc.cap_baseline_ff, bc.ind_baseline_raw) == (8000.0, base_ind)
 
 
-def test_inductance_baseline_not_learned_from_disabled_channel() -> None:
-    bc = BoardCalibration(Calibration(), 200.0, learn_samples=2)
-    bc.learn(8000.0, 0)
-    bc.learn(8000.0, 0)
-    assert bc.cap_baseline_ff == 8000.0
-    assert bc.ind_baseline_raw is None
-    assert not bc.ready
+def test_verify_needs_a_baseline() -> None:
+    bc = BoardCalibration(Calibration(), 200.0, verify_samples=1)
+    assert not bc.ready and bc.verify(8000.0, 1_900_000, 2.0, 100.0) is None
+    assert bc.cap_baseline_ff is None
 
 
 def test_config_baseline_used_and_rebaseline_replaces_it() -> None:
@@ -122,13 +127,11 @@ def test_config_baseline_used_and_rebaseline_replaces_it() -> None:
     assert (bc.cap_baseline_ff, bc.ind_baseline_raw) == (8010.0, 1_900_100.0)
     bc.set_baseline(None, float("nan"))
     assert (bc.cap_baseline_ff, bc.ind_baseline_raw) == (8010.0, 1_900_100.0)
-    bc.relearn()
-    assert bc.cap_baseline_ff == 8000.0
 
 
 def test_bad_parameters_rejected() -> None:
     with pytest.raises(ValueError):
-        BoardCalibration(CAL, 200.0, learn_samples=0)
+        BoardCalibration(CAL, 200.0, verify_samples=0)
     with pytest.raises(ValueError):
         BoardCalibration(CAL, 200.0, exit_ratio=1.5)
 

@@ -24,6 +24,7 @@ from conftest import SLOWDOWN, Collector, FirmwareThread, ProcessManager, Router
 from common import config, topics
 from firmware_sim.board import Firmware
 from firmware_sim.faults import Fault
+from gateway import baselines
 from gateway import cli as gwcli
 
 CFG = config.load()
@@ -61,7 +62,8 @@ def test_systemd_ready_watchdog_stopping_and_sigterm(procs: ProcessManager,
     ns.bind(sock_path)
     ns.settimeout(60 * SLOWDOWN)
     p = procs.start("gateway", proxgate_argv(
-        "gateway", "--can", "virtual:idle", "--router", zenoh_router.endpoint),
+        "gateway", "--can", "virtual:idle", "--router", zenoh_router.endpoint,
+        "--state-dir", str(tmp_path)),
         env={"NOTIFY_SOCKET": sock_path, "WATCHDOG_USEC": "200000"})
     try:
         got: list[str] = []
@@ -90,14 +92,18 @@ def test_systemd_ready_watchdog_stopping_and_sigterm(procs: ProcessManager,
 
 
 def test_shell_over_virtual_bus_with_the_firmware_core(zenoh_router: Router,
-                                                       zenoh_session) -> None:
+                                                       zenoh_session, tmp_path: Path) -> None:
     channel = f"gw-shell-{zenoh_router.port}"
-    fwt = FirmwareThread(Firmware(CFG, seed=3, boards=[3, 4],
-                                  faults=[Fault(4, "silent", 1.5, None)]), channel)
+    fw = Firmware(CFG, seed=3, boards=[3, 4], faults=[Fault(4, "silent", 1.5, None)])
+    # the boards' baselines, stored as a calibration stores them, loaded by the shell
+    baselines.save(tmp_path / baselines.FILE_NAME, ROBOT, {
+        b: baselines.StoredBaseline(*fw.boards[b].factory_baseline()) for b in (3, 4)})
+    fwt = FirmwareThread(fw, channel)
     fwt.fw.boards[3].truth_source = lambda t: (None, "none") if t < 1.0 else (100.0, "human")
     col = Collector(zenoh_session, f"proxgate/{ROBOT}/**")
     args = argparse.Namespace(config=None, router=zenoh_router.endpoint,
-                              can=f"virtual:{channel}", duration=4.5, status_every=1.0)
+                              can=f"virtual:{channel}", duration=4.5, status_every=1.0,
+                              state_dir=str(tmp_path))
     handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
 
     def operator() -> None:

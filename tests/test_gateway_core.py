@@ -65,8 +65,8 @@ def by_key(out: list[tuple[str, dict]], kind: str) -> list[dict]:
 
 
 def started(boards: tuple[int, ...] = (3,), learn: bool = True) -> tuple[Gateway, dict, float]:
-    """A gateway whose boards are operational and calibrated, at time t."""
-    gw = Gateway(CFG, t0=T0)
+    """A gateway whose boards are operational, with their stored baselines verified."""
+    gw = Gateway(CFG, t0=T0, baselines={b: (BASE_C, BASE_L) for b in boards})
     sims = {b: Board(b) for b in boards}
     t = T0
     for b in boards:
@@ -251,23 +251,49 @@ def test_material_change_does_not_read_as_motion() -> None:
     assert max(abs(s) for s in speeds) < 1.0
 
 
-def test_baseline_learned_at_start_and_board_not_ok_before() -> None:
-    gw = Gateway(CFG, t0=T0)
+def test_stored_baseline_is_verified_at_start_never_replaced() -> None:
+    gw = Gateway(CFG, t0=T0, baselines={3: (BASE_C, BASE_L)})
     b = Board(3)
     gw.on_message(b.status(T0))
-    learn = GatewayParams().learn_samples
+    n = GatewayParams().verify_samples
     outs = []
-    for k in range(learn + 2):
-        outs += gw.on_message(b.data(T0 + 0.01 * (k + 1), cap_ff=BASE_C + 0.1 * (k % 3)))
+    for k in range(n + 2):
+        outs += gw.on_message(b.data(T0 + 0.01 * (k + 1), cap_ff=BASE_C + 0.5 * (k % 3)))
     prox = by_key(outs, "proximity")
-    assert all(p["health"] == "unknown" for p in prox[:learn - 1])
-    # before the baseline: the nearest, most careful reading
-    assert prox[0]["distance_mm"] == 0.0 and prox[0]["material"] == "human"
+    assert all(p["health"] == "unknown" for p in prox[:n - 1])
     assert prox[-1]["health"] == "ok" and prox[-1]["distance_mm"] is None
-    assert gw.calibration(3).cap_baseline_ff == pytest.approx(BASE_C + 0.1, abs=0.2)
+    assert gw.baseline_state(3) == "ok"
+    # compared, not adopted (the drift filter has had two samples since: 30 s time constant)
+    assert gw.calibration(3).cap_baseline_ff == pytest.approx(BASE_C, abs=0.01)
     states = [(h["state"], h["reason"]) for h in by_key(outs, "health")]
-    assert states[-1] == ("ok", "")
-    assert ("unknown", "baseline") in states
+    assert states[-1] == ("ok", "") and ("unknown", "baseline") in states
+
+
+def test_no_stored_baseline_is_never_ok_until_an_operator_rebaselines() -> None:
+    gw = Gateway(CFG, t0=T0)  # the default config stores no baseline
+    b = Board(3)
+    gw.on_message(b.status(T0))
+    outs = []
+    for k in range(300):
+        tk = T0 + 0.01 * (k + 1)
+        if k % 50 == 0:
+            outs += gw.on_message(b.status(tk))
+        outs += gw.on_message(b.data(tk))
+    prox = by_key(outs, "proximity")
+    # nothing is learned: the nearest, most careful reading, and never ok
+    assert all(p["health"] == "unknown" and p["distance_mm"] == 0.0 for p in prox)
+    assert gw.baseline_state(3) == "missing" and gw.calibration(3).cap_baseline_ff is None
+    (h,) = [p for k, p in gw.poll(T0 + 3.01) if k == topics.health(ROBOT, 3)]
+    assert (h["state"], h["reason"], h["baseline"]) == ("unknown", "baseline", "missing")
+    # the operator re-baselines (nothing in front): adopted, ok, and handed over to store
+    fr = codec.decode(*_aid_data(gw.command(3, "rebaseline", 0, T0 + 3.01)))
+    aid, data = codec.encode_ack(3, "rebaseline", "ok", units.cap_ff_to_raw(BASE_C), fr.token,
+                                 BASE_L)
+    gw.on_message(msg(aid, data, T0 + 3.2))
+    assert gw.baseline_state(3) == "ok"
+    assert gw.baseline_updates == {3: (pytest.approx(BASE_C, abs=0.1), BASE_L)}
+    (p,) = by_key(gw.on_message(b.data(T0 + 3.21, 100.0)), "proximity")
+    assert p["health"] == "ok" and p["distance_mm"] == pytest.approx(100.0, abs=0.5)
 
 
 def test_sensor_error_flag_is_fault_and_cap_error_reads_nearest() -> None:

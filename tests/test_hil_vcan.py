@@ -38,6 +38,7 @@ import yaml
 from conftest import IN_VM, SLOWDOWN, Collector, ProcessManager, Router, proxgate_argv
 
 from common import config, topics
+from firmware_sim.board import with_factory_baselines
 from protocol import codec
 
 pytestmark = pytest.mark.vcan
@@ -58,12 +59,13 @@ RATE_HZ = SENSORS.get("rate_hz", CFG.sensors.rate_hz)
 HB_TIMEOUT_S = SENSORS.get("heartbeat_timeout_s", CFG.sensors.heartbeat_timeout_s)
 FAULT_WINDOW_S = SENSORS.get("fault_window_s", CFG.sensors.fault_window_s)
 DURATION_S = 18.0
+SEED = 7
 REBASELINE_AT_S = 11.0
 H = "human"
 M = "metal"
 
-# Ground truth: every board sees nothing for 2 s (the gateway learns the baselines), then
-# what follows.  Boards 4..10 carry one fault each.
+# Ground truth: every board sees nothing for 2 s (the gateway verifies the stored
+# baselines), then what follows.  Boards 4..10 carry one fault each.
 TIMELINE: dict[str, Any] = {
     "duration_s": DURATION_S,
     "boards": {
@@ -243,18 +245,26 @@ def run(vcan0: str, module_procs: ProcessManager, zenoh_router: Router,
     cfg_data["sensors"].update(SENSORS)
     cfg_path = module_procs.log_dir / "config.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg_data))
+    # the simulated boards' baselines in the config, as a calibration writes them: the
+    # gateway is given them, it does not read them off the bus
+    given = with_factory_baselines(config.load(cfg_path), SEED)
+    for b in cfg_data["boards"]:
+        cal = given.board(b["id"]).calibration
+        b.setdefault("calibration", {}).update(cap_baseline_ff=cal.cap_baseline_ff,
+                                               ind_baseline=cal.ind_baseline)
+    cfg_path.write_text(yaml.safe_dump(cfg_data))
     config.load(cfg_path)  # valid
     col = Collector(zenoh_session, f"proxgate/{ROBOT}/**")
     ep = zenoh_router.endpoint
     gw = module_procs.start("gateway", proxgate_argv(
         "gateway", "--config", str(cfg_path), "--can", f"socketcan:{vcan0}", "--router", ep,
-        "--status-every", "2"))
+        "--status-every", "2", "--state-dir", str(module_procs.log_dir / "state")))
     gw.wait_for(r"proxgate gateway: up", timeout=60 * SLOWDOWN)
     obs = BusObserver(vcan0)
     try:
         fw = module_procs.start("firmware-sim", proxgate_argv(
             "firmware-sim", "--config", str(cfg_path), "--can", f"socketcan:{vcan0}",
-            "--timeline", str(tl), "--seed", "7"))
+            "--timeline", str(tl), "--seed", str(SEED)))
         # the boards power on at the simulator's t = 0 with a boot heartbeat
         end = time.monotonic() + 60 * SLOWDOWN
         while not obs.frames and time.monotonic() < end and fw.alive():

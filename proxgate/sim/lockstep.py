@@ -26,7 +26,7 @@ import numpy as np
 from common import topics
 from common.config import Config
 from controller.core import ControllerCore
-from firmware_sim.board import Firmware
+from firmware_sim.board import Firmware, with_factory_baselines
 from gateway.core import Gateway
 from proxgate.sim.metrics import TOUCH_FORCE_N, RunLog, RunResult, summarise
 from robot_iface.command_guard import CommandGuard
@@ -46,6 +46,9 @@ class Hooks:
 class LockstepStack:
     def __init__(self, cfg: Config, scenario: Scenario, algorithm: str | None = None,
                  seed: int = 0, gui: bool = False):
+        # the gateway is given the simulated boards' baselines, as a calibration gives
+        # them, never left to read them off the bus
+        cfg = with_factory_baselines(cfg, seed)
         self.cfg = cfg
         self.scenario = scenario
         self.algorithm = algorithm or cfg.controller.algorithm

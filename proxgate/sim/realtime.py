@@ -317,8 +317,13 @@ class Stack:
             can_over = {"interface": "socketcan", "channel": self.channel}
         self.config_path = self.workdir / "config.yaml"
         try:
-            self.cfg = write_config(cfg, self.config_path, {
-                "zenoh": {"router": self.endpoint, "listen": []}, "can": can_over})
+            # the gateway is given the simulated boards' baselines (the firmware-sim process
+            # simulates the same boards from them), never left to read them off the bus
+            from firmware_sim.board import with_factory_baselines
+
+            self.cfg = write_config(with_factory_baselines(cfg, seed), self.config_path, {
+                "zenoh": {"router": self.endpoint, "listen": []}, "can": can_over,
+                "gateway": {"state_dir": str(self.workdir / "state")}})
             self.scenario = scenario
             self.scenario_path = (scenario_file(scenario, self.workdir / "scenario.yaml")
                                   if scenario is not None else None)
