@@ -117,7 +117,7 @@ def make_frames(cfg: config.Config, n: int, t0: float) -> list[can.Message]:
         c += 0.3 * math.sin(i * 1.7)  # deterministic "noise"
         aid, data = codec.encode_data(b, units.cap_ff_to_raw(c), units.ind_uh_to_raw(ind), 0,
                                       counters[b])
-        counters[b] = (counters[b] + 1) % 16
+        counters[b] = (counters[b] + 1) % 15  # P01: 0..14
         frames.append(can.Message(timestamp=t, arbitration_id=aid, data=data,
                                   is_extended_id=False))
     return frames
@@ -144,7 +144,7 @@ def fresh_gateway(cfg: config.Config, frames: list[can.Message]) -> Gateway:
     cap, ind = units.cap_ff_to_raw(base[0]), int(base[1])
     for k in range(20):  # nothing in front: the stored baselines are verified
         for b in cfg.board_ids:
-            aid, data = codec.encode_data(b, cap, ind, 0, (k + 1) % 15)
+            aid, data = codec.encode_data(b, cap, ind, 0, (k - 20) % 15)  # ends at 14
             gw.on_message(can.Message(timestamp=t0 - 0.5 + 0.01 * k, arbitration_id=aid,
                                       data=data, is_extended_id=False))
     assert all(gw.baseline_state(b) == "ok" for b in cfg.board_ids)

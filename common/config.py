@@ -133,6 +133,9 @@ class GatewayConfig:
     # used (health fault, reason baseline) until an operator re-baselines
     baseline_tolerance_ff: float = 2.0
     baseline_tolerance_ppm: float = 100.0
+    # AUTOSAR E2E Profile 1 MaxDeltaCounterInit: counter jumps accepted after a good frame
+    # (2: up to 2 lost frames; the check allows one more per frame received since)
+    e2e_max_delta_counter_init: int = 2
 
 
 @dataclass(frozen=True)
@@ -383,6 +386,7 @@ def _parse(file: str, data: Any) -> Config:
         "state_dir": lambda k, x: "" if x in (None, "") else v.str_(k, x),
         "baseline_tolerance_ff": pos,
         "baseline_tolerance_ppm": pos,
+        "e2e_max_delta_counter_init": lambda k, x: v.int_(k, x, 1, 14),
     })
     c_kw = _dc_kwargs(v, "controller", top.get("controller"), ControllerConfig, {
         "rate_hz": lambda k, x: v.num(k, x, 10.0, 500.0),

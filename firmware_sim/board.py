@@ -241,7 +241,7 @@ class Board:
         if flags:
             self.error_count += 1
         counter = self._data_counter
-        self._data_counter = (counter + 1) & 0xF
+        self._data_counter = counter + 1 if counter < codec.COUNTER_MAX else 0  # P01: 0..14
         if self._freeze:
             counter = self._frozen_counter
         arb, data = codec.encode_data(self.id, cap, ind, flags, counter, mode)

@@ -44,16 +44,19 @@ from gateway.classifier import (
     MaterialClassifier,
 )
 from gateway.speed import ALPHA, MAX_GAP_S, MAX_JUMP_MM, ApproachSpeed
-from protocol import codec, units
+from protocol import codec, e2e, units
 
 SCHEMA_VERSION = 1
 
 #: Why a frame was dropped: the codec's reasons plus the gateway's stateful checks.
-DROP_REASONS = (*codec.REASONS, "counter", "rate", "unknown_board")
+DROP_REASONS = (*codec.REASONS, "counter", "sequence", "rate", "unknown_board")
 #: Frames that decoded, by kind.
 DECODED_KINDS = ("data", "status", "ack", "command")
 #: Drop reasons that are held against the board whose id the frame carries.
-BOARD_FAULT_REASONS = frozenset({"remote_frame", "dlc", "crc", "bad_value", "counter", "rate"})
+BOARD_FAULT_REASONS = frozenset({"remote_frame", "dlc", "crc", "bad_value", "counter",
+                                 "sequence", "rate"})
+#: E2E P01 check state -> drop reason (the usable states are not dropped)
+_E2E_DROP = {e2e.REPEATED: "counter", e2e.ERROR: "counter", e2e.WRONG_SEQUENCE: "sequence"}
 COMMANDS = tuple(codec.COMMAND_CODES)
 #: Samples a board averages for a re-baseline (protocol/proxgate.dbc, PgAck.Value).
 REBASELINE_SAMPLES = 16
@@ -92,7 +95,8 @@ Output = list[tuple[str, dict[str, Any]]]
 
 class _Board:
     __slots__ = ("id", "k_prox", "k_health", "k_ack", "cal", "clf", "speed", "health",
-                 "last_counter", "tokens", "tok_t", "rate_limit", "burst", "prox_seq",
+                 "e2e_data", "e2e_status", "t_seen_data", "t_seen_status", "tokens", "tok_t",
+                 "rate_limit", "burst", "prox_seq",
                  "health_seq", "ack_seq", "frames", "frames_at_stats", "bad", "gaps",
                  "ind_cache", "ind_base", "ind_k", "rate_hz", "stale_periods",
                  "learning", "t_last_rx", "baseline", "tol_ff", "tol_ppm")
@@ -123,7 +127,13 @@ class _Board:
         #: verifying (stored, the first samples are being compared with it), ok, mismatch
         #: (the readings at start disagreed: not ok until an operator re-baselines)
         self.baseline = "verifying" if self.cal.ready else "missing"
-        self.last_counter: int | None = None
+        # AUTOSAR E2E P01 receivers of the data and of the status frames (docs/protocol.md)
+        self.e2e_data = e2e.P01Check(cfg.gateway.e2e_max_delta_counter_init)
+        self.e2e_status = e2e.P01Check(cfg.gateway.e2e_max_delta_counter_init)
+        # when a frame of the kind last passed the CRC (used or not): after a silence the
+        # check restarts (P01's WaitForFirstData) instead of calling the jump wrong
+        self.t_seen_data = -math.inf
+        self.t_seen_status = -math.inf
         self.burst = float(p.rate_burst)
         self.tokens = self.burst
         self.tok_t: float | None = None
@@ -196,6 +206,7 @@ for _f in range(codec.FLAGS_MASK + 1):
 
 
 _decode_data = codec.decode_data
+_E2E_OK, _E2E_LOST, _E2E_INITIAL = e2e.OK, e2e.OK_SOME_LOST, e2e.INITIAL
 
 
 def _closed_forms() -> tuple[float, float, bool]:
@@ -397,6 +408,17 @@ class Gateway:
         if bd is None:
             return self._drop("unknown_board", aid, t)
         if type(fr) is codec.StatusFrame:
+            if fr.state == "boot":
+                # counters restart at boot: both receivers wait for their first frame
+                bd.e2e_status.reset()
+                bd.e2e_data.reset()
+            elif t - bd.t_seen_status > bd.health.heartbeat_timeout_s:
+                bd.e2e_status.reset()
+            bd.t_seen_status = t
+            st = bd.e2e_status.check(fr.counter)
+            if st not in e2e.USABLE:
+                # a repeated heartbeat is no sign of life (docs/protocol.md)
+                return self._drop(_E2E_DROP[st], aid, t)
             self.decoded["status"] += 1
             return self._on_status(bd, fr, t_rx, t)
         self.decoded["ack"] += 1
@@ -404,16 +426,18 @@ class Gateway:
 
     def _on_data(self, bd: _Board, cap_raw: int, ind_raw: int, flags: int, cnt: int,
                  t_rx: float, t: float) -> Output:
-        # alive counter first: a repeated frame (frozen counter, a babbling transmit loop
+        # E2E check first: a repeated frame (frozen counter, a babbling transmit loop
         # re-sending its last frame) is dropped without using the board's rate budget
-        last = bd.last_counter
-        if last is not None:
-            delta = (cnt - last) & 15
-            if delta == 0:
-                return self._drop("counter", codec.DATA_BASE + bd.id, t)
-            if delta != 1:
-                bd.gaps += delta - 1
-        bd.last_counter = cnt
+        chk = bd.e2e_data
+        if t - bd.t_seen_data > bd.health.stale_s:
+            chk.reset()  # silent for a while (link down, board off): a new start
+        bd.t_seen_data = t
+        st = chk.check(cnt)
+        if st is not _E2E_OK:
+            if st is _E2E_LOST:
+                bd.gaps += chk.lost
+            elif st is not _E2E_INITIAL:
+                return self._drop(_E2E_DROP[st], codec.DATA_BASE + bd.id, t)
         # babble guard: token bucket on the receive stamps
         tt = bd.tok_t
         if tt is None:
@@ -552,8 +576,7 @@ class Gateway:
         was_rebooting = h.rebooting
         h.on_status(t, fr.state, fr.fw_version, fr.temperature_c, fr.error_count)
         if h.rebooting and not was_rebooting:
-            # counters restart at boot; the obstacle track restarts with them
-            bd.last_counter = None
+            # the obstacle track restarts with the board
             bd.speed.reset()
             bd.clf.reset()
         if fr.rate_hz:

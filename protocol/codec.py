@@ -5,10 +5,12 @@ with cantools and derives the start bit and length of every signal, then decodes
 ``int.from_bytes`` and shifts (a few microseconds a frame; cantools' own decode takes
 ~30 us and is the reference in the tests, not the hot path).
 
-Every frame is 8 bytes, standard 11-bit id = base + board (1..15), CRC-8 SAE J1850 in
-byte 0 over the 2-byte Data ID (low byte first) and bytes 1..7 (AUTOSAR E2E profile 1
-style). Data ID = board id for data frames, = the CAN id for status, command and ack
-frames, so that no frame of one kind or board passes the check as another.
+Every frame is 8 bytes, standard 11-bit id = base + board (1..15), protected with AUTOSAR
+E2E Profile 1 (``protocol.e2e``): the P01 CRC-8 (SAE J1850 polynomial, start 0x00, no
+final XOR) in byte 0 over the 2-byte Data ID (mode BOTH, low byte first) and bytes 1..7,
+and a counter 0..14 in bits 8..11 of data and status frames. Data ID = board id for data
+frames, = the CAN id for status, command and ack frames, so that no frame of one kind or
+board passes the check as another.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from pathlib import Path
 
 import cantools
 
+from protocol import e2e
+
 DBC_PATH = Path(__file__).with_name("proxgate.dbc")
 
 DATA_BASE = 0x100
@@ -26,7 +30,11 @@ CMD_BASE = 0x600
 ACK_BASE = 0x580
 BOARD_MIN, BOARD_MAX = 1, 15
 FRAME_LEN = 8
-COUNTER_MODULO = 16
+#: docs/protocol.md's version: 2 = AUTOSAR E2E Profile 1 exactly (CRC start 0x00, no final
+#: XOR, counter 0..14) and ids outside CANopen's predefined connection set
+PROTOCOL_VERSION = 2
+COUNTER_MODULO = e2e.COUNTER_MODULO
+COUNTER_MAX = e2e.COUNTER_MAX
 
 REASONS = ("unknown_id", "extended_id", "remote_frame", "error_frame", "dlc", "crc",
            "bad_value")
@@ -145,7 +153,9 @@ def flags_from_names(names: list[str] | tuple[str, ...]) -> int:
 
 
 # ---------------------------------------------------------------------------
-# CRC-8 SAE J1850: poly 0x1D, init 0xFF, xor-out 0xFF, no reflection
+# CRC-8 with the SAE J1850 polynomial 0x1D as AUTOSAR E2E Profile 1 computes it: start
+# value 0x00 and no final XOR (P01 calls the CRC library with start 0xFF and IsFirstCall
+# FALSE, which undoes the library's 0xFF, then XORs the result with 0xFF), no reflection
 
 
 def _crc_table() -> tuple[int, ...]:
@@ -159,12 +169,12 @@ def _crc_table() -> tuple[int, ...]:
 
 
 CRC_TABLE = _crc_table()
-_CRC_INIT = 0xFF
-_CRC_XOR_OUT = 0xFF
+_CRC_INIT = 0x00
+_CRC_XOR_OUT = 0x00
 
 
 def crc8(data: bytes, data_id: int) -> int:
-    """CRC-8 SAE J1850 over the Data ID (2 bytes, low first) then ``data``.
+    """The P01 CRC-8 over the Data ID (2 bytes, low first) then ``data``.
 
     ``data`` is the frame without its CRC byte (bytes 1..7 for proxgate frames).
     """
@@ -462,11 +472,11 @@ def encode_data(board: int, cap_raw: int, ind_raw: int, flags: int, counter: int
             and type(flags) is int and type(counter) is int and m is not None
             and BOARD_MIN <= board <= BOARD_MAX and 0 <= cap_raw <= _DC_MASK
             and 0 <= ind_raw <= _DI_MASK and 0 <= flags <= FLAGS_MASK
-            and 0 <= counter <= _DN_MASK):
+            and 0 <= counter <= COUNTER_MAX):
         _check_board(board)
         if isinstance(mode, bool) or _mode_code(mode) not in _DATA_MODES:
             raise ValueError("mode: a board in standby sends no data frames")
-        _check_int("counter", counter, 0, _DN_MASK)
+        _check_int("counter", counter, 0, COUNTER_MAX)
         _check_int("flags", flags, 0, FLAGS_MASK)
         _check_int("cap_raw", cap_raw, 0, _DC_MASK)
         _check_int("ind_raw", ind_raw, 0, _DI_MASK)
@@ -515,7 +525,7 @@ def encode_status(board: int, state: str, fw_version: str, temperature_c: float,
     tq = round(min(max(temperature_c, TEMPERATURE_MIN_C), TEMPERATURE_MAX_C) / _S_TEMP_SCALE)
     if isinstance(error_count, bool) or not isinstance(error_count, int) or error_count < 0:
         raise ValueError(f"error_count: expected an integer >= 0, got {error_count!r}")
-    v = ((_check_int("counter", counter, 0, _S_CNT[1]) << _S_CNT[0])
+    v = ((_check_int("counter", counter, 0, COUNTER_MAX) << _S_CNT[0])
          | (STATE_CODES[state] << _S_STATE[0])
          | (maj << _S_MAJ[0]) | (mi << _S_MIN[0]) | (pa << _S_PAT[0])
          | ((tq & _S_TEMP[1]) << _S_TEMP[0])
@@ -556,9 +566,10 @@ def encode_ack(board: int, command: str | int, result: str, value: int, token: i
 
 
 def counter_next(counter: int) -> int:
+    """The next alive counter: 0..14, wrapping (P01; 15 is never sent)."""
     return (counter + 1) % COUNTER_MODULO
 
 
 def counter_delta(prev: int, cur: int) -> int:
-    """Frames advanced from ``prev`` to ``cur`` modulo 16 (1 = none lost, 0 = repeated)."""
+    """Frames advanced from ``prev`` to ``cur`` modulo 15 (1 = none lost, 0 = repeated)."""
     return (cur - prev) % COUNTER_MODULO

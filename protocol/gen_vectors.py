@@ -50,8 +50,8 @@ def build() -> dict[str, Any]:
     # data frames
     for board, cap, ind, flags, cnt, mode in [
         (1, 614316, 1927034, 0, 0, "normal"),
-        (11, 614316, 1927034, 0, 15, "normal"),
-        (15, codec.CAP_RAW_MAX, codec.IND_RAW_MAX, codec.FLAGS_MASK, 15, "normal"),
+        (11, 614316, 1927034, 0, 14, "normal"),
+        (15, codec.CAP_RAW_MAX, codec.IND_RAW_MAX, codec.FLAGS_MASK, 14, "normal"),
         (2, 0, 0, 0, 0, "normal"),
         (3, 601234, 0, 0, 7, "cap_only"),
         (4, 0, 1800000, 0, 8, "ind_only"),
@@ -63,14 +63,14 @@ def build() -> dict[str, Any]:
     for i in range(16):
         arb, data = codec.encode_data(rnd.randint(1, 15), rnd.randint(0, codec.CAP_RAW_MAX),
                                       rnd.randint(0, codec.IND_RAW_MAX),
-                                      rnd.randint(0, codec.FLAGS_MASK), rnd.randint(0, 15),
+                                      rnd.randint(0, codec.FLAGS_MASK), rnd.randint(0, 14),
                                       rnd.choice(["normal", "cap_only", "ind_only"]))
         vs.append(_frame(f"data random {i}", arb, data))
     # status frames
     for board, state, fw, temp, errs, cnt, mode, rate in [
         (1, "boot", "1.0.0", 25.0, 0, 0, "normal", 100),
         (5, "operational", "1.2.17", 31.5, 3, 9, "normal", 100),
-        (7, "fault", "15.15.255", -12.5, 255, 15, "cap_only", 1000),
+        (7, "fault", "15.15.255", -12.5, 255, 14, "cap_only", 1000),
         (9, "standby", "0.1.2", 63.5, 1, 1, "standby", 50),
         (15, "stopped", "2.0.1", -64.0, 0, 2, "ind_only", 1),
     ]:

@@ -52,17 +52,25 @@ def test_crc_matches_crccheck_and_the_autosar_crc_library(data: bytes, did: int)
 @given(st.sampled_from(KNOWN), st.binary(min_size=8, max_size=8))
 def test_every_sealed_frame_passes_autosar_e2e_p01_check(arb: int, body: bytes) -> None:
     data = bytes((codec.crc8(body[1:], codec.data_id(arb)),)) + body[1:]
-    assert e2e.p01.e2e_p01_check(data, codec.data_id(arb),
-                                 data_id_mode=e2e.p01.E2E_P01_DATAID_BOTH)
+    ok = e2e.p01.e2e_p01_check(bytearray(data), codec.data_id(arb),
+                               data_id_mode=e2e.p01.E2E_P01_DATAID_BOTH)
+    # the package refuses the counter value 15 as P01 does (our check: ERROR)
+    assert ok == (data[1] & 0x0F <= pe2e.COUNTER_MAX)
+    if not ok:
+        assert pe2e.P01Check().check(data[1] & 0x0F) == pe2e.ERROR
+        return
     bad = bytes((data[0] ^ 0x01,)) + data[1:]
-    assert not e2e.p01.e2e_p01_check(bad, codec.data_id(arb))
+    assert not e2e.p01.e2e_p01_check(bytearray(bad), codec.data_id(arb))
 
 
 @pytest.mark.parametrize("v", [v for v in VECTORS["vectors"] if v["valid"]],
                          ids=lambda v: v["name"])
 def test_vector_crc_per_autosar_e2e(v: dict) -> None:
     data = bytes.fromhex(v["data"])
-    assert e2e.p01.e2e_p01_check(data, codec.data_id(v["arbitration_id"]))
+    did = codec.data_id(v["arbitration_id"])
+    assert p01_crc_crccheck(data[1:], did) == data[0]
+    if v["kind"] in ("data", "status"):  # command and ack carry a token, not a counter
+        assert e2e.p01.e2e_p01_check(bytearray(data), did)
 
 
 def test_sender_counter_runs_as_autosar_e2e_protect() -> None:

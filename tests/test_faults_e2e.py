@@ -487,7 +487,7 @@ def test_d_a_babbling_board_loses_no_frame_of_the_others(st) -> None:
         repeat = 1 if last_counter.get(b) == 0 else 0
         assert decoded in (data, data - repeat), f"board {b}: hub {data}, decoded {decoded}"
         counters = [m["counter"] for m in new_prox if m["board"] == b]
-        gaps = sum(((y - x) & 15) - 1 for x, y in zip(counters, counters[1:], strict=False))
+        gaps = sum(((y - x) % 15) - 1 for x, y in zip(counters, counters[1:], strict=False))
         assert gaps == 0, f"board {b}: {gaps} frames missing in its counters"
         assert len(counters) == decoded
     assert hub1["dropped"] == hub0["dropped"]  # the hub delivered every frame

@@ -77,7 +77,7 @@ def test_boot_then_operational_then_data_at_rate():
                                                                 strict=False))
     assert counters[0] == 0
     sc = [s.counter for _, s in st_]
-    assert sc == [i % 16 for i in range(len(sc))]
+    assert sc == [i % 15 for i in range(len(sc))]
     assert all(m.arbitration_id == codec.DATA_BASE + 3 for _, m in frames
                if isinstance(codec.decode_message(m), codec.DataFrame))
 

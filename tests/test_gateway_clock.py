@@ -101,7 +101,9 @@ class NeverStop:
 
 def run_loop(step_at: float, step_s: float) -> list[tuple[float, str, dict]]:
     clk = Clocks(step_at, step_s)
-    gw = Gateway(CFG, t0=T_START)
+    stored = {BOARD: (units.cap_raw_to_ff(units.cap_ff_to_raw(8000.0)),
+                      float(units.NOMINAL_IND_RAW))}
+    gw = Gateway(CFG, t0=T_START, baselines=stored)
     rec = Recorder(clk)
     args = argparse.Namespace(duration=3.0, status_every=0)
     _loop(args, gw, FakeIO(clk), rec, queue.SimpleQueue(), NeverStop(), T_START,  # type: ignore[arg-type]

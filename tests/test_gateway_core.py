@@ -46,13 +46,13 @@ class Board:
         ind_raw = ind_raw_for_ppm(ind_ppm)
         aid, data = codec.encode_data(self.bid, units.cap_ff_to_raw(cap_ff), ind_raw, flags,
                                       self.counter)
-        self.counter = (self.counter + 1) % 16
+        self.counter = (self.counter + 1) % 15
         return msg(aid, data, t)
 
     def status(self, t: float, state: str = "operational", rate_hz: int = 100) -> can.Message:
         aid, data = codec.encode_status(self.bid, state, "1.2.3", 31.5, 0, self.scounter,
                                         rate_hz=rate_hz)
-        self.scounter = (self.scounter + 1) % 16
+        self.scounter = (self.scounter + 1) % 15
         return msg(aid, data, t)
 
 
@@ -104,7 +104,7 @@ def test_the_gateway_decodes_data_frames_with_the_codecs_one_fast_path(monkeypat
 
 @settings(max_examples=200, deadline=None)
 @given(cap=st.integers(1, codec.CAP_RAW_MAX), ind=st.integers(1, codec.IND_RAW_MAX),
-       flags=st.integers(0, codec.FLAGS_MASK), counter=st.integers(0, 15))
+       flags=st.integers(0, codec.FLAGS_MASK), counter=st.integers(0, 14))
 def test_core_reports_the_decoded_fields(cap: int, ind: int, flags: int, counter: int) -> None:
     gw = Gateway(CFG, t0=T0)
     aid, data = codec.encode_data(5, cap, ind, flags, counter)
@@ -143,25 +143,74 @@ def test_bad_frames_counted_by_reason_and_never_raised() -> None:
     assert set(c["dropped"]) == set(DROP_REASONS)
 
 
-def test_alive_counter_repeat_dropped_gap_counted_wrap_accepted() -> None:
+def test_alive_counter_checked_as_e2e_profile_1() -> None:
+    """AUTOSAR E2E P01 on the data frames (gateway.e2e_max_delta_counter_init 2)."""
     gw, sims, t = started()
     b = sims[3]
     m1 = b.data(t + 0.01)
     assert by_key(gw.on_message(m1), "proximity")
-    # the same counter again (a frozen counter): dropped
-    m_rep = msg(m1.arbitration_id, bytes(m1.data), t + 0.02)
+    # the same counter again (a frozen counter): REPEATED, dropped
+    m_rep = msg(m1.arbitration_id, bytes(m1.data), t + 0.015)
     assert not by_key(gw.on_message(m_rep), "proximity")
     assert gw.counts()["dropped"]["counter"] == 1
-    # skip 3 frames: accepted, 3 counted as lost
-    for _ in range(3):
+    # 2 frames lost: OK_SOME_LOST, used, 2 counted as lost
+    for _ in range(2):
         b.data(t)
-    assert by_key(gw.on_message(b.data(t + 0.03)), "proximity")
-    assert gw.stats(t + 0.03)["counter_gaps"] == {"3": 3}
-    # wrap 15 -> 0 over many frames: all accepted
+    assert by_key(gw.on_message(b.data(t + 0.02)), "proximity")
+    assert gw.stats(t + 0.02)["counter_gaps"] == {"3": 2}
+    # a jump of 6 right after a good frame: WRONG_SEQUENCE, dropped
+    for _ in range(5):
+        b.data(t)
+    assert not by_key(gw.on_message(b.data(t + 0.025)), "proximity")
+    assert gw.counts()["dropped"]["sequence"] == 1
+    # counter 15 is not a P01 counter: ERROR, dropped (sealed by hand: encoders refuse it)
+    raw = bytearray(b.data(t + 0.03).data)
+    raw[1] = (raw[1] & 0xF0) | 15
+    raw[0] = codec.crc8(bytes(raw[1:]), 3)
+    assert not by_key(gw.on_message(msg(codec.DATA_BASE + 3, bytes(raw), t + 0.03)),
+                      "proximity")
+    assert gw.counts()["dropped"]["counter"] == 2
+    # after a silence longer than the stale timeout the check starts again (INITIAL)
+    for _ in range(7):
+        b.data(t)
+    assert by_key(gw.on_message(b.data(t + 0.5)), "proximity")
+    # the wrap 14 -> 0 over many frames: all used
     n0 = gw.counts()["decoded"]["data"]
     for k in range(40):
-        gw.on_message(b.data(t + 0.04 + 0.01 * k))
+        gw.on_message(b.data(t + 0.51 + 0.01 * k))
     assert gw.counts()["decoded"]["data"] == n0 + 40
+
+
+def test_status_frames_counter_is_checked() -> None:
+    """The heartbeat's counter is checked like the data frames': a repeated heartbeat (a
+    transmit loop re-sending its last one) is no sign of life."""
+    gw, sims, t = started()
+    b = sims[3]
+    hb = b.status(t + 0.1)
+    gw.on_message(hb)
+    assert gw.counts()["dropped"]["counter"] == 0
+    n = gw.counts()["decoded"]["status"]
+    for k in range(1, 6):  # the same heartbeat every 0.4 s
+        gw.on_message(msg(hb.arbitration_id, bytes(hb.data), t + 0.1 + 0.4 * k))
+        gw.on_message(b.data(t + 0.1 + 0.4 * k))
+    assert gw.counts()["decoded"]["status"] == n
+    assert gw.counts()["dropped"]["counter"] == 5
+    # no valid heartbeat for 1.5 s: lost, although repeated ones (and data) kept coming
+    gw.poll(t + 2.11)
+    assert gw.health_state(3) == "lost"
+    # a jump in the heartbeats' counter right after a good one: WRONG_SEQUENCE
+    gw2, sims2, t2 = started()
+    b2 = sims2[3]
+    gw2.on_message(b2.status(t2 + 0.1))
+    for _ in range(6):
+        b2.status(t2)
+    gw2.on_message(b2.status(t2 + 0.2))
+    assert gw2.counts()["dropped"]["sequence"] == 1
+    # a boot heartbeat restarts both checks: counter 0 is fine
+    b2.scounter = b2.counter = 0
+    gw2.on_message(b2.status(t2 + 0.3, "boot"))
+    assert by_key(gw2.on_message(b2.data(t2 + 0.31)), "proximity")
+    assert gw2.counts()["dropped"]["sequence"] == 1
 
 
 def test_frozen_counter_is_a_fault_and_the_board_goes_stale() -> None:

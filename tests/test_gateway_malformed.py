@@ -68,7 +68,7 @@ def test_random_frames_never_raise_and_are_all_accounted_for() -> None:
             burst -= 1
             aid, data = codec.encode_data(bb, rng.randint(0, codec.CAP_RAW_MAX),
                                           rng.randint(0, codec.IND_RAW_MAX),
-                                          rng.randint(0, codec.FLAGS_MASK), burst % 16)
+                                          rng.randint(0, codec.FLAGS_MASK), burst % 15)
             m = can.Message(timestamp=t, arbitration_id=aid, data=data, is_extended_id=False)
         else:
             m = random_frame(rng, t)

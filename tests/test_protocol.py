@@ -19,26 +19,29 @@ VECTORS = json.loads((codec.DBC_PATH.parent / "test_vectors.json").read_text())
 
 
 def crc8_bitwise(data: bytes, data_id: int) -> int:
-    """An independent CRC-8 SAE J1850 (bit by bit), for checking the table version."""
-    c = 0xFF
+    """An independent P01 CRC-8 (SAE J1850 polynomial, start 0x00, no final XOR), bit by
+    bit, for checking the table version."""
+    c = 0x00
     for byte in bytes((data_id & 0xFF, data_id >> 8)) + bytes(data):
         c ^= byte
         for _ in range(8):
             c = ((c << 1) ^ 0x1D) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-    return c ^ 0xFF
+    return c
 
 
 boards = st.integers(codec.BOARD_MIN, codec.BOARD_MAX)
-counters = st.integers(0, 15)
+counters = st.integers(0, 14)
 
 
 # --- CRC --------------------------------------------------------------------
 
 
 def test_crc_standard_check_value():
-    # CRC-8/SAE-J1850 of "123456789" is 0x4B; the Data ID supplies the first two bytes
-    assert codec.crc8(b"3456789", 0x3231) == 0x4B
-    assert crc8_bitwise(b"3456789", 0x3231) == 0x4B
+    # the J1850 polynomial with start 0x00 and no final XOR (P01's) is catalogued as
+    # CRC-8/GSM-A: check value of "123456789" 0x37; the Data ID supplies the first two
+    # bytes (tests/test_e2e_p01.py checks against crccheck and autosar-e2e)
+    assert codec.crc8(b"3456789", 0x3231) == 0x37
+    assert crc8_bitwise(b"3456789", 0x3231) == 0x37
 
 
 @given(st.binary(min_size=0, max_size=16), st.integers(0, 0xFFFF))
@@ -168,10 +171,10 @@ def test_flags():
 
 
 def test_counter_helpers():
-    assert codec.counter_next(15) == 0 and codec.counter_next(3) == 4
-    assert codec.counter_delta(15, 0) == 1
+    assert codec.counter_next(14) == 0 and codec.counter_next(3) == 4  # P01: 0..14
+    assert codec.counter_delta(14, 0) == 1
     assert codec.counter_delta(4, 4) == 0
-    assert codec.counter_delta(14, 1) == 3
+    assert codec.counter_delta(13, 1) == 3
 
 
 # --- decode errors ----------------------------------------------------------

@@ -22,16 +22,17 @@ MAIN_C = r"""
 #include <string.h>
 #include "proxgate.h"
 
-/* CRC-8 SAE J1850 (0x1D, init 0xFF, xor-out 0xFF) over the Data ID (LE) and bytes 1..7 */
+/* AUTOSAR E2E P01 CRC-8 (SAE J1850 polynomial 0x1D, start 0x00, no final XOR) over the
+   Data ID (LE) and bytes 1..7 */
 static uint8_t crc8(uint16_t data_id, const uint8_t *d) {
     uint8_t buf[9] = {(uint8_t)(data_id & 0xFF), (uint8_t)(data_id >> 8)};
     memcpy(buf + 2, d + 1, 7);
-    uint8_t c = 0xFF;
+    uint8_t c = 0x00;
     for (int i = 0; i < 9; i++) {
         c ^= buf[i];
         for (int b = 0; b < 8; b++) c = (c & 0x80) ? (uint8_t)((c << 1) ^ 0x1D) : (uint8_t)(c << 1);
     }
-    return c ^ 0xFF;
+    return c;
 }
 
 struct vec { uint16_t id; int kind; uint8_t data[8]; };

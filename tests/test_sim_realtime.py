@@ -131,7 +131,7 @@ def test_boards_are_fresh_at_100_hz_with_no_frame_lost(rt) -> None:
         rate = len(msgs) / span
         assert 90 <= rate <= 110, f"board {b}: {rate:.1f} Hz ({run.load})"
         counters = [m["counter"] for m in msgs]
-        gaps = sum(((c1 - c0) & 15) - 1 for c0, c1 in zip(counters, counters[1:],
+        gaps = sum(((c1 - c0) % 15) - 1 for c0, c1 in zip(counters, counters[1:],
                                                           strict=False))
         assert gaps == 0, f"board {b}: {gaps} frames missing"
         assert all(m["health"] == "ok" for m in msgs)
