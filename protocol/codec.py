@@ -24,10 +24,15 @@ from protocol import e2e
 
 DBC_PATH = Path(__file__).with_name("proxgate.dbc")
 
-DATA_BASE = 0x100
-STATUS_BASE = 0x700
-CMD_BASE = 0x600
-ACK_BASE = 0x580
+# In 0x680..0x6DF: neither in CANopen's predefined connection set (CiA 301: NMT 0x000,
+# SYNC/EMCY 0x080..0x0FF, TIME 0x100, PDOs 0x181..0x57F, SDO 0x581..0x67F, heartbeat
+# 0x701..0x77F) nor among its restricted ids (0x001..0x07F, 0x101..0x180, 0x581..0x5FF,
+# 0x601..0x67F, 0x6E0..0x6FF, 0x701..0x77F, 0x780..0x7FF). Data first: lowest id, highest
+# arbitration priority.
+DATA_BASE = 0x680
+STATUS_BASE = 0x690
+CMD_BASE = 0x6A0
+ACK_BASE = 0x6B0
 BOARD_MIN, BOARD_MAX = 1, 15
 FRAME_LEN = 8
 #: docs/protocol.md's version: 2 = AUTOSAR E2E Profile 1 exactly (CRC start 0x00, no final

@@ -418,3 +418,27 @@ def test_ind_shift_ppm_sign():
         units.ind_raw_to_uh(0)
     with pytest.raises(ValueError):
         units.cap_raw_to_ff(0)
+
+
+# --- identifiers ------------------------------------------------------------
+
+# CiA 301 (CANopen application layer), the predefined connection set and the restricted
+# CAN-IDs, for node ids 1..127
+CANOPEN_PREDEFINED = [(0x000, 0x000, "NMT"), (0x080, 0x080, "SYNC"), (0x081, 0x0FF, "EMCY"),
+                      (0x100, 0x100, "TIME"), (0x181, 0x57F, "PDO"), (0x581, 0x5FF, "SDO tx"),
+                      (0x601, 0x67F, "SDO rx"), (0x701, 0x77F, "heartbeat")]
+CANOPEN_RESTRICTED = [(0x001, 0x07F), (0x101, 0x180), (0x581, 0x5FF), (0x601, 0x67F),
+                      (0x6E0, 0x6FF), (0x701, 0x77F), (0x780, 0x7FF)]
+
+
+def test_ids_are_outside_canopens_predefined_connection_set():
+    for aid in sorted(codec.KNOWN_IDS):
+        for lo, hi, what in CANOPEN_PREDEFINED:
+            assert not lo <= aid <= hi, f"{aid:#x} is CANopen's {what}"
+        for lo, hi in CANOPEN_RESTRICTED:
+            assert not lo <= aid <= hi, f"{aid:#x} is a CANopen restricted id"
+    # data frames win arbitration over the other kinds
+    assert max(codec.DATA_BASE + b for b in range(1, 16)) < min(
+        base + 1 for base in (codec.STATUS_BASE, codec.CMD_BASE, codec.ACK_BASE))
+    assert {m.frame_id for m in DB.messages} == {codec.DATA_BASE, codec.STATUS_BASE,
+                                                 codec.CMD_BASE, codec.ACK_BASE}
