@@ -3,8 +3,9 @@
 Random ids (proxgate ids, any 11-bit id, 29-bit ids), random DLC and bytes, error frames,
 remote frames, a share of frames with a valid CRC (so that field checks, counters and the
 classifier run too) and bursts of valid frames from one board (babble).  Nothing may
-raise, and every frame must be counted either as decoded (by kind) or as dropped (by
-reason).
+raise, every frame must be counted either as decoded (by kind) or as dropped (by
+reason), and nothing may be published from a dropped frame: no proximity, no ack (at
+most the health of its board, whose fault state the drop may change).
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ def test_random_frames_never_raise_and_are_all_accounted_for() -> None:
     gw = Gateway(cfg, t0=0.0)
     t = 0.0
     published = 0
+    rejected_with_output = 0
     burst = 0
     for i in range(N_FRAMES):
         t += rng.choice((0.0, 1e-5, 1e-4, 1e-3))
@@ -72,7 +74,15 @@ def test_random_frames_never_raise_and_are_all_accounted_for() -> None:
             m = can.Message(timestamp=t, arbitration_id=aid, data=data, is_extended_id=False)
         else:
             m = random_frame(rng, t)
+        dropped_before = sum(gw.dropped.values())
         out = gw.on_message(m)
+        if sum(gw.dropped.values()) > dropped_before:
+            kind = codec.frame_kind(m.arbitration_id) if not (m.is_extended_id
+                                                              or m.is_error_frame) else None
+            for key, payload in out:
+                assert key.split("/")[2] == "health", (key, m)
+                assert kind is not None and payload["board"] == kind[1], (key, m)
+            rejected_with_output += bool(out)
         published += len(out)
         if i % 1000 == 0:
             out += gw.poll(t)
@@ -86,10 +96,12 @@ def test_random_frames_never_raise_and_are_all_accounted_for() -> None:
     assert set(c["dropped"]) == set(DROP_REASONS)
     # the mix really exercised the checks and the decoders
     for reason in ("unknown_id", "extended_id", "remote_frame", "error_frame", "dlc", "crc",
-                   "counter", "rate", "unknown_board"):
+                   "counter", "sequence", "rate", "unknown_board"):
         assert c["dropped"][reason] > 0, reason
     for kind in DECODED_KINDS:
         assert c["decoded"][kind] > 0, kind
     assert published > 0
+    # the drops did change boards' health (so the check above saw publications)
+    assert rejected_with_output > 0
     stats = gw.stats(t)
     assert stats["frames_total"] == N_FRAMES
