@@ -25,6 +25,7 @@ import socket
 import struct
 import time
 from collections.abc import Iterable
+from pathlib import Path
 
 import can
 
@@ -240,6 +241,16 @@ class PythonCanIO:
 
     def close(self) -> None:
         self.bus.shutdown()
+
+
+def link_is_up(channel: str) -> bool | None:
+    """Whether the network interface ``channel`` is up (IFF_UP in /sys/class/net/*/flags);
+    None when it is no network interface (python-can's virtual bus, the can-hub)."""
+    try:
+        flags = int((Path("/sys/class/net") / channel / "flags").read_text(), 16)
+    except (OSError, ValueError):
+        return None
+    return bool(flags & 0x1)
 
 
 def open_can(cc: CanConfig, ids: Iterable[int]) -> SocketCanIO | PythonCanIO:

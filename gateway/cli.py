@@ -9,19 +9,21 @@ CAN and zenoh are up, WATCHDOG from the receive loop, STOPPING on SIGTERM).
 from __future__ import annotations
 
 import argparse
+import errno
 import queue
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+import can
 import zenoh
 
 from common import bus, sdnotify, topics
 from common.config import Config
 from common.process import StopFlag, add_config_args, load_config
 from gateway import baselines
-from gateway.canio import PythonCanIO, SocketCanIO, open_can
+from gateway.canio import PythonCanIO, SocketCanIO, link_is_up, open_can
 from gateway.core import REBASELINE_HOWTO, FrameClock, Gateway
 from protocol import codec
 
@@ -32,6 +34,19 @@ CanIO = SocketCanIO | PythonCanIO
 POLL_PERIOD_S = 0.005
 #: Under a backlog, run the timeouts and periodic publications at least this often.
 BACKLOG_POLL_S = 0.02
+#: While the CAN link is down the socket is reopened after this long, doubling up to
+#: REOPEN_MAX_S (and back to the start once it is up again).
+REOPEN_MIN_S = 0.1
+REOPEN_MAX_S = 2.0
+#: recv errors that mean the link is gone (interface down, removed), not a bug
+LINK_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.ENETUNREACH})
+
+
+def link_lost(e: BaseException) -> bool:
+    """Whether a receive error means the CAN link went away (survived in-process)."""
+    if isinstance(e, OSError) and e.errno in LINK_ERRNOS:
+        return True
+    return isinstance(e, can.CanOperationError)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -138,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"proxgate gateway: {n}", file=sys.stderr, flush=True)
     ids = [base + b for b in cfg.board_ids
            for base in (codec.DATA_BASE, codec.STATUS_BASE, codec.ACK_BASE)]
+    args.reopen = lambda: open_can(cfg.can, ids)
     try:
         io = open_can(cfg.can, ids)
     except (OSError, ValueError, ImportError) as e:
@@ -178,7 +194,8 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str,
         print(f"proxgate gateway: up, {len(cfg.boards)} boards, publishing "
               f"{topics.proximity(robot)}", file=sys.stderr, flush=True)
         try:
-            _loop(args, gw, io, pubs, requests, stop, t_start, bfile=bfile)
+            _loop(args, gw, io, pubs, requests, stop, t_start, bfile=bfile,
+                  reopen=getattr(args, "reopen", None))
         finally:
             sdnotify.stopping()
             sub.undeclare()
@@ -191,10 +208,20 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str,
 def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
           requests: queue.SimpleQueue, stop: StopFlag, t_start: float,
           clock: Any = time.monotonic, wall: Any = time.time,
-          bfile: Path | None = None) -> None:
+          bfile: Path | None = None, reopen: Any = None, sleep: Any = time.sleep) -> None:
     """The receive loop. Every timeout runs on ``clock`` (monotonic); ``wall`` only gives
     the payloads' epoch times and maps the kernel's (wall-clock) receive stamps onto
-    ``clock`` (``FrameClock``), so a step of the wall clock hides nothing."""
+    ``clock`` (``FrameClock``), so a step of the wall clock hides nothing.
+
+    When the CAN link goes away (``link_lost``), every board is published ``lost`` at
+    once and ``reopen()`` is tried with backoff (REOPEN_MIN_S doubling to REOPEN_MAX_S)
+    until a socket is open on an interface that is up; the boards return to ok on their
+    own fresh frames (``Gateway.on_link_up``). Without ``reopen`` a link error ends the
+    loop (raised)."""
+    cur: CanIO | None = io
+    backoff = REOPEN_MIN_S
+    next_try = float("inf")
+    drops_base = 0
     wd = sdnotify.watchdog_period()
     now = clock()
     frame_clock = FrameClock()
@@ -219,7 +246,32 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
             wait = wait if wait > 0.0 else 0.0
         else:
             wait = 0.0
-        msgs = io.recv(wait)
+        if cur is None:
+            msgs = []
+            if clock() >= next_try:
+                cur, backoff, next_try = _reopen(gw, reopen, pubs, clock, backoff)
+            else:
+                sleep(min(wait if wait > 0 else POLL_PERIOD_S, max(0.0, next_try - clock())))
+        else:
+            try:
+                msgs = cur.recv(wait)
+            except Exception as e:  # noqa: BLE001 - sorted by link_lost
+                if reopen is None or not link_lost(e):
+                    raise
+                print(f"proxgate gateway: CAN link lost ({e}): every board lost; reopening "
+                      f"every {REOPEN_MIN_S:g}..{REOPEN_MAX_S:g} s", file=sys.stderr,
+                      flush=True)
+                for k, p in gw.on_link_down(clock(), "link_down"):
+                    pubs.get(k).put(encode(k, p))
+                drops_base += cur.kernel_drops
+                try:
+                    cur.close()
+                except Exception:  # noqa: BLE001 - the socket is gone anyway
+                    pass
+                cur = None
+                backoff = REOPEN_MIN_S
+                next_try = clock() + backoff
+                msgs = []
         if msgs:
             t_now = clock()
             off = wall() - t_now
@@ -244,7 +296,9 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
             frame, out = gw.on_command_request(key.rsplit("/", 1)[-1], raw, now)
             if frame is not None:
                 try:
-                    io.send(frame)
+                    if cur is None:
+                        raise OSError(errno.ENETDOWN, "the CAN link is down")
+                    cur.send(frame)
                 except Exception as e:  # noqa: BLE001 - a failed send is reported, not fatal
                     print(f"proxgate gateway: cannot send {frame}: {e}", file=sys.stderr)
             for k, p in out:
@@ -254,7 +308,7 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
             if t > t_poll:
                 t_poll = t
             last_poll_wall = now
-            gw.set_kernel_drops(io.kernel_drops)
+            gw.set_kernel_drops(drops_base + (cur.kernel_drops if cur is not None else 0))
             for k, p in gw.poll(t_poll):
                 get_pub(k).put(encode(k, p))
         if gw.baseline_updates and bfile is not None:
@@ -273,5 +327,28 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
             dropped = {r: n for r, n in c["dropped"].items() if n}
             states = " ".join(f"{b}:{gw.health_state(b)}" for b in gw.board_ids)
             print(f"proxgate gateway: frames {c['total']} decoded {c['decoded']} dropped "
-                  f"{dropped} kernel_drops {io.kernel_drops} health {states}",
-                  file=sys.stderr, flush=True)
+                  f"{dropped} kernel_drops {gw.kernel_drops} link {gw.link_state} health "
+                  f"{states}", file=sys.stderr, flush=True)
+    if cur is not None and cur is not io:
+        cur.close()
+
+
+def _reopen(gw: Gateway, reopen: Any, pubs: Any, clock: Any,
+            backoff: float) -> tuple[CanIO | None, float, float]:
+    """One try at reopening the CAN link: (io or None, next backoff, next try time)."""
+    try:
+        new = reopen()
+    except (OSError, ValueError, can.CanError):
+        new = None  # not there (yet): removed, or its driver not loaded
+    else:
+        if link_is_up(getattr(new, "channel", "")) is False:
+            new.close()
+            new = None
+    if new is None:
+        backoff = min(2 * backoff, REOPEN_MAX_S)
+        return None, backoff, clock() + backoff
+    print(f"proxgate gateway: CAN link back ({new.describe()}); boards ok again on their "
+          f"fresh frames", file=sys.stderr, flush=True)
+    for k, p in gw.on_link_up(clock(), "link_down"):
+        pubs.get(k).put(gw.encode(k, p))
+    return new, REOPEN_MIN_S, float("inf")

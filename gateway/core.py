@@ -26,6 +26,7 @@ import can
 
 from common import topics
 from common.config import Config
+from gateway import canerr
 from gateway import health as hm
 from gateway.calibration import (
     DEFAULT_NOISE_FF,
@@ -275,6 +276,13 @@ class Gateway:
         self.baseline_updates: dict[int, tuple[float, float]] = {}
         #: one-line messages for the operator (the shell prints and empties it)
         self.notices: list[str] = []
+        # the CAN link (docs/gateway.md, "CAN link"): up, or why not
+        self.link = "up"
+        self._bus_off = False
+        self.bus_state = "error_active"
+        self.can_errors: dict[str, int] = {}
+        self.can_error_counters: tuple[int, int] | None = None
+        self.link_downs: dict[str, int] = {}
         self._by_data_id = {codec.DATA_BASE + b: bd for b, bd in self._boards.items()}
         self._prox_keys = frozenset(bd.k_prox for bd in self._boards.values())
         self.k_stats = topics.gateway_stats(cfg.robot)
@@ -377,8 +385,18 @@ class Gateway:
         self._t_last = t
         if self._t0 is None:
             self._start(t)
-        self.frames_total += 1
         aid = msg.arbitration_id
+        if self._bus_off and not msg.is_error_frame:
+            # a valid frame after a bus-off: the controller is back on the bus (restarted
+            # without telling us); the boards still need fresh frames of their own
+            try:
+                codec.decode(aid, msg.data, is_extended_id=msg.is_extended_id,
+                             is_remote_frame=msg.is_remote_frame)
+            except Exception:  # noqa: BLE001 - judged below like any other frame
+                pass
+            else:
+                return self.on_link_up(t, "bus_off") + self.on_message(msg, t)
+        self.frames_total += 1
         bd = self._by_data_id.get(aid)
         if bd is not None and not (msg.is_error_frame or msg.is_remote_frame
                                    or msg.is_extended_id):
@@ -387,6 +405,8 @@ class Gateway:
             f = _decode_data(aid, msg.data)
             if f is not None:
                 return self._on_data(bd, f[1], f[2], f[3], f[4], t_rx, t)
+        if msg.is_error_frame:
+            return self._on_error_frame(aid, msg.data, t)
         try:
             fr = codec.decode(aid, msg.data, is_extended_id=msg.is_extended_id,
                               is_remote_frame=msg.is_remote_frame,
@@ -633,6 +653,82 @@ class Gateway:
                                  req_seq, latency, late=late))
         return out
 
+    # ------------------------------------------------------------------ the link
+
+    def _on_error_frame(self, can_id: int, data: bytes, t: float) -> Output:
+        """A SocketCAN error frame: counted (dropped as ``error_frame``, by class in the
+        stats); bus-off makes every board lost, a restart ends that (docs/gateway.md)."""
+        self.dropped["error_frame"] += 1
+        classes = canerr.classify(can_id, data)
+        for c in classes:
+            self.can_errors[c] = self.can_errors.get(c, 0) + 1
+        cnt = canerr.error_counters(can_id, data)
+        if cnt is not None:
+            self.can_error_counters = cnt
+        prev = self.bus_state
+        self.bus_state = canerr.next_bus_state(prev, classes)
+        out: Output = []
+        if self.bus_state == "bus_off" and not self._bus_off:
+            out = self.on_link_down(t, "bus_off")
+        elif prev == "bus_off" and self.bus_state != "bus_off":
+            out = self.on_link_up(t, "bus_off")
+        if self.bus_state != prev and not out:
+            # error passive / warning / active again: every board's health says so
+            out = [self._health_msg(bd, t) for bd in self._boards.values()]
+        return out
+
+    def on_link_down(self, t: float, reason: str = "link_down") -> Output:
+        """The CAN link is gone (``link_down``: the interface went down, ENETDOWN;
+        ``bus_off``: the controller left the bus): every board is lost at once, its checks
+        and tracks restart; published now."""
+        if reason == "bus_off":
+            self._bus_off = True
+        else:
+            self.link = reason
+        self.link_downs[reason] = self.link_downs.get(reason, 0) + 1
+        out: Output = []
+        for bd in self._boards.values():
+            h = bd.health
+            h.link_down = reason
+            bd.e2e_data.reset()
+            bd.e2e_status.reset()
+            bd.speed.reset()
+            bd.clf.reset()
+            h.evaluate(t)
+            out.append(self._health_msg(bd, t))
+        return out
+
+    def on_link_up(self, t: float, reason: str = "link_down") -> Output:
+        """The link (or, ``bus_off``, the controller) is back. The boards stay not ok until
+        fresh frames of their own arrive: a heartbeat within the heartbeat timeout from
+        now, and data."""
+        if reason == "bus_off":
+            if not self._bus_off:
+                return []
+            self._bus_off = False
+            if self.bus_state == "bus_off":
+                self.bus_state = "error_active"
+        else:
+            self.link = "up"
+        if self._bus_off or self.link != "up":
+            return []
+        out: Output = []
+        for bd in self._boards.values():
+            h = bd.health
+            h.link_down = ""
+            h.t_last_data = None
+            h.t_last_heartbeat = None
+            h.t_start = t
+            bd.t_seen_data = bd.t_seen_status = -math.inf
+            h.evaluate(t)
+            out.append(self._health_msg(bd, t))
+        return out
+
+    @property
+    def link_state(self) -> str:
+        """``up``, ``link_down`` or ``bus_off``."""
+        return "bus_off" if self._bus_off else self.link
+
     # ------------------------------------------------------------------ time
 
     def poll(self, t: float) -> Output:
@@ -745,6 +841,7 @@ class Gateway:
             "reboots": h.reboots, "bad_frames": h.bad_frames,
             "cap_baseline_ff": cal.cap_baseline_ff, "ind_baseline_raw": cal.ind_baseline_raw,
             "baseline": bd.baseline,
+            "link": self.link_state, "bus_state": self.bus_state,
         }
 
     def _ack_msg(self, bd: _Board, t: float, command: str, result: str, value: int,
@@ -786,6 +883,11 @@ class Gateway:
             "frames": {str(b): bd.frames for b, bd in self._boards.items()},
             "bad_frames": {str(b): dict(bd.bad) for b, bd in self._boards.items() if bd.bad},
             "counter_gaps": {str(b): bd.gaps for b, bd in self._boards.items() if bd.gaps},
+            "can": {"link": self.link_state, "bus_state": self.bus_state,
+                    "errors": dict(self.can_errors), "link_downs": dict(self.link_downs),
+                    "error_counters": (None if self.can_error_counters is None else
+                                       {"tx": self.can_error_counters[0],
+                                        "rx": self.can_error_counters[1]})},
             "commands": {"sent": self.commands_sent, "rejected": self.commands_rejected,
                          "pending": len(self._pending), "acks_unmatched": self.acks_unmatched,
                          "rebaseline_acks_ignored": self.rebaseline_acks_ignored},

@@ -2,8 +2,9 @@
 
 States (docs/gateway.md, docs/topics.md ``health/<board>``), in order of precedence:
 
-- ``lost``: no heartbeat for ``heartbeat_timeout_s`` (counted from start-up until the
-  first heartbeat, like a CANopen heartbeat consumer);
+- ``lost``: the CAN link is down or the controller bus-off (reason ``link_down`` /
+  ``bus_off``), or no heartbeat for ``heartbeat_timeout_s`` (counted from start-up, or
+  from the link's return, until the first heartbeat, like a CANopen heartbeat consumer);
 - ``fault``: the board reports state fault, a data frame carries sensor error flags
   (held for ``fault_window_s`` after the last one), ``fault_bad_frames`` bad frames of
   this board arrived within ``fault_window_s`` (the newest reason is reported), or the
@@ -40,7 +41,8 @@ class BoardHealth:
     __slots__ = ("board", "stale_s", "heartbeat_timeout_s", "fault_bad_frames",
                  "fault_window_s", "state", "reason", "since", "t_start", "t_last_data",
                  "t_last_heartbeat", "board_state", "fw_version", "temperature_c",
-                 "board_errors", "baseline_ready", "baseline_mismatch", "rebooting",
+                 "board_errors", "baseline_ready", "baseline_mismatch", "link_down",
+                 "rebooting",
                  "reboots", "bad_frames",
                  "_seen_operational", "_bad_times", "_bad_reason", "_sensor_error",
                  "_t_sensor_error")
@@ -64,6 +66,7 @@ class BoardHealth:
         self.board_errors: int | None = None
         self.baseline_ready = False
         self.baseline_mismatch = False
+        self.link_down = ""  # "link_down" / "bus_off" while the CAN link is gone
         self.rebooting = False
         self.reboots = 0
         self.bad_frames = 0
@@ -112,6 +115,8 @@ class BoardHealth:
     # -- state --------------------------------------------------------------------------
 
     def _target(self, t: float) -> tuple[str, str]:
+        if self.link_down:
+            return LOST, self.link_down
         hb = self.t_last_heartbeat if self.t_last_heartbeat is not None else self.t_start
         if t - hb > self.heartbeat_timeout_s:
             return LOST, R_NO_HEARTBEAT
