@@ -261,3 +261,22 @@ def test_the_receive_loop_survives_the_link_going_down_and_reopens_with_backoff(
     assert ok_after and ok_after[0] <= t_up + 0.6
     prox = [p for t, k, p in rec.got if k == topics.proximity(CFG.robot, 3) and t >= down[0]]
     assert all(p["health"] != "ok" for p in prox if p["t_pub"] < 1.7e9 + t_up)
+
+
+def test_the_gateway_unit_restarts_whatever_the_reason_and_never_gives_up() -> None:
+    """systemd.unit(5): StartLimitIntervalSec=0 disables the start rate limit (in [Unit]);
+    systemd.service(5): Restart=always restarts on any exit."""
+    from pathlib import Path
+
+    unit = Path(__file__).resolve().parent.parent / "deploy/systemd/proxgate-gateway.service"
+    section, seen = "", {}
+    for line in unit.read_text().splitlines():
+        line = line.strip()
+        if line.startswith("["):
+            section = line
+        elif "=" in line and not line.startswith("#"):
+            k, v = line.split("=", 1)
+            seen[(section, k)] = v
+    assert seen[("[Unit]", "StartLimitIntervalSec")] == "0"
+    assert seen[("[Service]", "Restart")] == "always"
+    assert float(seen[("[Service]", "RestartSec")]) <= 1.0
