@@ -131,8 +131,8 @@ class GatewayConfig:
     state_dir: str = ""
     # a stored baseline the readings at start-up disagree with by more than this is not
     # used (health fault, reason baseline) until an operator re-baselines
-    baseline_tolerance_ff: float = 2.0
-    baseline_tolerance_ppm: float = 100.0
+    baseline_tolerance_ff: float = 4.0
+    baseline_tolerance_ppm: float = 250.0
     # AUTOSAR E2E Profile 1 MaxDeltaCounterInit: counter jumps accepted after a good frame
     # (2: up to 2 lost frames; the check allows one more per frame received since)
     e2e_max_delta_counter_init: int = 2
