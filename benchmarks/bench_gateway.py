@@ -59,7 +59,7 @@ from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
 from common import config, topics  # noqa: E402
 from gateway.cli import Publishers  # noqa: E402
-from gateway.core import Gateway, fast_data_fields  # noqa: E402
+from gateway.core import Gateway  # noqa: E402
 from protocol import codec, units  # noqa: E402
 
 TARGET_FPS = 100_000
@@ -117,7 +117,7 @@ def make_frames(cfg: config.Config, n: int, t0: float) -> list[can.Message]:
         c += 0.3 * math.sin(i * 1.7)  # deterministic "noise"
         aid, data = codec.encode_data(b, units.cap_ff_to_raw(c), units.ind_uh_to_raw(ind), 0,
                                       counters[b])
-        counters[b] = (counters[b] + 1) % 16
+        counters[b] = (counters[b] + 1) % 15  # P01: 0..14
         frames.append(can.Message(timestamp=t, arbitration_id=aid, data=data,
                                   is_extended_id=False))
     return frames
@@ -133,16 +133,21 @@ def heartbeats(cfg: config.Config, t: float) -> list[can.Message]:
 
 
 def fresh_gateway(cfg: config.Config, frames: list[can.Message]) -> Gateway:
-    """A gateway past start-up: heartbeats seen, baselines learned (learning frames are
-    not part of the measurement)."""
-    gw = Gateway(cfg, t0=frames[0].timestamp - 1.0)
-    for m in heartbeats(cfg, frames[0].timestamp - 1.0):
+    """A gateway past start-up: heartbeats seen, the frames' baselines given (as stored)
+    and verified (those frames are not part of the measurement)."""
+    base = (units.cap_raw_to_ff(units.cap_ff_to_raw(units.CAP_PARASITIC_FF)),
+            float(units.ind_uh_to_raw(units.IND_L_H * 1e6)))
+    t0 = frames[0].timestamp
+    gw = Gateway(cfg, t0=t0 - 1.0, baselines=dict.fromkeys(cfg.board_ids, base))
+    for m in heartbeats(cfg, t0 - 1.0):
         gw.on_message(m)
-    learn = make_frames(cfg, 11 * 20, frames[0].timestamp - 0.5)
-    for m in learn:
-        m2 = can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
-                         data=m.data, is_extended_id=False)
-        gw.on_message(m2)
+    cap, ind = units.cap_ff_to_raw(base[0]), int(base[1])
+    for k in range(20):  # nothing in front: the stored baselines are verified
+        for b in cfg.board_ids:
+            aid, data = codec.encode_data(b, cap, ind, 0, (k - 20) % 15)  # ends at 14
+            gw.on_message(can.Message(timestamp=t0 - 0.5 + 0.01 * k, arbitration_id=aid,
+                                      data=data, is_extended_id=False))
+    assert all(gw.baseline_state(b) == "ok" for b in cfg.board_ids)
     return gw
 
 
@@ -175,10 +180,11 @@ def bench_cantools(frames: list[can.Message], repeat: int) -> list[float]:
 
 
 def bench_decoders(frames: list[can.Message], repeat: int) -> tuple[list[float], list[float]]:
-    """protocol.codec.decode (the general decoder) and the gateway's fast data-frame path
-    (gateway.core.fast_data_fields, the same checks as its inline path), decode only."""
+    """protocol.codec.decode (the general decoder) and protocol.codec.decode_data (the one
+    fast data-frame decode, the gateway's path), decode only."""
     sub = [(m.arbitration_id, bytes(m.data)) for m in frames]
     dec = codec.decode
+    fast = codec.decode_data
     out_codec, out_fast = [], []
     for _ in range(repeat):
         t = time.perf_counter()
@@ -187,7 +193,7 @@ def bench_decoders(frames: list[can.Message], repeat: int) -> tuple[list[float],
         out_codec.append(rate(len(sub), time.perf_counter() - t))
         t = time.perf_counter()
         for aid, data in sub:
-            fast_data_fields(aid, data)
+            fast(aid, data)
         out_fast.append(rate(len(sub), time.perf_counter() - t))
     return out_codec, out_fast
 
@@ -492,7 +498,7 @@ def main() -> int:
 
     print(line("cantools decode_message (baseline)", ct))
     print(line("protocol.codec.decode (decode only)", dec_codec))
-    print(line("gateway data-frame checks (decode only)", dec_fast))
+    print(line("protocol.codec.decode_data (the gateway's path)", dec_fast))
     print(line("gateway core, dict payloads (on_message)", core))
     print(line("gateway core + JSON (on_message_encoded)", core_json))
     print(line("gateway core + JSON + zenoh put (full)", full))

@@ -1,10 +1,11 @@
 """The gateway's pure core: CAN frames in, (zenoh key, payload) pairs out.
 
 ``Gateway(cfg)`` holds every board's calibration, classifier, speed estimator, alive
-counter check and health state machine.  It never reads a clock: ``on_message`` stamps
-``t_rx`` from the frame's (kernel) receive timestamp, ``poll(t)`` runs the timeouts and
-the 1 Hz publications, and the shell (``gateway.cli``) or a lock-step simulation passes the
-time.  Nothing raises on bad input: every frame is counted as decoded (by kind) or as
+counter check and health state machine.  It never reads a clock: the shell
+(``gateway.cli``) or a lock-step simulation passes the time, on a monotonic clock, to
+``on_message`` and ``poll`` (which runs the timeouts and the 1 Hz publications).  The
+frames' kernel stamps (wall clock) are data only (``t_rx``): no timeout compares them.
+Nothing raises on bad input: every frame is counted as decoded (by kind) or as
 dropped (by reason), see ``counts()``.
 
 Payloads are documented in docs/topics.md; ``encode(key, payload)`` renders them as JSON
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,11 +26,12 @@ import can
 
 from common import topics
 from common.config import Config
+from gateway import canerr
 from gateway import health as hm
 from gateway.calibration import (
-    DEFAULT_LEARN_SAMPLES,
     DEFAULT_NOISE_FF,
     DEFAULT_TRACK_TAU_S,
+    DEFAULT_VERIFY_SAMPLES,
     BoardCalibration,
 )
 from gateway.classifier import (
@@ -42,19 +45,25 @@ from gateway.classifier import (
     MaterialClassifier,
 )
 from gateway.speed import ALPHA, MAX_GAP_S, MAX_JUMP_MM, ApproachSpeed
-from protocol import codec, units
+from protocol import codec, e2e, units
 
 SCHEMA_VERSION = 1
 
 #: Why a frame was dropped: the codec's reasons plus the gateway's stateful checks.
-DROP_REASONS = (*codec.REASONS, "counter", "rate", "unknown_board")
+DROP_REASONS = (*codec.REASONS, "counter", "sequence", "rate", "unknown_board")
 #: Frames that decoded, by kind.
 DECODED_KINDS = ("data", "status", "ack", "command")
 #: Drop reasons that are held against the board whose id the frame carries.
-BOARD_FAULT_REASONS = frozenset({"remote_frame", "dlc", "crc", "bad_value", "counter", "rate"})
+BOARD_FAULT_REASONS = frozenset({"remote_frame", "dlc", "crc", "bad_value", "counter",
+                                 "sequence", "rate"})
+#: E2E P01 check state -> drop reason (the usable states are not dropped)
+_E2E_DROP = {e2e.REPEATED: "counter", e2e.ERROR: "counter", e2e.WRONG_SEQUENCE: "sequence"}
 COMMANDS = tuple(codec.COMMAND_CODES)
 #: Samples a board averages for a re-baseline (protocol/proxgate.dbc, PgAck.Value).
 REBASELINE_SAMPLES = 16
+BASELINE_STATES = ("missing", "verifying", "ok", "mismatch")
+REBASELINE_HOWTO = ("`proxgate calibrate --board N`, whose first step re-baselines, or "
+                    "{\"v\":1,\"command\":\"rebaseline\"} on gateway/command/N")
 
 
 @dataclass(frozen=True)
@@ -62,7 +71,7 @@ class GatewayParams:
     """Tunables of the gateway that are not per-robot config (docs/gateway.md)."""
 
     noise_ff: float = DEFAULT_NOISE_FF
-    learn_samples: int = DEFAULT_LEARN_SAMPLES
+    verify_samples: int = DEFAULT_VERIFY_SAMPLES
     presence_exit_ratio: float = 0.8
     baseline_track_tau_s: float = DEFAULT_TRACK_TAU_S
     metal_enter_ppm: float = METAL_ENTER_PPM
@@ -87,21 +96,21 @@ Output = list[tuple[str, dict[str, Any]]]
 
 class _Board:
     __slots__ = ("id", "k_prox", "k_health", "k_ack", "cal", "clf", "speed", "health",
-                 "last_counter", "tokens", "tok_t", "rate_limit", "burst", "prox_seq",
+                 "e2e_data", "e2e_status", "t_seen_data", "t_seen_status", "tokens", "tok_t",
+                 "rate_limit", "burst", "prox_seq",
                  "health_seq", "ack_seq", "frames", "frames_at_stats", "bad", "gaps",
-                 "ind_cache", "ind_base", "ind_k", "rate_hz", "stale_periods", "crc_seed",
-                 "learning")
+                 "ind_cache", "ind_base", "ind_k", "rate_hz", "stale_periods",
+                 "learning", "t_last_rx", "baseline", "tol_ff", "tol_ppm")
 
     def __init__(self, cfg: Config, bid: int, p: GatewayParams, t0: float):
         robot = cfg.robot
         s = cfg.sensors
         self.id = bid
-        self.crc_seed = _crc_seed(codec.data_id(codec.DATA_BASE + bid))
         self.k_prox = topics.proximity(robot, bid)
         self.k_health = topics.health(robot, bid)
         self.k_ack = topics.key(robot, "gateway", "command_ack", bid)
         self.cal = BoardCalibration(cfg.board(bid).calibration, s.max_range_mm,
-                                    noise_ff=p.noise_ff, learn_samples=p.learn_samples,
+                                    noise_ff=p.noise_ff, verify_samples=p.verify_samples,
                                     exit_ratio=p.presence_exit_ratio,
                                     track_tau_s=p.baseline_track_tau_s)
         self.clf = MaterialClassifier(p.metal_enter_ppm, p.metal_exit_ppm, p.human_enter_ppm,
@@ -113,8 +122,19 @@ class _Board:
                                      heartbeat_timeout_s=s.heartbeat_timeout_s,
                                      fault_bad_frames=s.fault_bad_frames,
                                      fault_window_s=s.fault_window_s)
-        self.health.baseline_ready = self.cal.cap_baseline_ff is not None
-        self.last_counter: int | None = None
+        self.tol_ff = cfg.gateway.baseline_tolerance_ff
+        self.tol_ppm = cfg.gateway.baseline_tolerance_ppm
+        #: BASELINE_STATES: missing (none stored: not ok until an operator re-baselines),
+        #: verifying (stored, the first samples are being compared with it), ok, mismatch
+        #: (the readings at start disagreed: not ok until an operator re-baselines)
+        self.baseline = "verifying" if self.cal.ready else "missing"
+        # AUTOSAR E2E P01 receivers of the data and of the status frames (docs/protocol.md)
+        self.e2e_data = e2e.P01Check(cfg.gateway.e2e_max_delta_counter_init)
+        self.e2e_status = e2e.P01Check(cfg.gateway.e2e_max_delta_counter_init)
+        # when a frame of the kind last passed the CRC (used or not): after a silence the
+        # check restarts (P01's WaitForFirstData) instead of calling the jump wrong
+        self.t_seen_data = -math.inf
+        self.t_seen_status = -math.inf
         self.burst = float(p.rate_burst)
         self.tokens = self.burst
         self.tok_t: float | None = None
@@ -130,7 +150,9 @@ class _Board:
         self.ind_cache: dict[int, float] = {}
         self.ind_base = self.cal.ind_baseline_raw
         self.ind_k = (self.ind_base + 0.5) ** 2 if self.ind_base is not None else 0.0
-        self.learning = not self.cal.ready
+        self.t_last_rx: float | None = None
+        self.learning = True
+        self.set_baseline_state(self.baseline)
 
     def set_rate(self, rate_hz: float, factor: float, max_gap_s: float) -> None:
         """The board's data rate in effect: every per-period threshold follows it."""
@@ -154,8 +176,13 @@ class _Board:
             self.ind_base = cal.ind_baseline_raw
             self.ind_cache.clear()
             self.ind_k = (self.ind_base + 0.5) ** 2 if self.ind_base is not None else 0.0
-        self.learning = not cal.ready
-        self.health.baseline_ready = cal.cap_baseline_ff is not None
+
+    def set_baseline_state(self, state: str) -> None:
+        self.baseline = state
+        # every frame goes the checked way until the baseline is known good
+        self.learning = state != "ok"
+        self.health.baseline_ready = state == "ok"
+        self.health.baseline_mismatch = state == "mismatch"
 
     def ind_ppm(self, ind_raw: int) -> float:
         """Inductance shift (ppm) of ``ind_raw`` against the baseline."""
@@ -179,47 +206,8 @@ for _f in range(codec.FLAGS_MASK + 1):
 
 
 
-def _field(name: str) -> tuple[int, int]:
-    f = codec.LAYOUT["data"][name]
-    return f.start, f.mask
-
-
-# The data frame's layout, from the DBC via codec.LAYOUT (the fast path must agree with
-# codec.decode: tests/test_gateway_core.py checks it on random frames).
-_CNT_SH, _CNT_MASK = _field("Counter")
-_M_SH, _M_MASK = _field("Mode")
-_CAP_SH, _CAP_MASK = _field("CapRaw")
-_IND_SH, _IND_MASK = _field("IndRaw")
-_FL_SH = min(codec.LAYOUT["data"][n].start for n in (
-    "CapWatchdog", "CapAmplitude", "IndUnderRange", "IndOverRange", "IndWatchdog",
-    "IndAmplitude"))
-_FL_MASK = codec.FLAGS_MASK
-assert _CNT_MASK == 15, "the alive counter is 4 bits"
-_DATA_MODES = frozenset(k for k, v in codec.MODES.items() if v != "standby")
-_CRC_TABLE = codec.CRC_TABLE
-_from_bytes = int.from_bytes
-
-
-def _crc_seed(data_id: int) -> int:
-    """CRC state after the 2-byte Data ID (codec.crc8's first two steps)."""
-    t = _CRC_TABLE
-    return t[t[0xFF ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)]
-
-
-def fast_data_fields(aid: int, data: bytes) -> tuple[int, int, int, int] | None:
-    """(cap_raw, ind_raw, flags, counter) if the gateway's fast path accepts this data
-    frame, else None (it then asks codec.decode).  For tests of the fast path."""
-    if not codec.DATA_BASE < aid <= codec.DATA_BASE + codec.BOARD_MAX or len(data) != 8:
-        return None
-    if codec.crc8(bytes(data[1:8]), codec.data_id(aid)) != data[0]:
-        return None
-    v = _from_bytes(data, "little")
-    if (v >> _M_SH) & _M_MASK not in _DATA_MODES:
-        return None
-    return ((v >> _CAP_SH) & _CAP_MASK, (v >> _IND_SH) & _IND_MASK, (v >> _FL_SH) & _FL_MASK,
-            (v >> _CNT_SH) & 15)
-
-
+_decode_data = codec.decode_data
+_E2E_OK, _E2E_LOST, _E2E_INITIAL = e2e.OK, e2e.OK_SOME_LOST, e2e.INITIAL
 
 
 def _closed_forms() -> tuple[float, float, bool]:
@@ -268,13 +256,33 @@ class Gateway:
     """The gateway's state for one robot's boards.  Not thread-safe: one caller."""
 
     def __init__(self, cfg: Config, params: GatewayParams | None = None,
-                 t0: float | None = None):
+                 t0: float | None = None,
+                 baselines: Mapping[int, tuple[float, float]] | None = None):
+        """``baselines``: board -> (capacitive fF, inductive raw word), the stored ones."""
         self.cfg = cfg
         self.params = p = params or GatewayParams()
         self.robot = cfg.robot
         self._t0 = t0
         self._boards: dict[int, _Board] = {
             b.id: _Board(cfg, b.id, p, 0.0 if t0 is None else t0) for b in cfg.boards}
+        for bid, (cap_ff, ind_raw) in (baselines or {}).items():
+            bd = self._boards.get(bid)
+            if bd is not None:
+                bd.cal.set_baseline(cap_ff, ind_raw)
+                bd.baselines_changed()
+                bd.set_baseline_state("verifying" if bd.cal.ready else "missing")
+        #: board -> (cap fF, ind raw) adopted from this gateway's own re-baseline, for the
+        #: shell to store (gateway.baselines); the shell empties it
+        self.baseline_updates: dict[int, tuple[float, float]] = {}
+        #: one-line messages for the operator (the shell prints and empties it)
+        self.notices: list[str] = []
+        # the CAN link (docs/gateway.md, "CAN link"): up, or why not
+        self.link = "up"
+        self._bus_off = False
+        self.bus_state = "error_active"
+        self.can_errors: dict[str, int] = {}
+        self.can_error_counters: tuple[int, int] | None = None
+        self.link_downs: dict[str, int] = {}
         self._by_data_id = {codec.DATA_BASE + b: bd for b, bd in self._boards.items()}
         self._prox_keys = frozenset(bd.k_prox for bd in self._boards.values())
         self.k_stats = topics.gateway_stats(cfg.robot)
@@ -285,6 +293,7 @@ class Gateway:
         self.commands_sent = 0
         self.commands_rejected = 0
         self.acks_unmatched = 0
+        self.rebaseline_acks_ignored = 0
         self._stats_seq = 0
         self._token = 0
         # (board, token) -> (command, value, t_sent, request seq, deadline)
@@ -295,6 +304,9 @@ class Gateway:
         self._t_stats: float | None = t0
         self._t_last = 0.0 if t0 is None else t0
         self._render = False
+        #: wall clock minus the core's clock, for the payloads' ``t_pub`` and ``since``
+        #: (the shell sets it; 0 in lock-step simulations, where both are one clock)
+        self.wall_offset = 0.0
 
     # ------------------------------------------------------------------ helpers
 
@@ -317,6 +329,10 @@ class Gateway:
     def calibration(self, board: int) -> BoardCalibration:
         return self._boards[board].cal
 
+    def baseline_state(self, board: int) -> str:
+        """``missing``, ``verifying``, ``ok`` or ``mismatch`` (docs/gateway.md)."""
+        return self._boards[board].baseline
+
     def set_kernel_drops(self, total: int) -> None:
         """The shell's kernel drop count (SO_RXQ_OVFL), reported in the stats."""
         self.kernel_drops = int(total)
@@ -326,7 +342,7 @@ class Gateway:
         return {"total": self.frames_total, "decoded": dict(self.decoded),
                 "dropped": dict(self.dropped)}
 
-    def _drop(self, reason: str, aid: int, t: float, t_pub: float) -> Output:
+    def _drop(self, reason: str, aid: int, t: float) -> Output:
         self.dropped[reason] += 1
         if reason in BOARD_FAULT_REASONS:
             kind = codec.frame_kind(aid)
@@ -336,7 +352,7 @@ class Gateway:
                 h = bd.health
                 h.on_bad_frame(t, reason)
                 if h.evaluate(t):
-                    return [self._health_msg(bd, t_pub)]
+                    return [self._health_msg(bd, t)]
         return []
 
     # ------------------------------------------------------------------ frames
@@ -357,49 +373,52 @@ class Gateway:
     def on_message(self, msg: can.Message, t: float | None = None) -> Output:
         """Check and decode one frame; return what to publish.
 
-        ``t`` is the publish time (``t_pub``); default: the frame's receive timestamp.
+        ``t`` is the core's clock (monotonic seconds) when the frame was received; every
+        timeout, rate and speed runs on it. Default: the frame's timestamp (lock-step
+        simulations have one clock). ``msg.timestamp`` (the kernel's receive stamp, wall
+        clock) is data only: ``t_rx`` in the payloads; a step of the wall clock cannot hide
+        a stale or lost board.
         """
         t_rx = msg.timestamp
         if t is None:
             t = t_rx
         self._t_last = t
         if self._t0 is None:
-            self._start(t_rx)
-        self.frames_total += 1
+            self._start(t)
         aid = msg.arbitration_id
+        if self._bus_off and not msg.is_error_frame:
+            # a valid frame after a bus-off: the controller is back on the bus (restarted
+            # without telling us); the boards still need fresh frames of their own
+            try:
+                codec.decode(aid, msg.data, is_extended_id=msg.is_extended_id,
+                             is_remote_frame=msg.is_remote_frame)
+            except Exception:  # noqa: BLE001 - judged below like any other frame
+                pass
+            else:
+                return self.on_link_up(t, "bus_off") + self.on_message(msg, t)
+        self.frames_total += 1
         bd = self._by_data_id.get(aid)
         if bd is not None and not (msg.is_error_frame or msg.is_remote_frame
                                    or msg.is_extended_id):
-            # fast path for the 100 Hz data frames (see _fast_data_fields); anything it
+            # the 100 Hz data frames: codec.decode_data, the one fast decode; anything it
             # does not accept goes through codec.decode for the verdict
-            d = msg.data
-            if len(d) == 8:
-                tb = _CRC_TABLE
-                c = tb[bd.crc_seed ^ d[1]]
-                c = tb[c ^ d[2]]
-                c = tb[c ^ d[3]]
-                c = tb[c ^ d[4]]
-                c = tb[c ^ d[5]]
-                c = tb[c ^ d[6]]
-                if tb[c ^ d[7]] ^ 0xFF == d[0]:
-                    v = _from_bytes(d, "little")
-                    if (v >> _M_SH) & _M_MASK in _DATA_MODES:
-                        return self._on_data(bd, (v >> _CAP_SH) & _CAP_MASK,
-                                             (v >> _IND_SH) & _IND_MASK,
-                                             (v >> _FL_SH) & _FL_MASK, (v >> _CNT_SH) & 15,
-                                             t_rx, t)
+            f = _decode_data(aid, msg.data)
+            if f is not None:
+                return self._on_data(bd, f[1], f[2], f[3], f[4], t_rx, t)
+        if msg.is_error_frame:
+            return self._on_error_frame(aid, msg.data, t)
         try:
             fr = codec.decode(aid, msg.data, is_extended_id=msg.is_extended_id,
                               is_remote_frame=msg.is_remote_frame,
                               is_error_frame=msg.is_error_frame)
         except codec.DecodeError as e:
-            return self._drop(e.reason, aid, t_rx, t)
+            return self._drop(e.reason, aid, t)
         except Exception:  # noqa: BLE001 - a frame must never crash the gateway
-            return self._drop("bad_value", aid, t_rx, t)
+            return self._drop("bad_value", aid, t)
         if type(fr) is codec.DataFrame:
             bd = self._by_data_id.get(aid)
             if bd is None:
-                return self._drop("unknown_board", aid, t_rx, t)
+                return self._drop("unknown_board", aid, t)
             return self._on_data(bd, fr.cap_raw, fr.ind_raw, fr.flags, fr.counter, t_rx, t)
         bd = self._boards.get(fr.board)
         if type(fr) is codec.CommandFrame:
@@ -407,8 +426,19 @@ class Gateway:
             self.decoded["command"] += 1
             return []
         if bd is None:
-            return self._drop("unknown_board", aid, t_rx, t)
+            return self._drop("unknown_board", aid, t)
         if type(fr) is codec.StatusFrame:
+            if fr.state == "boot":
+                # counters restart at boot: both receivers wait for their first frame
+                bd.e2e_status.reset()
+                bd.e2e_data.reset()
+            elif t - bd.t_seen_status > bd.health.heartbeat_timeout_s:
+                bd.e2e_status.reset()
+            bd.t_seen_status = t
+            st = bd.e2e_status.check(fr.counter)
+            if st not in e2e.USABLE:
+                # a repeated heartbeat is no sign of life (docs/protocol.md)
+                return self._drop(_E2E_DROP[st], aid, t)
             self.decoded["status"] += 1
             return self._on_status(bd, fr, t_rx, t)
         self.decoded["ack"] += 1
@@ -416,26 +446,28 @@ class Gateway:
 
     def _on_data(self, bd: _Board, cap_raw: int, ind_raw: int, flags: int, cnt: int,
                  t_rx: float, t: float) -> Output:
-        # alive counter first: a repeated frame (frozen counter, a babbling transmit loop
+        # E2E check first: a repeated frame (frozen counter, a babbling transmit loop
         # re-sending its last frame) is dropped without using the board's rate budget
-        last = bd.last_counter
-        if last is not None:
-            delta = (cnt - last) & 15
-            if delta == 0:
-                return self._drop("counter", codec.DATA_BASE + bd.id, t_rx, t)
-            if delta != 1:
-                bd.gaps += delta - 1
-        bd.last_counter = cnt
+        chk = bd.e2e_data
+        if t - bd.t_seen_data > bd.health.stale_s:
+            chk.reset()  # silent for a while (link down, board off): a new start
+        bd.t_seen_data = t
+        st = chk.check(cnt)
+        if st is not _E2E_OK:
+            if st is _E2E_LOST:
+                bd.gaps += chk.lost
+            elif st is not _E2E_INITIAL:
+                return self._drop(_E2E_DROP[st], codec.DATA_BASE + bd.id, t)
         # babble guard: token bucket on the receive stamps
         tt = bd.tok_t
         if tt is None:
-            bd.tok_t = t_rx
-        elif t_rx > tt:
-            tok = bd.tokens + (t_rx - tt) * bd.rate_limit
+            bd.tok_t = t
+        elif t > tt:
+            tok = bd.tokens + (t - tt) * bd.rate_limit
             bd.tokens = tok if tok < bd.burst else bd.burst
-            bd.tok_t = t_rx
+            bd.tok_t = t
         if bd.tokens < 1.0:
-            return self._drop("rate", codec.DATA_BASE + bd.id, t_rx, t)
+            return self._drop("rate", codec.DATA_BASE + bd.id, t)
         bd.tokens -= 1.0
         self.decoded["data"] += 1
         bd.frames += 1
@@ -464,11 +496,19 @@ class Gateway:
             # capacitive channel disabled (set_mode ind_only): no distance, a fault
             errs = [*flag_names, "cap_disabled"]
         cap_ff = _cap_ff(cap_raw) if cap_raw > 0 else 0.0
-        if bd.learning and cap_ok:
-            # start-up: learn the baselines (with the inductive channel disabled, cap_only,
-            # the capacitive one suffices: the material is then always the safe default)
-            cal.learn(cap_ff, ind_raw if ind_ok else 0)
-            bd.baselines_changed()
+        if bd.baseline == "verifying" and cap_ok and ind_ok:
+            # start-up: the stored baseline is compared with the first readings, never
+            # replaced by them (someone may stand in front of the board)
+            r = cal.verify(cap_ff, ind_raw, bd.tol_ff, bd.tol_ppm)
+            if r is not None:
+                bd.set_baseline_state("ok" if r else "mismatch")
+                if not r:
+                    self.notices.append(
+                        f"board {bd.id}: the readings at start disagree with its stored "
+                        f"baseline by more than {bd.tol_ff:g} fF / {bd.tol_ppm:g} ppm "
+                        f"(something in front of it, or it changed): not ok (reason "
+                        f"baseline) until re-baselined with nothing within "
+                        f"{cal.max_range_mm:g} mm ({REBASELINE_HOWTO})")
         ppm = bd.ind_ppm(ind_raw) if ind_ok and bd.ind_base is not None else 0.0
         if cap_ok and cal.cap_baseline_ff is not None:
             return self._measure(bd, cnt, cap_ff, ind_raw if ind_ok else 0, ppm, flag_names,
@@ -491,34 +531,36 @@ class Gateway:
         mat = clf.update(present, ppm)
         if mat == NONE:
             dist = None
-            if errs is None and cal.track(t_rx, cap_ff, ind_raw):
+            if errs is None and not bd.learning and cal.track(t, cap_ff, ind_raw):
                 bd.baselines_changed()
         else:
             cal.track_pause()
-            dist = cal.distance(shift, mat)
-            if prev != mat and prev != NONE:
-                # a new curve moves the distance scale: not a motion of the object
-                bd.speed.shift(dist - cal.distance(shift, prev))
-        speed = bd.speed.update(t_rx, dist)
+            # the material is a hint (for the controller's velocity limits): the distance
+            # is read with the most conservative curve whatever the class, since a metal
+            # verdict cannot rule out a hand holding the metal
+            dist = cal.distance(shift, cal.conservative)
+        speed = bd.speed.update(t, dist)
         h = bd.health
         if errs is not None or h.state != "ok":
             return self._publish(bd, cnt, cap_ff, ppm, dist, mat, clf.confirmed, speed,
                                  flag_names, errs, t_rx, t)
         # the common case, inline (the per-frame budget is a few microseconds)
-        if h.t_last_data is None or t_rx > h.t_last_data:
-            h.t_last_data = t_rx
+        if h.t_last_data is None or t > h.t_last_data:
+            h.t_last_data = t
+        bd.t_last_rx = t_rx
         seq = bd.prox_seq
         bd.prox_seq = seq + 1
-        if self._render and _isfinite(t + t_rx + speed + cap_ff + ppm):
+        tp = t + self.wall_offset
+        if self._render and _isfinite(tp + t_rx + speed + cap_ff + ppm):
             # on_message_encoded: the JSON straight from the values (what encode renders)
             if dist is None:
-                return [(bd.k_prox, _PROX_NULL_T % (seq, t, bd.id, t_rx, cnt, _MAT_B[mat],
+                return [(bd.k_prox, _PROX_NULL_T % (seq, tp, bd.id, t_rx, cnt, _MAT_B[mat],
                                                     _BOOL_B[clf.confirmed], speed, cap_ff,
                                                     ppm))]
-            return [(bd.k_prox, _PROX_D_T % (seq, t, bd.id, t_rx, cnt, dist, _MAT_B[mat],
+            return [(bd.k_prox, _PROX_D_T % (seq, tp, bd.id, t_rx, cnt, dist, _MAT_B[mat],
                                              _BOOL_B[clf.confirmed], speed, cap_ff, ppm))]
         return [(bd.k_prox, {
-            "v": 1, "seq": seq, "t_pub": t, "board": bd.id, "t_rx": t_rx, "counter": cnt,
+            "v": 1, "seq": seq, "t_pub": tp, "board": bd.id, "t_rx": t_rx, "counter": cnt,
             "distance_mm": dist, "material": mat, "material_confirmed": clf.confirmed,
             "approach_speed_mm_s": speed, "cap_ff": cap_ff, "ind_shift_ppm": ppm,
             "sensor_flags": flag_names, "health": "ok",
@@ -531,16 +573,18 @@ class Gateway:
         h = bd.health
         out: Output = []
         if errs is None and h.state == "ok":
-            if h.t_last_data is None or t_rx > h.t_last_data:
-                h.t_last_data = t_rx
+            if h.t_last_data is None or t > h.t_last_data:
+                h.t_last_data = t
         else:
-            h.on_data(t_rx, errs)
-            if h.evaluate(t_rx):
+            h.on_data(t, errs)
+            if h.evaluate(t):
                 out.append(self._health_msg(bd, t))
+        bd.t_last_rx = t_rx
         seq = bd.prox_seq
         bd.prox_seq = seq + 1
         out.append((bd.k_prox, {
-            "v": 1, "seq": seq, "t_pub": t, "board": bd.id, "t_rx": t_rx, "counter": cnt,
+            "v": 1, "seq": seq, "t_pub": t + self.wall_offset, "board": bd.id, "t_rx": t_rx,
+            "counter": cnt,
             "distance_mm": dist, "material": mat, "material_confirmed": confirmed,
             "approach_speed_mm_s": speed, "cap_ff": cap_ff,
             "ind_shift_ppm": ppm, "sensor_flags": flag_names, "health": h.state,
@@ -550,44 +594,140 @@ class Gateway:
     def _on_status(self, bd: _Board, fr: codec.StatusFrame, t_rx: float, t: float) -> Output:
         h = bd.health
         was_rebooting = h.rebooting
-        h.on_status(t_rx, fr.state, fr.fw_version, fr.temperature_c, fr.error_count)
+        h.on_status(t, fr.state, fr.fw_version, fr.temperature_c, fr.error_count)
         if h.rebooting and not was_rebooting:
-            # counters restart at boot; the obstacle track restarts with them
-            bd.last_counter = None
+            # the obstacle track restarts with the board
             bd.speed.reset()
             bd.clf.reset()
         if fr.rate_hz:
             bd.set_rate(float(fr.rate_hz), self.params.rate_limit_factor,
                         self.params.speed_max_gap_s)
-        if h.evaluate(t_rx):
+        if h.evaluate(t):
             return [self._health_msg(bd, t)]
         return []
 
     def _on_ack(self, bd: _Board, fr: codec.AckFrame, t_rx: float, t: float) -> Output:
-        pend = self._pending.pop((bd.id, fr.token), None)
-        late = False
-        if pend is None:
-            pend = self._expired.pop((bd.id, fr.token), None)
-            late = pend is not None
+        # Only this gateway's own pending request, matched by board, token and command and
+        # answered before its deadline, may change a baseline: another tool's re-baseline
+        # (or a late answer) would make whatever is in front of the board part of it.
+        key = (bd.id, fr.token)
+        pend = self._pending.get(key)
+        own = late = False
+        if pend is not None and pend[0] == fr.command:
+            del self._pending[key]
+            own = t <= pend[4]
+            late = not own
+        else:
+            pend = self._expired.get(key)
+            if pend is not None and pend[0] == fr.command:
+                del self._expired[key]
+                late = True
+            else:
+                pend = None
         if pend is None:
             self.acks_unmatched += 1
             req_seq = None
             latency = None
         else:
             req_seq = pend[3]
-            latency = t_rx - pend[2]
+            latency = t - pend[2]
         out: Output = []
         if fr.command == "rebaseline" and fr.result == "ok":
-            cap = _safe(units.cap_raw_to_ff, fr.value)
-            ind = float(fr.value2) if fr.value2 > 0 else None
-            bd.cal.set_baseline(cap, ind)
-            bd.reset_tracking()
-            h = bd.health
-            if h.evaluate(t_rx):
-                out.append(self._health_msg(bd, t))
+            if own:
+                cap = _safe(units.cap_raw_to_ff, fr.value)
+                ind = float(fr.value2) if fr.value2 > 0 else None
+                cal = bd.cal
+                cal.set_baseline(cap, ind)
+                bd.reset_tracking()
+                if cal.ready:
+                    # an operator's decision: the new baseline is good, and stored
+                    bd.set_baseline_state("ok")
+                    self.baseline_updates[bd.id] = (cal.cap_baseline_ff,  # type: ignore[assignment]
+                                                    cal.ind_baseline_raw)
+                h = bd.health
+                if h.evaluate(t):
+                    out.append(self._health_msg(bd, t))
+            else:
+                self.rebaseline_acks_ignored += 1
         out.append(self._ack_msg(bd, t, fr.command, fr.result, fr.value, fr.value2, fr.token,
                                  req_seq, latency, late=late))
         return out
+
+    # ------------------------------------------------------------------ the link
+
+    def _on_error_frame(self, can_id: int, data: bytes, t: float) -> Output:
+        """A SocketCAN error frame: counted (dropped as ``error_frame``, by class in the
+        stats); bus-off makes every board lost, a restart ends that (docs/gateway.md)."""
+        self.dropped["error_frame"] += 1
+        classes = canerr.classify(can_id, data)
+        for c in classes:
+            self.can_errors[c] = self.can_errors.get(c, 0) + 1
+        cnt = canerr.error_counters(can_id, data)
+        if cnt is not None:
+            self.can_error_counters = cnt
+        prev = self.bus_state
+        self.bus_state = canerr.next_bus_state(prev, classes)
+        out: Output = []
+        if self.bus_state == "bus_off" and not self._bus_off:
+            out = self.on_link_down(t, "bus_off")
+        elif prev == "bus_off" and self.bus_state != "bus_off":
+            out = self.on_link_up(t, "bus_off")
+        if self.bus_state != prev and not out:
+            # error passive / warning / active again: every board's health says so
+            out = [self._health_msg(bd, t) for bd in self._boards.values()]
+        return out
+
+    def on_link_down(self, t: float, reason: str = "link_down") -> Output:
+        """The CAN link is gone (``link_down``: the interface went down, ENETDOWN;
+        ``bus_off``: the controller left the bus): every board is lost at once, its checks
+        and tracks restart; published now."""
+        if reason == "bus_off":
+            self._bus_off = True
+        else:
+            self.link = reason
+        self.link_downs[reason] = self.link_downs.get(reason, 0) + 1
+        out: Output = []
+        for bd in self._boards.values():
+            h = bd.health
+            h.link_down = reason
+            bd.e2e_data.reset()
+            bd.e2e_status.reset()
+            bd.speed.reset()
+            bd.clf.reset()
+            h.evaluate(t)
+            out.append(self._health_msg(bd, t))
+        return out
+
+    def on_link_up(self, t: float, reason: str = "link_down") -> Output:
+        """The link (or, ``bus_off``, the controller) is back. The boards stay not ok until
+        fresh frames of their own arrive: a heartbeat within the heartbeat timeout from
+        now, and data."""
+        if reason == "bus_off":
+            if not self._bus_off:
+                return []
+            self._bus_off = False
+            if self.bus_state == "bus_off":
+                self.bus_state = "error_active"
+        else:
+            self.link = "up"
+        if self._bus_off or self.link != "up":
+            return []
+        out: Output = []
+        for bd in self._boards.values():
+            h = bd.health
+            h.link_down = ""
+            h.t_last_data = None
+            h.t_last_heartbeat = None
+            h.t_start = t
+            bd.t_seen_data = bd.t_seen_status = -math.inf
+            h.evaluate(t)
+            out.append(self._health_msg(bd, t))
+        return out
+
+    @property
+    def link_state(self) -> str:
+        """``up``, ``link_down`` or ``bus_off``."""
+        return "bus_off" if self._bus_off else self.link
 
     # ------------------------------------------------------------------ time
 
@@ -693,12 +833,15 @@ class Gateway:
         bd.health_seq = seq + 1
         cal = bd.cal
         return bd.k_health, {
-            "v": 1, "seq": seq, "t_pub": t, "board": bd.id, "state": h.state,
-            "reason": h.reason, "since": h.since, "t_last_frame": h.t_last_data,
+            "v": 1, "seq": seq, "t_pub": t + self.wall_offset, "board": bd.id,
+            "state": h.state, "reason": h.reason, "since": h.since + self.wall_offset,
+            "t_last_frame": bd.t_last_rx,
             "board_state": h.board_state, "fw_version": h.fw_version,
             "temperature_c": h.temperature_c, "board_errors": h.board_errors,
             "reboots": h.reboots, "bad_frames": h.bad_frames,
             "cap_baseline_ff": cal.cap_baseline_ff, "ind_baseline_raw": cal.ind_baseline_raw,
+            "baseline": bd.baseline,
+            "link": self.link_state, "bus_state": self.bus_state,
         }
 
     def _ack_msg(self, bd: _Board, t: float, command: str, result: str, value: int,
@@ -707,7 +850,8 @@ class Gateway:
                  late: bool = False) -> tuple[str, dict]:
         seq = bd.ack_seq
         bd.ack_seq = seq + 1
-        p: dict[str, Any] = {"v": 1, "seq": seq, "t_pub": t, "board": bd.id,
+        p: dict[str, Any] = {"v": 1, "seq": seq, "t_pub": t + self.wall_offset,
+                             "board": bd.id,
                              "command": command, "result": result, "value": value,
                              "value2": value2, "token": token, "request_seq": req_seq,
                              "latency_s": latency}
@@ -729,7 +873,7 @@ class Gateway:
         seq = self._stats_seq
         self._stats_seq = seq + 1
         return {
-            "v": 1, "seq": seq, "t_pub": t,
+            "v": 1, "seq": seq, "t_pub": t + self.wall_offset,
             "uptime_s": t - self._t0 if self._t0 is not None else 0.0,
             "frames_total": self.frames_total,
             "decoded": dict(self.decoded),
@@ -739,8 +883,14 @@ class Gateway:
             "frames": {str(b): bd.frames for b, bd in self._boards.items()},
             "bad_frames": {str(b): dict(bd.bad) for b, bd in self._boards.items() if bd.bad},
             "counter_gaps": {str(b): bd.gaps for b, bd in self._boards.items() if bd.gaps},
+            "can": {"link": self.link_state, "bus_state": self.bus_state,
+                    "errors": dict(self.can_errors), "link_downs": dict(self.link_downs),
+                    "error_counters": (None if self.can_error_counters is None else
+                                       {"tx": self.can_error_counters[0],
+                                        "rx": self.can_error_counters[1]})},
             "commands": {"sent": self.commands_sent, "rejected": self.commands_rejected,
-                         "pending": len(self._pending), "acks_unmatched": self.acks_unmatched},
+                         "pending": len(self._pending), "acks_unmatched": self.acks_unmatched,
+                         "rebaseline_acks_ignored": self.rebaseline_acks_ignored},
         }
 
     def encode(self, key: str, payload: dict[str, Any]) -> bytes:
@@ -814,3 +964,27 @@ def _safe(f: Any, x: Any) -> float | None:
     except (ValueError, ZeroDivisionError, OverflowError):
         return None
     return v if math.isfinite(v) else None
+
+
+class FrameClock:
+    """Kernel receive stamps (wall clock) onto the core's monotonic clock.
+
+    ``t = stamp - (wall - monotonic)``, clamped to ``[previous t, now]``: the intervals
+    between frames stay the kernel's (exact for the speed and rate estimates), and a step of
+    the wall clock between a frame's stamping and its reading can neither put it in the
+    future nor reorder it (a forward step makes it look older: the careful side).
+    """
+
+    __slots__ = ("last",)
+
+    def __init__(self) -> None:
+        self.last = -math.inf
+
+    def __call__(self, stamp: float, wall_minus_mono: float, now: float) -> float:
+        t = stamp - wall_minus_mono
+        if t > now:
+            t = now
+        if t < self.last:
+            t = self.last
+        self.last = t
+        return t

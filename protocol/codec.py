@@ -5,10 +5,12 @@ with cantools and derives the start bit and length of every signal, then decodes
 ``int.from_bytes`` and shifts (a few microseconds a frame; cantools' own decode takes
 ~30 us and is the reference in the tests, not the hot path).
 
-Every frame is 8 bytes, standard 11-bit id = base + board (1..15), CRC-8 SAE J1850 in
-byte 0 over the 2-byte Data ID (low byte first) and bytes 1..7 (AUTOSAR E2E profile 1
-style). Data ID = board id for data frames, = the CAN id for status, command and ack
-frames, so that no frame of one kind or board passes the check as another.
+Every frame is 8 bytes, standard 11-bit id = base + board (1..15), protected with AUTOSAR
+E2E Profile 1 (``protocol.e2e``): the P01 CRC-8 (SAE J1850 polynomial, start 0x00, no
+final XOR) in byte 0 over the 2-byte Data ID (mode BOTH, low byte first) and bytes 1..7,
+and a counter 0..14 in bits 8..11 of data and status frames. Data ID = board id for data
+frames, = the CAN id for status, command and ack frames, so that no frame of one kind or
+board passes the check as another.
 """
 
 from __future__ import annotations
@@ -18,15 +20,26 @@ from pathlib import Path
 
 import cantools
 
+from protocol import e2e
+
 DBC_PATH = Path(__file__).with_name("proxgate.dbc")
 
-DATA_BASE = 0x100
-STATUS_BASE = 0x700
-CMD_BASE = 0x600
-ACK_BASE = 0x580
+# In 0x680..0x6DF: neither in CANopen's predefined connection set (CiA 301: NMT 0x000,
+# SYNC/EMCY 0x080..0x0FF, TIME 0x100, PDOs 0x181..0x57F, SDO 0x581..0x67F, heartbeat
+# 0x701..0x77F) nor among its restricted ids (0x001..0x07F, 0x101..0x180, 0x581..0x5FF,
+# 0x601..0x67F, 0x6E0..0x6FF, 0x701..0x77F, 0x780..0x7FF). Data first: lowest id, highest
+# arbitration priority.
+DATA_BASE = 0x680
+STATUS_BASE = 0x690
+CMD_BASE = 0x6A0
+ACK_BASE = 0x6B0
 BOARD_MIN, BOARD_MAX = 1, 15
 FRAME_LEN = 8
-COUNTER_MODULO = 16
+#: docs/protocol.md's version: 2 = AUTOSAR E2E Profile 1 exactly (CRC start 0x00, no final
+#: XOR, counter 0..14) and ids outside CANopen's predefined connection set
+PROTOCOL_VERSION = 2
+COUNTER_MODULO = e2e.COUNTER_MODULO
+COUNTER_MAX = e2e.COUNTER_MAX
 
 REASONS = ("unknown_id", "extended_id", "remote_frame", "error_frame", "dlc", "crc",
            "bad_value")
@@ -145,7 +158,9 @@ def flags_from_names(names: list[str] | tuple[str, ...]) -> int:
 
 
 # ---------------------------------------------------------------------------
-# CRC-8 SAE J1850: poly 0x1D, init 0xFF, xor-out 0xFF, no reflection
+# CRC-8 with the SAE J1850 polynomial 0x1D as AUTOSAR E2E Profile 1 computes it: start
+# value 0x00 and no final XOR (P01 calls the CRC library with start 0xFF and IsFirstCall
+# FALSE, which undoes the library's 0xFF, then XORs the result with 0xFF), no reflection
 
 
 def _crc_table() -> tuple[int, ...]:
@@ -159,19 +174,21 @@ def _crc_table() -> tuple[int, ...]:
 
 
 CRC_TABLE = _crc_table()
+_CRC_INIT = 0x00
+_CRC_XOR_OUT = 0x00
 
 
 def crc8(data: bytes, data_id: int) -> int:
-    """CRC-8 SAE J1850 over the Data ID (2 bytes, low first) then ``data``.
+    """The P01 CRC-8 over the Data ID (2 bytes, low first) then ``data``.
 
     ``data`` is the frame without its CRC byte (bytes 1..7 for proxgate frames).
     """
     t = CRC_TABLE
-    c = t[0xFF ^ (data_id & 0xFF)]
+    c = t[_CRC_INIT ^ (data_id & 0xFF)]
     c = t[c ^ ((data_id >> 8) & 0xFF)]
     for b in data:
         c = t[c ^ b]
-    return c ^ 0xFF
+    return c ^ _CRC_XOR_OUT
 
 
 def data_id(arbitration_id: int) -> int:
@@ -185,7 +202,7 @@ _CRC_SEED: dict[int, int] = {}
 for _b in range(BOARD_MIN, BOARD_MAX + 1):
     for _base in (DATA_BASE, STATUS_BASE, CMD_BASE, ACK_BASE):
         _did = data_id(_base + _b)
-        _CRC_SEED[_base + _b] = CRC_TABLE[CRC_TABLE[0xFF ^ (_did & 0xFF)] ^ (_did >> 8)]
+        _CRC_SEED[_base + _b] = CRC_TABLE[CRC_TABLE[_CRC_INIT ^ (_did & 0xFF)] ^ (_did >> 8)]
 
 
 def _crc_frame(arbitration_id: int, d: bytes) -> int:
@@ -197,7 +214,7 @@ def _crc_frame(arbitration_id: int, d: bytes) -> int:
     c = t[c ^ d[5]]
     c = t[c ^ d[6]]
     c = t[c ^ d[7]]
-    return c ^ 0xFF
+    return c ^ _CRC_XOR_OUT
 
 
 # ---------------------------------------------------------------------------
@@ -324,6 +341,37 @@ _DATA_MODES = {k: v for k, v in MODES.items() if v != "standby"}  # standby send
 _from_bytes = int.from_bytes
 
 
+def decode_data(arbitration_id: int,
+                data: bytes | bytearray) -> tuple[int, int, int, int, int] | None:
+    """``(board, cap_raw, ind_raw, flags, counter)`` of a valid data frame, else ``None``.
+
+    The one fast decode of the 100 Hz data frames: ``decode`` builds its ``DataFrame``
+    from it and the gateway calls it directly (tests/test_protocol.py checks it against
+    cantools' reading of the DBC on random frames). ``None`` for anything that is not a
+    data frame of a board 1..15 with DLC 8, a correct CRC and a mode that sends data;
+    ``decode`` then says why. The alive counter's continuity is the receiver's (``E2E``).
+    """
+    if not _DATA_LO <= arbitration_id <= _DATA_HI or len(data) != 8:
+        return None
+    t = CRC_TABLE
+    c = t[_CRC_SEED[arbitration_id] ^ data[1]]
+    c = t[c ^ data[2]]
+    c = t[c ^ data[3]]
+    c = t[c ^ data[4]]
+    c = t[c ^ data[5]]
+    c = t[c ^ data[6]]
+    if t[c ^ data[7]] ^ _CRC_XOR_OUT != data[0]:
+        return None
+    v = _from_bytes(data, "little")
+    if (v >> _DM_SH) & _DM_MASK not in _DATA_MODES:
+        return None
+    return (arbitration_id - DATA_BASE, (v >> _DC_SH) & _DC_MASK, (v >> _DI_SH) & _DI_MASK,
+            (v >> _FLAGS_START) & FLAGS_MASK, (v >> _DN_SH) & _DN_MASK)
+
+
+_DATA_LO, _DATA_HI = DATA_BASE + BOARD_MIN, DATA_BASE + BOARD_MAX
+
+
 def decode(arbitration_id: int, data: bytes | bytearray, *, is_extended_id: bool = False,
            is_remote_frame: bool = False, is_error_frame: bool = False) -> Frame:
     """Decode one frame, checking id, DLC, CRC and field values; raise ``DecodeError``.
@@ -339,6 +387,11 @@ def decode(arbitration_id: int, data: bytes | bytearray, *, is_extended_id: bool
     k = _KIND_BY_ID.get(arbitration_id)
     if k is None:
         raise DecodeError("unknown_id", f"{arbitration_id:#x}")
+    if k[0] == _K_DATA:
+        f = decode_data(arbitration_id, data)
+        if f is not None:
+            mode = _DATA_MODES[(_from_bytes(data, "little") >> _DM_SH) & _DM_MASK]
+            return _mk_data(f[0], f[1], f[2], f[3], f[4], mode)
     if len(data) != 8:
         raise DecodeError("dlc", f"{arbitration_id:#x}: {len(data)} bytes, expected 8")
     t = CRC_TABLE
@@ -348,16 +401,13 @@ def decode(arbitration_id: int, data: bytes | bytearray, *, is_extended_id: bool
     c = t[c ^ data[4]]
     c = t[c ^ data[5]]
     c = t[c ^ data[6]]
-    if t[c ^ data[7]] ^ 0xFF != data[0]:
+    if t[c ^ data[7]] ^ _CRC_XOR_OUT != data[0]:
         raise DecodeError("crc", f"{arbitration_id:#x}")
     v = _from_bytes(data, "little")
     kind, board = k
     if kind == _K_DATA:
-        mode = _DATA_MODES.get((v >> _DM_SH) & _DM_MASK)
-        if mode is None:
-            raise DecodeError("bad_value", f"{arbitration_id:#x}: mode")
-        return _mk_data(board, (v >> _DC_SH) & _DC_MASK, (v >> _DI_SH) & _DI_MASK,
-                        (v >> _FLAGS_START) & FLAGS_MASK, (v >> _DN_SH) & _DN_MASK, mode)
+        # decode_data accepted neither: id, DLC and CRC are fine, so the mode is not
+        raise DecodeError("bad_value", f"{arbitration_id:#x}: mode")
     if kind == _K_STATUS:
         state = STATES.get((v >> _S_STATE[0]) & _S_STATE[1])
         if state is None:
@@ -427,11 +477,11 @@ def encode_data(board: int, cap_raw: int, ind_raw: int, flags: int, counter: int
             and type(flags) is int and type(counter) is int and m is not None
             and BOARD_MIN <= board <= BOARD_MAX and 0 <= cap_raw <= _DC_MASK
             and 0 <= ind_raw <= _DI_MASK and 0 <= flags <= FLAGS_MASK
-            and 0 <= counter <= _DN_MASK):
+            and 0 <= counter <= COUNTER_MAX):
         _check_board(board)
         if isinstance(mode, bool) or _mode_code(mode) not in _DATA_MODES:
             raise ValueError("mode: a board in standby sends no data frames")
-        _check_int("counter", counter, 0, _DN_MASK)
+        _check_int("counter", counter, 0, COUNTER_MAX)
         _check_int("flags", flags, 0, FLAGS_MASK)
         _check_int("cap_raw", cap_raw, 0, _DC_MASK)
         _check_int("ind_raw", ind_raw, 0, _DI_MASK)
@@ -446,7 +496,7 @@ def encode_data(board: int, cap_raw: int, ind_raw: int, flags: int, counter: int
     c = t[c ^ body[4]]
     c = t[c ^ body[5]]
     c = t[c ^ body[6]]
-    c = t[c ^ body[7]] ^ 0xFF
+    c = t[c ^ body[7]] ^ _CRC_XOR_OUT
     return arb, bytes((c,)) + body[1:]
 
 
@@ -480,7 +530,7 @@ def encode_status(board: int, state: str, fw_version: str, temperature_c: float,
     tq = round(min(max(temperature_c, TEMPERATURE_MIN_C), TEMPERATURE_MAX_C) / _S_TEMP_SCALE)
     if isinstance(error_count, bool) or not isinstance(error_count, int) or error_count < 0:
         raise ValueError(f"error_count: expected an integer >= 0, got {error_count!r}")
-    v = ((_check_int("counter", counter, 0, _S_CNT[1]) << _S_CNT[0])
+    v = ((_check_int("counter", counter, 0, COUNTER_MAX) << _S_CNT[0])
          | (STATE_CODES[state] << _S_STATE[0])
          | (maj << _S_MAJ[0]) | (mi << _S_MIN[0]) | (pa << _S_PAT[0])
          | ((tq & _S_TEMP[1]) << _S_TEMP[0])
@@ -521,9 +571,10 @@ def encode_ack(board: int, command: str | int, result: str, value: int, token: i
 
 
 def counter_next(counter: int) -> int:
+    """The next alive counter: 0..14, wrapping (P01; 15 is never sent)."""
     return (counter + 1) % COUNTER_MODULO
 
 
 def counter_delta(prev: int, cur: int) -> int:
-    """Frames advanced from ``prev`` to ``cur`` modulo 16 (1 = none lost, 0 = repeated)."""
+    """Frames advanced from ``prev`` to ``cur`` modulo 15 (1 = none lost, 0 = repeated)."""
     return (cur - prev) % COUNTER_MODULO

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common import config, topics
-from gateway.core import DROP_REASONS, Gateway, GatewayParams, fast_data_fields
+from gateway.core import DROP_REASONS, Gateway, GatewayParams
 from protocol import codec, units
 
 CFG = config.load()
@@ -46,13 +46,13 @@ class Board:
         ind_raw = ind_raw_for_ppm(ind_ppm)
         aid, data = codec.encode_data(self.bid, units.cap_ff_to_raw(cap_ff), ind_raw, flags,
                                       self.counter)
-        self.counter = (self.counter + 1) % 16
+        self.counter = (self.counter + 1) % 15
         return msg(aid, data, t)
 
     def status(self, t: float, state: str = "operational", rate_hz: int = 100) -> can.Message:
         aid, data = codec.encode_status(self.bid, state, "1.2.3", 31.5, 0, self.scounter,
                                         rate_hz=rate_hz)
-        self.scounter = (self.scounter + 1) % 16
+        self.scounter = (self.scounter + 1) % 15
         return msg(aid, data, t)
 
 
@@ -65,8 +65,8 @@ def by_key(out: list[tuple[str, dict]], kind: str) -> list[dict]:
 
 
 def started(boards: tuple[int, ...] = (3,), learn: bool = True) -> tuple[Gateway, dict, float]:
-    """A gateway whose boards are operational and calibrated, at time t."""
-    gw = Gateway(CFG, t0=T0)
+    """A gateway whose boards are operational, with their stored baselines verified."""
+    gw = Gateway(CFG, t0=T0, baselines={b: (BASE_C, BASE_L) for b in boards})
     sims = {b: Board(b) for b in boards}
     t = T0
     for b in boards:
@@ -81,34 +81,30 @@ def started(boards: tuple[int, ...] = (3,), learn: bool = True) -> tuple[Gateway
 # --------------------------------------------------------------------------- decoding
 
 
-@settings(max_examples=300, deadline=None)
-@given(board=st.integers(0, 16), raw=st.binary(min_size=0, max_size=9),
-       fix_crc=st.booleans(), mode=st.integers(0, 3))
-def test_fast_path_agrees_with_codec_decode(board: int, raw: bytes, fix_crc: bool,
-                                            mode: int) -> None:
-    aid = codec.DATA_BASE + board
-    data = bytearray(raw)
-    if len(data) == 8:
-        v = int.from_bytes(data, "little")
-        f = codec.LAYOUT["data"]["Mode"]
-        v = (v & ~(f.mask << f.start)) | (mode << f.start)
-        data = bytearray(v.to_bytes(8, "little"))
-        if fix_crc and 1 <= board <= 15:
-            data[0] = codec.crc8(bytes(data[1:]), codec.data_id(aid))
-    try:
-        fr = codec.decode(aid, bytes(data))
-    except codec.DecodeError:
-        fr = None
-    fast = fast_data_fields(aid, bytes(data))
-    if isinstance(fr, codec.DataFrame):
-        assert fast == (fr.cap_raw, fr.ind_raw, fr.flags, fr.counter)
-    else:
-        assert fast is None
+def test_the_gateway_decodes_data_frames_with_the_codecs_one_fast_path(monkeypatch) -> None:
+    # the property test against cantools runs on codec.decode_data
+    # (tests/test_protocol.py::test_decode_data_matches_cantools_on_random_frames); this
+    # checks that the gateway's data frames really go through it
+    import gateway.core as core
+
+    seen: list[tuple[int, bytes]] = []
+
+    def spy(aid: int, data: bytes) -> tuple[int, int, int, int, int] | None:
+        seen.append((aid, bytes(data)))
+        return codec.decode_data(aid, data)
+
+    monkeypatch.setattr(core, "_decode_data", spy)
+    gw = Gateway(CFG, t0=T0)
+    aid, data = codec.encode_data(3, 600000, 1900000, 0, 0)
+    out = gw.on_message(msg(aid, data, T0 + 0.01))
+    assert seen == [(aid, data)]
+    (p,) = by_key(out, "proximity")
+    assert p["counter"] == 0
 
 
 @settings(max_examples=200, deadline=None)
 @given(cap=st.integers(1, codec.CAP_RAW_MAX), ind=st.integers(1, codec.IND_RAW_MAX),
-       flags=st.integers(0, codec.FLAGS_MASK), counter=st.integers(0, 15))
+       flags=st.integers(0, codec.FLAGS_MASK), counter=st.integers(0, 14))
 def test_core_reports_the_decoded_fields(cap: int, ind: int, flags: int, counter: int) -> None:
     gw = Gateway(CFG, t0=T0)
     aid, data = codec.encode_data(5, cap, ind, flags, counter)
@@ -147,25 +143,74 @@ def test_bad_frames_counted_by_reason_and_never_raised() -> None:
     assert set(c["dropped"]) == set(DROP_REASONS)
 
 
-def test_alive_counter_repeat_dropped_gap_counted_wrap_accepted() -> None:
+def test_alive_counter_checked_as_e2e_profile_1() -> None:
+    """AUTOSAR E2E P01 on the data frames (gateway.e2e_max_delta_counter_init 2)."""
     gw, sims, t = started()
     b = sims[3]
     m1 = b.data(t + 0.01)
     assert by_key(gw.on_message(m1), "proximity")
-    # the same counter again (a frozen counter): dropped
-    m_rep = msg(m1.arbitration_id, bytes(m1.data), t + 0.02)
+    # the same counter again (a frozen counter): REPEATED, dropped
+    m_rep = msg(m1.arbitration_id, bytes(m1.data), t + 0.015)
     assert not by_key(gw.on_message(m_rep), "proximity")
     assert gw.counts()["dropped"]["counter"] == 1
-    # skip 3 frames: accepted, 3 counted as lost
-    for _ in range(3):
+    # 2 frames lost: OK_SOME_LOST, used, 2 counted as lost
+    for _ in range(2):
         b.data(t)
-    assert by_key(gw.on_message(b.data(t + 0.03)), "proximity")
-    assert gw.stats(t + 0.03)["counter_gaps"] == {"3": 3}
-    # wrap 15 -> 0 over many frames: all accepted
+    assert by_key(gw.on_message(b.data(t + 0.02)), "proximity")
+    assert gw.stats(t + 0.02)["counter_gaps"] == {"3": 2}
+    # a jump of 6 right after a good frame: WRONG_SEQUENCE, dropped
+    for _ in range(5):
+        b.data(t)
+    assert not by_key(gw.on_message(b.data(t + 0.025)), "proximity")
+    assert gw.counts()["dropped"]["sequence"] == 1
+    # counter 15 is not a P01 counter: ERROR, dropped (sealed by hand: encoders refuse it)
+    raw = bytearray(b.data(t + 0.03).data)
+    raw[1] = (raw[1] & 0xF0) | 15
+    raw[0] = codec.crc8(bytes(raw[1:]), 3)
+    assert not by_key(gw.on_message(msg(codec.DATA_BASE + 3, bytes(raw), t + 0.03)),
+                      "proximity")
+    assert gw.counts()["dropped"]["counter"] == 2
+    # after a silence longer than the stale timeout the check starts again (INITIAL)
+    for _ in range(7):
+        b.data(t)
+    assert by_key(gw.on_message(b.data(t + 0.5)), "proximity")
+    # the wrap 14 -> 0 over many frames: all used
     n0 = gw.counts()["decoded"]["data"]
     for k in range(40):
-        gw.on_message(b.data(t + 0.04 + 0.01 * k))
+        gw.on_message(b.data(t + 0.51 + 0.01 * k))
     assert gw.counts()["decoded"]["data"] == n0 + 40
+
+
+def test_status_frames_counter_is_checked() -> None:
+    """The heartbeat's counter is checked like the data frames': a repeated heartbeat (a
+    transmit loop re-sending its last one) is no sign of life."""
+    gw, sims, t = started()
+    b = sims[3]
+    hb = b.status(t + 0.1)
+    gw.on_message(hb)
+    assert gw.counts()["dropped"]["counter"] == 0
+    n = gw.counts()["decoded"]["status"]
+    for k in range(1, 6):  # the same heartbeat every 0.4 s
+        gw.on_message(msg(hb.arbitration_id, bytes(hb.data), t + 0.1 + 0.4 * k))
+        gw.on_message(b.data(t + 0.1 + 0.4 * k))
+    assert gw.counts()["decoded"]["status"] == n
+    assert gw.counts()["dropped"]["counter"] == 5
+    # no valid heartbeat for 1.5 s: lost, although repeated ones (and data) kept coming
+    gw.poll(t + 2.11)
+    assert gw.health_state(3) == "lost"
+    # a jump in the heartbeats' counter right after a good one: WRONG_SEQUENCE
+    gw2, sims2, t2 = started()
+    b2 = sims2[3]
+    gw2.on_message(b2.status(t2 + 0.1))
+    for _ in range(6):
+        b2.status(t2)
+    gw2.on_message(b2.status(t2 + 0.2))
+    assert gw2.counts()["dropped"]["sequence"] == 1
+    # a boot heartbeat restarts both checks: counter 0 is fine
+    b2.scounter = b2.counter = 0
+    gw2.on_message(b2.status(t2 + 0.3, "boot"))
+    assert by_key(gw2.on_message(b2.data(t2 + 0.31)), "proximity")
+    assert gw2.counts()["dropped"]["sequence"] == 1
 
 
 def test_frozen_counter_is_a_fault_and_the_board_goes_stale() -> None:
@@ -199,20 +244,22 @@ def test_distance_of_a_human_matches_the_curve(d: float) -> None:
     assert p["health"] == "ok"
 
 
-def test_metal_close_up_is_metal_with_the_metal_curve_after_debounce() -> None:
+def test_metal_close_up_is_metal_as_a_hint_and_read_with_the_conservative_curve() -> None:
     gw, sims, t = started()
     outs = []
     for k in range(6):
-        (p,) = by_key(gw.on_message(sims[3].data(t + 0.01 * (k + 1), 20.0, "metal", -5000.0)),
+        (p,) = by_key(gw.on_message(sims[3].data(t + 0.01 * (k + 1), 50.0, "metal", -5000.0)),
                       "proximity")
         outs.append(p)
     mats = [p["material"] for p in outs]
     assert mats[0] == "human"  # at once, as the safe class
     assert mats[-1] == "metal"
     assert mats.index("metal") == GatewayParams().debounce - 1
-    assert outs[-1]["distance_mm"] == pytest.approx(20.0, abs=0.1)
-    # read with the human curve before the verdict: nearer than it is (conservative)
-    assert outs[0]["distance_mm"] < 20.0
+    # metal is a hint for the velocity limits; the distance stays on the human curve (a
+    # metal verdict cannot rule out the hand holding it): nearer than it is, before and
+    # after the verdict
+    for p in outs:
+        assert p["distance_mm"] == pytest.approx(50.0 - LAM * math.log(A_M / A_H), abs=0.1)
 
 
 def test_metal_far_away_reads_as_human_nearer_than_it_is() -> None:
@@ -253,23 +300,49 @@ def test_material_change_does_not_read_as_motion() -> None:
     assert max(abs(s) for s in speeds) < 1.0
 
 
-def test_baseline_learned_at_start_and_board_not_ok_before() -> None:
-    gw = Gateway(CFG, t0=T0)
+def test_stored_baseline_is_verified_at_start_never_replaced() -> None:
+    gw = Gateway(CFG, t0=T0, baselines={3: (BASE_C, BASE_L)})
     b = Board(3)
     gw.on_message(b.status(T0))
-    learn = GatewayParams().learn_samples
+    n = GatewayParams().verify_samples
     outs = []
-    for k in range(learn + 2):
-        outs += gw.on_message(b.data(T0 + 0.01 * (k + 1), cap_ff=BASE_C + 0.1 * (k % 3)))
+    for k in range(n + 2):
+        outs += gw.on_message(b.data(T0 + 0.01 * (k + 1), cap_ff=BASE_C + 0.5 * (k % 3)))
     prox = by_key(outs, "proximity")
-    assert all(p["health"] == "unknown" for p in prox[:learn - 1])
-    # before the baseline: the nearest, most careful reading
-    assert prox[0]["distance_mm"] == 0.0 and prox[0]["material"] == "human"
+    assert all(p["health"] == "unknown" for p in prox[:n - 1])
     assert prox[-1]["health"] == "ok" and prox[-1]["distance_mm"] is None
-    assert gw.calibration(3).cap_baseline_ff == pytest.approx(BASE_C + 0.1, abs=0.2)
+    assert gw.baseline_state(3) == "ok"
+    # compared, not adopted (the drift filter has had two samples since: 30 s time constant)
+    assert gw.calibration(3).cap_baseline_ff == pytest.approx(BASE_C, abs=0.01)
     states = [(h["state"], h["reason"]) for h in by_key(outs, "health")]
-    assert states[-1] == ("ok", "")
-    assert ("unknown", "baseline") in states
+    assert states[-1] == ("ok", "") and ("unknown", "baseline") in states
+
+
+def test_no_stored_baseline_is_never_ok_until_an_operator_rebaselines() -> None:
+    gw = Gateway(CFG, t0=T0)  # the default config stores no baseline
+    b = Board(3)
+    gw.on_message(b.status(T0))
+    outs = []
+    for k in range(300):
+        tk = T0 + 0.01 * (k + 1)
+        if k % 50 == 0:
+            outs += gw.on_message(b.status(tk))
+        outs += gw.on_message(b.data(tk))
+    prox = by_key(outs, "proximity")
+    # nothing is learned: the nearest, most careful reading, and never ok
+    assert all(p["health"] == "unknown" and p["distance_mm"] == 0.0 for p in prox)
+    assert gw.baseline_state(3) == "missing" and gw.calibration(3).cap_baseline_ff is None
+    (h,) = [p for k, p in gw.poll(T0 + 3.01) if k == topics.health(ROBOT, 3)]
+    assert (h["state"], h["reason"], h["baseline"]) == ("unknown", "baseline", "missing")
+    # the operator re-baselines (nothing in front): adopted, ok, and handed over to store
+    fr = codec.decode(*_aid_data(gw.command(3, "rebaseline", 0, T0 + 3.01)))
+    aid, data = codec.encode_ack(3, "rebaseline", "ok", units.cap_ff_to_raw(BASE_C), fr.token,
+                                 BASE_L)
+    gw.on_message(msg(aid, data, T0 + 3.2))
+    assert gw.baseline_state(3) == "ok"
+    assert gw.baseline_updates == {3: (pytest.approx(BASE_C, abs=0.1), BASE_L)}
+    (p,) = by_key(gw.on_message(b.data(T0 + 3.21, 100.0)), "proximity")
+    assert p["health"] == "ok" and p["distance_mm"] == pytest.approx(100.0, abs=0.5)
 
 
 def test_sensor_error_flag_is_fault_and_cap_error_reads_nearest() -> None:
@@ -382,6 +455,56 @@ def test_command_frame_and_ack_and_rebaseline() -> None:
     # the old baseline plus 40 fF is now nothing
     (p,) = by_key(gw.on_message(sims[3].data(t + 0.21, cap_ff=new_c)), "proximity")
     assert p["distance_mm"] is None
+
+
+def test_only_the_gateways_own_pending_rebaseline_is_adopted() -> None:
+    """A human at 60 mm must stay at 60 mm whatever re-baseline acks appear on the bus:
+    another tool's (token not pending), one for another command, a late one."""
+    gw, sims, t = started()
+    b = sims[3]
+    key_ack = topics.key(ROBOT, "gateway", "command_ack", 3)
+
+    def reading(tk: float) -> dict:
+        (p,) = by_key(gw.on_message(b.data(tk, 60.0, "human", 200.0)), "proximity")
+        return p
+
+    for k in range(5):
+        p = reading(t + 0.01 * (k + 1))
+    assert (round(p["distance_mm"]), p["material"], p["health"]) == (60, "human", "ok")
+    t += 0.05
+    # what a board averaging with the human in front would answer
+    here_c = BASE_C + A_H * math.exp(-60.0 / LAM)
+    cap_raw, ind_l = units.cap_ff_to_raw(here_c), ind_raw_for_ppm(200.0)
+
+    def ack(tok: int, tk: float, command: str = "rebaseline") -> list[dict]:
+        aid, data = codec.encode_ack(3, command, "ok", cap_raw, tok, ind_l)
+        return [p for k, p in gw.on_message(msg(aid, data, tk)) if k == key_ack]
+
+    # 1) unrequested: no request of ours pending
+    ack(200, t + 0.01)
+    assert reading(t + 0.02)["distance_mm"] == pytest.approx(60.0, abs=0.5)
+    # 2) a pending set_rate answered by a rebaseline ack with its token: not ours either
+    fr = codec.decode(*_aid_data(gw.command(3, "set_rate", 50, t + 0.02)))
+    ack(fr.token, t + 0.03)
+    assert reading(t + 0.04)["distance_mm"] == pytest.approx(60.0, abs=0.5)
+    # 3) our own rebaseline, answered after its deadline (1 s + 16 samples): late
+    fr = codec.decode(*_aid_data(gw.command(3, "rebaseline", 0, t + 0.04)))
+    for k in range(5, 130):
+        reading(t + 0.01 * k)
+    (late,) = ack(fr.token, t + 1.31)
+    assert late.get("late") is True
+    p = reading(t + 1.32)
+    assert p["distance_mm"] == pytest.approx(60.0, abs=0.5) and p["health"] == "ok"
+    assert gw.stats(t + 1.32)["commands"]["rebaseline_acks_ignored"] == 3
+    # 4) our own, in time: adopted (the operator asked for it)
+    fr = codec.decode(*_aid_data(gw.command(3, "rebaseline", 0, t + 1.33)))
+    (a,) = ack(fr.token, t + 1.5)
+    assert a["result"] == "ok" and "late" not in a
+    assert gw.calibration(3).cap_baseline_ff == pytest.approx(units.cap_raw_to_ff(cap_raw))
+
+
+def _aid_data(m: can.Message) -> tuple[int, bytes]:
+    return m.arbitration_id, bytes(m.data)
 
 
 def test_command_timeout_and_rejections() -> None:

@@ -19,26 +19,29 @@ VECTORS = json.loads((codec.DBC_PATH.parent / "test_vectors.json").read_text())
 
 
 def crc8_bitwise(data: bytes, data_id: int) -> int:
-    """An independent CRC-8 SAE J1850 (bit by bit), for checking the table version."""
-    c = 0xFF
+    """An independent P01 CRC-8 (SAE J1850 polynomial, start 0x00, no final XOR), bit by
+    bit, for checking the table version."""
+    c = 0x00
     for byte in bytes((data_id & 0xFF, data_id >> 8)) + bytes(data):
         c ^= byte
         for _ in range(8):
             c = ((c << 1) ^ 0x1D) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-    return c ^ 0xFF
+    return c
 
 
 boards = st.integers(codec.BOARD_MIN, codec.BOARD_MAX)
-counters = st.integers(0, 15)
+counters = st.integers(0, 14)
 
 
 # --- CRC --------------------------------------------------------------------
 
 
 def test_crc_standard_check_value():
-    # CRC-8/SAE-J1850 of "123456789" is 0x4B; the Data ID supplies the first two bytes
-    assert codec.crc8(b"3456789", 0x3231) == 0x4B
-    assert crc8_bitwise(b"3456789", 0x3231) == 0x4B
+    # the J1850 polynomial with start 0x00 and no final XOR (P01's) is catalogued as
+    # CRC-8/GSM-A: check value of "123456789" 0x37; the Data ID supplies the first two
+    # bytes (tests/test_e2e_p01.py checks against crccheck and autosar-e2e)
+    assert codec.crc8(b"3456789", 0x3231) == 0x37
+    assert crc8_bitwise(b"3456789", 0x3231) == 0x37
 
 
 @given(st.binary(min_size=0, max_size=16), st.integers(0, 0xFFFF))
@@ -168,10 +171,10 @@ def test_flags():
 
 
 def test_counter_helpers():
-    assert codec.counter_next(15) == 0 and codec.counter_next(3) == 4
-    assert codec.counter_delta(15, 0) == 1
+    assert codec.counter_next(14) == 0 and codec.counter_next(3) == 4  # P01: 0..14
+    assert codec.counter_delta(14, 0) == 1
     assert codec.counter_delta(4, 4) == 0
-    assert codec.counter_delta(14, 1) == 3
+    assert codec.counter_delta(13, 1) == 3
 
 
 # --- decode errors ----------------------------------------------------------
@@ -270,6 +273,36 @@ def test_fast_decode_matches_cantools_on_random_frames(kind, board, body):
             kind == "status" and s["State"] not in codec.STATES)
         return
     assert got == _expected_from_cantools(kind, board, s)
+
+
+@settings(max_examples=600)
+@given(st.integers(codec.DATA_BASE - 2, codec.DATA_BASE + 17), st.binary(min_size=0, max_size=9),
+       st.booleans(), st.integers(0, 3))
+def test_decode_data_matches_cantools_on_random_frames(arb, raw, seal, mode):
+    """codec.decode_data (the gateway's data-frame path) against cantools' reading of the
+    DBC and an independent bitwise CRC: same fields when valid, None otherwise."""
+    data = bytearray(raw)
+    if len(data) == 8:
+        f = codec.LAYOUT["data"]["Mode"]
+        v = int.from_bytes(data, "little")
+        data = bytearray(((v & ~(f.mask << f.start)) | (mode << f.start)).to_bytes(8, "little"))
+        if seal:
+            data[0] = crc8_bitwise(bytes(data[1:]), (arb - codec.DATA_BASE) & 0xFFFF)
+    data = bytes(data)
+    got = codec.decode_data(arb, data)
+    board = arb - codec.DATA_BASE
+    if not (codec.BOARD_MIN <= board <= codec.BOARD_MAX and len(data) == 8
+            and crc8_bitwise(data[1:], board & 0xFFFF) == data[0]):
+        assert got is None
+        return
+    s = _cantools_fields("data", data)
+    if s["Mode"] == 3:  # standby sends no data: not a data frame a receiver may use
+        assert got is None
+        return
+    flags = sum(codec.FLAG_BITS[n] for sig, n in codec._FLAG_SIGNALS if s[sig])
+    assert got == (board, s["CapRaw"], s["IndRaw"], flags, s["Counter"])
+    # and codec.decode builds its DataFrame from the same function
+    assert codec.decode(arb, data) == codec.DataFrame(*got, codec.MODES[s["Mode"]])
 
 
 @given(boards, st.integers(0, codec.CAP_RAW_MAX), st.integers(0, codec.IND_RAW_MAX),
@@ -385,3 +418,27 @@ def test_ind_shift_ppm_sign():
         units.ind_raw_to_uh(0)
     with pytest.raises(ValueError):
         units.cap_raw_to_ff(0)
+
+
+# --- identifiers ------------------------------------------------------------
+
+# CiA 301 (CANopen application layer), the predefined connection set and the restricted
+# CAN-IDs, for node ids 1..127
+CANOPEN_PREDEFINED = [(0x000, 0x000, "NMT"), (0x080, 0x080, "SYNC"), (0x081, 0x0FF, "EMCY"),
+                      (0x100, 0x100, "TIME"), (0x181, 0x57F, "PDO"), (0x581, 0x5FF, "SDO tx"),
+                      (0x601, 0x67F, "SDO rx"), (0x701, 0x77F, "heartbeat")]
+CANOPEN_RESTRICTED = [(0x001, 0x07F), (0x101, 0x180), (0x581, 0x5FF), (0x601, 0x67F),
+                      (0x6E0, 0x6FF), (0x701, 0x77F), (0x780, 0x7FF)]
+
+
+def test_ids_are_outside_canopens_predefined_connection_set():
+    for aid in sorted(codec.KNOWN_IDS):
+        for lo, hi, what in CANOPEN_PREDEFINED:
+            assert not lo <= aid <= hi, f"{aid:#x} is CANopen's {what}"
+        for lo, hi in CANOPEN_RESTRICTED:
+            assert not lo <= aid <= hi, f"{aid:#x} is a CANopen restricted id"
+    # data frames win arbitration over the other kinds
+    assert max(codec.DATA_BASE + b for b in range(1, 16)) < min(
+        base + 1 for base in (codec.STATUS_BASE, codec.CMD_BASE, codec.ACK_BASE))
+    assert {m.frame_id for m in DB.messages} == {codec.DATA_BASE, codec.STATUS_BASE,
+                                                 codec.CMD_BASE, codec.ACK_BASE}
