@@ -31,6 +31,10 @@ JOINT_SPEED_FRACTION = 0.5
 JOINT_ACCEL_FRACTION = 0.5
 MIN_SEGMENT_SAMPLES = 16
 SAMPLE_STEP_RAD = 0.02   # at most this much joint motion between two path samples
+# A waypoint closer than this to the previous one (every joint) is already reached: no
+# segment, no dwell.  A held arm drifts by about 1e-5 rad while the controller waits for
+# its inputs; a segment of that drift used to add a whole dwell before the task started.
+AT_WAYPOINT_RAD = 1e-4
 
 
 @dataclass(slots=True)
@@ -103,7 +107,7 @@ class JointTrajectory:
         t = 0.0
         arrivals = [0.0]  # when the reference reaches each waypoint
         for i in range(len(wps) - 1):
-            if np.max(np.abs(wps[i + 1] - wps[i])) < 1e-9:
+            if np.max(np.abs(wps[i + 1] - wps[i])) < AT_WAYPOINT_RAD:
                 arrivals.append(t)
                 continue
             seg = self._plan(wps[i], wps[i + 1], t)

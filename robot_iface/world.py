@@ -465,8 +465,8 @@ class OpenLoopPath:
 
     Each segment runs at one constant joint velocity, as fast as the joint limits and
     ``max_tcp_speed`` allow (the TCP speed, sampled along the segment through ``fk``,
-    never exceeds it), with ``dwell_s`` at rest on every waypoint.  This is what the arm
-    does without a controller reacting to obstacles: scenarios are checked against it
+    never exceeds it), with ``dwell_s`` at rest on every waypoint it reaches.  This is what
+    the arm does without a controller reacting to obstacles: scenarios are checked against it
     (an obstacle must be hit, or come within the desired distance, on this path).
     """
 
@@ -484,8 +484,10 @@ class OpenLoopPath:
             t_joint = float(np.max(np.abs(b - a) / qd_max))
             durations.append(max(t_tcp, t_joint, 1e-6))
         self.durations = np.array(durations)
-        # segment k moves during [start_k, start_k + durations_k), after a dwell
-        self.starts = np.array([self.dwell_s * (k + 1) + float(np.sum(self.durations[:k]))
+        # segment k moves during [start_k, start_k + durations_k), after the dwell on the
+        # waypoint the previous segment reached (none at the start: the arm is there
+        # already, as the controller's reference trajectory)
+        self.starts = np.array([self.dwell_s * k + float(np.sum(self.durations[:k]))
                                 for k in range(len(durations))])
 
     @property

@@ -217,7 +217,9 @@ def test_open_loop_path_respects_the_tcp_speed_and_ends_on_the_last_waypoint():
         assert speed.max() <= 1.0 * 1.02
         assert speed.max() > 0.9  # and it does go that fast somewhere
         assert np.allclose(path.position(path.duration + 1.0), tr.waypoints[-1])
-        assert not np.any(path.velocity(0.5 * tr.dwell_s))
+        assert np.any(path.velocity(0.01))  # no dwell at the start: the arm is there
+        t1 = path.starts[0] + path.durations[0]
+        assert not np.any(path.velocity(t1 + 0.5 * tr.dwell_s))  # it dwells where it arrives
         for t in ts[::50]:
             assert np.all(np.abs(path.velocity(t)) <= arm.qd_max + 1e-12)
 

@@ -115,3 +115,14 @@ def test_cli_rejects_unknown_scenario() -> None:
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "scenario" in out.stderr and "static-metal" in out.stderr
+
+
+def test_the_arm_starts_the_task_at_once() -> None:
+    """The sensors are warmed up before the task clock starts (the boards boot and the
+    gateway learns their baselines first), and a start pose on the first waypoint adds no
+    dwell: the controller runs from the first tick and the TCP is under way within 0.1 s
+    (it once stood still for the first 0.78 s of every run)."""
+    r, log = run("static-metal", duration=0.3)
+    assert log.mode[0] == "run"
+    k = next(i for i, v in enumerate(log.tcp_speed_m_s) if v > 0.01)
+    assert log.t[k] <= 0.1, log.t[k]

@@ -130,3 +130,15 @@ def test_bad_points_fn_rejected() -> None:
     with pytest.raises(ValueError):
         JointTrajectory([[0.0] * 6, [0.5] * 6], lambda q: np.full((2, 3), np.nan), 0.3,
                         QD_MAX, 8.0, 2.5)
+
+
+def test_a_start_pose_a_hair_off_the_first_waypoint_adds_no_dwell(kin: Kinematics) -> None:
+    """A held arm drifts ~1e-5 rad while the controller waits for its inputs; planning from
+    there must not add a segment of that drift and a whole dwell before the task starts
+    (it once made every simulated run stand still for 0.3 s more)."""
+    wps = [np.array([-0.5, -1.4, 2.2, -2.371, -1.571, 0.0]),
+           np.array([-0.5, -1.6, 1.9, -1.871, -1.571, 0.0])]
+    q = wps[0] + np.array([1e-5, -2e-5, 1e-5, 0.0, 0.0, 0.0])
+    tr = JointTrajectory([q, *wps], points_of(kin), 0.3, QD_MAX, 8.0, 2.5, dwell_s=0.3)
+    assert tr.arrivals[1] == 0.0
+    assert np.max(np.abs(tr.sample(0.05).qd)) > 0.0  # moving at once, not dwelling

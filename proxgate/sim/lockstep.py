@@ -11,6 +11,14 @@ gives the same run.
 Timing: physics at ``robot_iface.physics_hz`` (1 kHz) in ``substeps`` per control tick
 (125 Hz); the boards' firmware and the gateway at 1 ms resolution; the world's ground
 truth is sampled once per control tick and held by the boards until the next one.
+
+Start-up: the boards boot (0.1 s) and the gateway learns each board's baseline before it
+calls the board ``ok``; until then the controller holds the arm (health ``unknown``).
+On a real cell the sensors are powered long before a task starts, so the stack is warmed
+up first (``warm_up``: the boards, the gateway and the controller's inputs run with the
+world frozen at scenario time 0) and the task clock starts once the controller would
+run: the scenario time (``scenario_t``, what the results report) is the stack's clock
+minus the warm-up.
 """
 
 from __future__ import annotations
@@ -34,6 +42,9 @@ from robot_iface.pybullet_arm import SimArm
 from robot_iface.world import Scenario
 
 FIRMWARE_DT = 0.001
+# Longest warm-up before the task clock starts anyway (the controller then stays stopped
+# and the run shows why).
+WARM_UP_MAX_S = 5.0
 
 
 @dataclass
@@ -57,7 +68,9 @@ class LockstepStack:
         self.guard = CommandGuard.from_config(cfg, qd_max=self.arm.qd_max)
         self.dt = 1.0 / cfg.controller.rate_hz
         self.fw_steps = max(1, int(round(self.dt / FIRMWARE_DT)))
-        self.t = 0.0
+        self.t = 0.0          # the stack's clock (firmware, gateway, controller)
+        self.t0 = 0.0         # the stack's clock at scenario time 0 (after the warm-up)
+        self.warmed_up = False
         self.tick = 0
         self.last_cmd: dict[str, Any] | None = None
         self.last_status: dict[str, Any] | None = None
@@ -96,8 +109,34 @@ class LockstepStack:
                     self._deliver(self.gateway.on_message(msg, ts), ts)
             self._deliver(self.gateway.poll(ts), ts)
 
+    @property
+    def scenario_t(self) -> float:
+        """Scenario time [s]: the arm's clock, 0 when the task starts."""
+        return self.arm.time
+
+    def warm_up(self) -> float:
+        """Run the boards and the gateway, the world frozen at scenario time 0, until the
+        controller's inputs are all fresh and ``ok`` (at most ``WARM_UP_MAX_S``); the
+        controller gets the arm's state and the readings but does not tick.  Returns the
+        warm-up's length [s].  ``step`` calls it once, first."""
+        if self.warmed_up:
+            return self.t0
+        self.warmed_up = True
+        n_max = int(round(WARM_UP_MAX_S / self.dt))
+        for k in range(n_max):
+            t = round(k * self.dt, 9)
+            self.controller.on_joint_state(topics.loads(topics.dumps(
+                self.arm.joint_state(t))), t)
+            if not self.controller.input_problems(t):
+                break
+            self._firmware_and_gateway(t)
+        self.t0 = self.t = round(k * self.dt, 9)
+        return self.t0
+
     def step(self) -> None:
         """One control tick: state -> controller -> guard -> physics -> sensing -> CAN."""
+        if not self.warmed_up:
+            self.warm_up()
         t = self.t
         js = self.arm.joint_state(t)
         self.controller.on_joint_state(topics.loads(topics.dumps(js)), t)
@@ -107,8 +146,8 @@ class LockstepStack:
         self.arm.apply_velocity(self.guard.output(t))
         self.arm.step_tick()
         self.tick += 1
-        self.t = round(self.tick * self.dt, 9)
-        self._set_truth(self.arm.truth(self.t))
+        self.t = round(self.t0 + self.tick * self.dt, 9)
+        self._set_truth(self.arm.truth(self.scenario_t))
         self._firmware_and_gateway(t)
 
     def close(self) -> None:
@@ -146,7 +185,7 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
             peak = max((c.normal_force_n for c in contacts), default=0.0)
             tcp = stack.arm.tcp_position()
             status = stack.last_status or {}
-            log.t.append(stack.t)
+            log.t.append(stack.scenario_t)
             log.min_distance_mm.append(_min_truth_mm(stack.last_truth))
             log.target_distance_m.append(float(np.linalg.norm(tcp - goal_xyz)))
             log.tcp_speed_m_s.append(stack.arm.tcp_speed())
@@ -157,11 +196,11 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
             log.peak_force_n.append(peak)
             log.contacts.append(contacts[0].as_dict() if contacts else {})
             if hooks and hooks.on_tick:
-                hooks.on_tick(stack.t, stack)
+                hooks.on_tick(stack.scenario_t, stack)
             if completion is None and getattr(stack.controller, "done", False) \
                     and log.target_distance_m[-1] < 0.01:
-                completion = stack.t
-            if completion is not None and stack.t >= completion + 0.5:
+                completion = stack.scenario_t
+            if completion is not None and stack.scenario_t >= completion + 0.5:
                 break
     finally:
         stack.close()
