@@ -35,6 +35,7 @@ import pybullet as pb
 from common.config import Config, ConfigError
 from common.robot_model import ur10_urdf_path
 from robot_iface import sensing
+from robot_iface.body_model import ContactLaw, contact_law
 from robot_iface.world import ApproachTrack, Obstacle, Scenario, quat_from_rpy, waypoint_pose
 
 ROBOT_GROUP = 0x1
@@ -44,6 +45,13 @@ COLOURS = {"metal": (0.6, 0.62, 0.66, 1.0), "human": (0.9, 0.7, 0.55, 1.0),
 GRAVITY = -9.81
 # how far past an approaching obstacle's stop distance its gap is searched for
 GAP_SEARCH_MARGIN_M = 0.02
+# The true clearance between the arm and each obstacle is measured once per tick up to
+# this distance (beyond it: inf); the search distance lets the broad phase drop far links.
+CLEARANCE_CUTOFF_M = 0.5
+# An obstacle nearer than this at a tick's end gets the contact law at every physics step
+# of the next tick: more than the arm (3.2 rad/s at most on a 1.3 m reach) and a scripted
+# obstacle (1 m/s) can close in one 8 ms tick.
+CONTACT_WATCH_M = 0.05
 
 
 def resolved_urdf_text(urdf: Path, visuals: bool = True) -> str:
@@ -73,12 +81,16 @@ class Contact:
     normal_force_n: float
     position: tuple[float, float, float]  # on the arm, world frame [m]
     normal: tuple[float, float, float]  # from the obstacle towards the arm
+    penetration_m: float = 0.0  # depth of the compliant contact
+    body_region: str | None = None  # human obstacles: the ISO/TS 15066 region
 
     def as_dict(self) -> dict[str, Any]:
         return {"link": self.link, "obstacle": self.obstacle, "material": self.material,
                 "normal_force_n": round(self.normal_force_n, 4),
                 "position": [round(x, 5) for x in self.position],
-                "normal": [round(x, 5) for x in self.normal]}
+                "normal": [round(x, 5) for x in self.normal],
+                "penetration_mm": round(1000.0 * self.penetration_m, 3),
+                "body_region": self.body_region}
 
 
 class SimArm:
@@ -222,6 +234,7 @@ class SimArm:
         self.material_of: dict[int, str] = {}
         self.name_of: dict[int, str] = {}
         self._tracks: dict[int, ApproachTrack] = {}
+        self._laws: dict[int, ContactLaw] = {}
         for o in self.obstacles:
             if o.target is not None and o.target.link not in self.link_index:
                 raise ConfigError(scenario.path if scenario else "<scenario>",
@@ -235,9 +248,13 @@ class SimArm:
                                       physicsClientId=c)
             pb.setCollisionFilterGroupMask(body, -1, OBSTACLE_GROUP, ROBOT_GROUP,
                                            physicsClientId=c)
+            # no rigid contact with the arm: the contact law of body_model.py instead
+            for link in [-1, *range(pb.getNumJoints(self.robot, physicsClientId=c))]:
+                pb.setCollisionFilterPair(self.robot, body, link, -1, 0, physicsClientId=c)
             self.obstacle_ids.append(body)
             self.material_of[body] = o.material
             self.name_of[body] = o.name
+            self._laws[body] = contact_law(o.material, o.region)
             if o.motion in ("approach", "touch"):
                 self._tracks[body] = ApproachTrack(o)
 
@@ -258,10 +275,13 @@ class SimArm:
         self._seq: dict[str, int] = {}
         self._last_contacts: list[Contact] = []
         self._touching: set[int] = set()
+        self._depth_prev: dict[tuple[int, int], float] = {}
         self.contact_log: list[tuple[float, Contact]] = []
         for body, tr in list(self._tracks.items()):
             self._tracks[body] = ApproachTrack(tr.o)
         self._place_obstacles(0.0, 0.0)
+        self._clearance: dict[int, tuple[float, int | None]] = {}
+        self._update_clearance()
         self._drive()
 
     @property
@@ -347,21 +367,58 @@ class SimArm:
             pb.resetBasePositionAndOrientation(body, pos.tolist(), quat_from_rpy(rpy),
                                                physicsClientId=c)
 
-    def _collect_contacts(self, best: dict[tuple[int, int], Contact]) -> None:
+    def _contact_forces(self, best: dict[tuple[int, int], Contact], h: float) -> None:
+        """The contact law on every obstacle near the arm, before one physics step.
+
+        The obstacles make no rigid contact with the arm: for each (link, obstacle) the
+        deepest penetration from ``getClosestPoints`` and its rate since the last step
+        give the law's force (body_model.py), applied to the link at the point on its
+        surface, along the normal.  Independent of the physics step (tested at 1, 2 and
+        4 kHz), unlike a rigid contact's impulse divided by the step."""
         c = self.client
-        self._touching = set()
-        for p in pb.getContactPoints(bodyA=self.robot, physicsClientId=c):
-            body = p[2]
-            # manifold points within the contact margin but apart carry no force
-            if body not in self.material_of or (p[8] > 0.0 and p[9] <= 0.0):
+        touching: set[int] = set()
+        depth_now: dict[tuple[int, int], float] = {}
+        for body in self.obstacle_ids:
+            if self._clearance[body][0] >= CONTACT_WATCH_M:
                 continue
-            self._touching.add(body)
-            link, force = p[3], float(p[9])
-            key = (link, body)
-            if key not in best or force > best[key].normal_force_n:
-                # contactNormalOnB points from B (obstacle) to A (arm)
-                best[key] = Contact(self.link_names.get(link, str(link)), self.name_of[body],
-                                    self.material_of[body], force, tuple(p[5]), tuple(p[7]))
+            deepest: dict[int, tuple[float, Any, Any]] = {}
+            for p in pb.getClosestPoints(body, self.robot, distance=0.0, physicsClientId=c):
+                depth = -float(p[8])
+                if depth > 0.0 and (p[4] not in deepest or depth > deepest[p[4]][0]):
+                    deepest[p[4]] = (depth, p[6], p[7])
+            if not deepest:
+                continue
+            touching.add(body)
+            law = self._laws[body]
+            for link, (depth, pos, n_arm) in deepest.items():
+                key = (link, body)
+                rate = (depth - self._depth_prev.get(key, 0.0)) / h
+                depth_now[key] = depth
+                f = law.force(depth, rate)
+                # n_arm: on the arm, pointing towards the obstacle; the force pushes back
+                normal = (-n_arm[0], -n_arm[1], -n_arm[2])
+                if f > 0.0:
+                    pb.applyExternalForce(self.robot, link, [f * x for x in normal], pos,
+                                          pb.WORLD_FRAME, physicsClientId=c)
+                if key not in best or f > best[key].normal_force_n:
+                    o = self.obstacles[self.obstacle_ids.index(body)]
+                    best[key] = Contact(self.link_names.get(link, str(link)),
+                                        self.name_of[body], self.material_of[body], f,
+                                        tuple(pos), normal, depth, o.region)
+        self._touching = touching
+        self._depth_prev = depth_now
+
+    def _update_clearance(self) -> None:
+        """Each obstacle's true clearance to the arm (geometry), up to the cutoff."""
+        c = self.client
+        for body in self.obstacle_ids:
+            pts = pb.getClosestPoints(body, self.robot, distance=CLEARANCE_CUTOFF_M,
+                                      physicsClientId=c)
+            if pts:
+                p = min(pts, key=lambda q: q[8])
+                self._clearance[body] = (float(p[8]), int(p[4]))
+            else:
+                self._clearance[body] = (float("inf"), None)
 
     def step_tick(self) -> float:
         """Advance one control tick (``substeps`` physics steps); returns the new time."""
@@ -370,15 +427,24 @@ class SimArm:
         t0 = self.time
         for i in range(self.substeps):
             self._place_obstacles(t0 + (i + 1) * self.physics_dt, self.physics_dt)
+            self._contact_forces(best, self.physics_dt)
             pb.stepSimulation(physicsClientId=c)
             self.physics_steps += 1
-            self._collect_contacts(best)
         self.ticks += 1
+        self._update_clearance()
         self._last_contacts = sorted(best.values(), key=lambda k: (k.link, k.obstacle))
         t = self.time
         for ct in self._last_contacts:
             self.contact_log.append((t, ct))
         return t
+
+    def clearances(self) -> dict[str, tuple[float, str | None]]:
+        """Obstacle name -> (true clearance [m] to the arm, < 0 inside; the arm's link
+        nearest to it), at the end of the last tick; (inf, None) beyond
+        ``CLEARANCE_CUTOFF_M``.  Geometry (pybullet's closest points), not a reading."""
+        return {self.name_of[b]: (d, None if link is None else
+                                  self.link_names.get(link, str(link)))
+                for b, (d, link) in self._clearance.items()}
 
     # -- readings ----------------------------------------------------------------------
 
@@ -446,8 +512,12 @@ class SimArm:
         pos, rot = self._sensor_frames()
         starts, ends = sensing.ray_segments(pos, rot, self._ray_dirs, self.range_m)
         ids, fr = sensing.cast(pb, self.client, starts, ends, OBSTACLE_GROUP)
-        return sensing.reduce_hits(ids, fr, self.rays_per_sensor, self.range_m,
-                                   self.material_of)
+        hits = sensing.nearest_hits(ids, fr, self.rays_per_sensor, self.range_m,
+                                    self.material_of)
+        self.sensed_obstacles = [None if b < 0 else self.name_of[b] for _, b in hits]
+        return [(d, "none" if b < 0 else self.material_of[b]) for d, b in hits]
+
+    sensed_obstacles: list[str | None] = []  # per board, of the last sense(): what it saw
 
     def truth(self, t: float) -> dict[str, Any]:
         """``world/truth`` payload at ``t``."""

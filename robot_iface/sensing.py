@@ -88,14 +88,22 @@ def reduce_hits(body_ids: np.ndarray, fractions: np.ndarray, n_rays: int, range_
                 materials: Mapping[int, str]) -> list[tuple[float | None, str]]:
     """Per sensor: (distance [m] of the nearest hit on a body in ``materials``, material),
     or (None, "none") when no ray hit one.  Inputs are per ray, sensor-major."""
+    return [(d, "none" if b < 0 else materials[b])
+            for d, b in nearest_hits(body_ids, fractions, n_rays, range_m, materials)]
+
+
+def nearest_hits(body_ids: np.ndarray, fractions: np.ndarray, n_rays: int, range_m: float,
+                 bodies: Mapping[int, object]) -> list[tuple[float | None, int]]:
+    """Per sensor: (distance [m] of the nearest hit on a body in ``bodies``, its body id),
+    or (None, -1) when no ray hit one.  Inputs are per ray, sensor-major."""
     body_ids = np.asarray(body_ids).reshape(-1, n_rays)
     fractions = np.asarray(fractions, dtype=float).reshape(-1, n_rays)
-    out: list[tuple[float | None, str]] = []
+    out: list[tuple[float | None, int]] = []
     for ids, fr in zip(body_ids, fractions, strict=True):
-        best: tuple[float | None, str] = (None, "none")
+        best: tuple[float | None, int] = (None, -1)
         for bid, f in zip(ids.tolist(), fr.tolist(), strict=True):
-            if bid in materials and (best[0] is None or f * range_m < best[0]):
-                best = (f * range_m, materials[bid])
+            if bid in bodies and (best[0] is None or f * range_m < best[0]):
+                best = (f * range_m, bid)
         out.append(best)
     return out
 

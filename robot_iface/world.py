@@ -22,6 +22,7 @@ import yaml
 
 from common import config as cfgmod
 from common.config import ConfigError
+from robot_iface.body_model import BODY_REGIONS, DEFAULT_BODY_REGION
 
 SCENARIO_DIR = cfgmod.REPO_ROOT / "configs" / "scenarios"
 SHAPES = ("box", "cylinder", "capsule", "sphere", "human_arm")
@@ -75,6 +76,14 @@ class Obstacle:
     track: bool = True
     hold_s: float | None = None
     aim: bool = False  # approach/touch: local +z along the direction of motion
+    body_region: str | None = None  # human: ISO/TS 15066 body region (body_model.py)
+
+    @property
+    def region(self) -> str | None:
+        """The body region its contacts are judged by (humans only; default a hand)."""
+        if self.material != "human":
+            return None
+        return self.body_region or DEFAULT_BODY_REGION
 
 
 @dataclass(frozen=True)
@@ -147,7 +156,7 @@ class _Check:
 
 
 _COMMON_KEYS = ("name", "material", "shape", "size", "radius", "length", "hand", "forearm",
-                "motion", "pos", "rpy")
+                "motion", "pos", "rpy", "body_region")
 _MOTION_KEYS = {
     "static": (),
     "waypoints": ("waypoints", "loop"),
@@ -169,6 +178,12 @@ def _parse_obstacle(c: _Check, key: str, raw: Any) -> Obstacle:
         "motion": motion,
         "key": key,
     }
+    if "body_region" in m:
+        if kw["material"] != "human":
+            raise c.err(f"{key}.body_region", "no body_region for a "
+                        f"{kw['material']} obstacle (humans only)", m["body_region"])
+        kw["body_region"] = c.str_(f"{key}.body_region", m["body_region"],
+                                   list(BODY_REGIONS))
     shape = kw["shape"]
     need = {"box": ("size",), "cylinder": ("radius", "length"), "capsule": ("radius", "length"),
             "sphere": ("radius",), "human_arm": ()}[shape]

@@ -11,6 +11,7 @@ import pytest
 
 from common import config
 from common.config import ConfigError
+from robot_iface.body_model import BODY_REGIONS, MATERIAL_SPRING_N_MM
 from robot_iface.pybullet_arm import SimArm, resolved_urdf_text, ur10_urdf_path
 from robot_iface.world import parse_scenario, quat_z_along
 
@@ -146,7 +147,8 @@ def test_contacts_are_recorded_with_force_link_obstacle_and_material():
         p = arm.contacts_payload(3.0)
         assert p["v"] == 1 and p["t_pub"] == 3.0 and p["contacts"]
         assert set(p["contacts"][0]) == {"link", "obstacle", "material", "normal_force_n",
-                                         "position", "normal"}
+                                         "position", "normal", "penetration_mm",
+                                         "body_region"}
         # the contact point lies on the block's face
         pos = np.array(p["contacts"][0]["position"])
         assert 0.2 <= pos[1] <= 0.32
@@ -302,3 +304,93 @@ def test_gui_without_a_display_is_a_clear_error_not_an_exit(monkeypatch):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(RuntimeError, match="needs a display"):
         SimArm(CFG, gui=True)
+
+
+# ---------------------------------------------------------------------------
+# The compliant contact: converged in the physics step, the body model's stiffness, the
+# arm's torque limits
+
+PUSH_Q = [-0.5, -1.6, 1.9, -1.871, -1.571, 0.0]
+
+
+def _push(physics_hz: int, material: str, speed: float, region: str | None = None,
+          seconds: float = 1.2) -> tuple[SimArm, list[float]]:
+    """Pan the shoulder at ``speed`` into a 5 cm sphere standing 0.25 rad ahead of the
+    wrist; returns the (open) arm and the peak force of every tick."""
+    cfg = config.load(None, {"robot_iface": {"physics_hz": physics_hz}})
+    with SimArm(cfg, q0=PUSH_Q) as a0:
+        a0.reset(np.array(PUSH_Q) + np.array([0.25, 0, 0, 0, 0, 0]))
+        at = [float(x) for x in a0.link_position("wrist_2_link")]
+    ob = {"name": "ob", "material": material, "shape": "sphere", "radius": 0.05, "pos": at}
+    if region:
+        ob["body_region"] = region
+    arm = SimArm(cfg, scenario(ob), q0=PUSH_Q)
+    forces = []
+    for _ in range(int(round(seconds / arm.dt))):
+        arm.apply_velocity([speed, 0, 0, 0, 0, 0])
+        arm.step_tick()
+        forces.append(max((c.normal_force_n for c in arm.contacts()), default=0.0))
+    return arm, forces
+
+
+@pytest.mark.parametrize("material,region,speed", [("human", "hand_fingers", 0.3),
+                                                   ("human", "chest", 1.0),
+                                                   ("metal", None, 0.3)])
+def test_the_same_contact_gives_the_same_peak_force_at_1_2_and_4_khz(material, region, speed):
+    peaks = []
+    for hz in (1000, 2000, 4000):
+        arm, forces = _push(hz, material, speed, region)
+        arm.close()
+        peaks.append(max(forces))
+    assert peaks[0] > 50.0  # a real contact
+    assert max(peaks) <= 1.1 * min(peaks), peaks
+
+
+def test_a_pushing_arm_stalls_where_its_joint_torque_balances_the_contact_force():
+    """Quasi-statically the contact force times its lever about the shoulder-pan axis is
+    the pan joint's URDF effort (330 N m): the arm's limits set the force, not the step."""
+    arm, forces = _push(1000, "human", 0.3, "hand_fingers", seconds=1.5)
+    try:
+        (c,) = arm.contacts()
+        assert abs(arm.joint_velocities()[0]) < 0.01  # stalled
+        f = c.normal_force_n * np.array(c.normal)
+        r = np.array(c.position)  # the pan axis is the world z axis through the origin
+        moment = float(np.cross(r, f)[2])
+        assert abs(moment) == pytest.approx(arm.effort_max[0], rel=0.05)
+        # and the penetration is the spring's: F / k of the hand (75 N/mm)
+        k = 1000.0 * BODY_REGIONS["hand_fingers"].spring_n_mm
+        assert c.penetration_m == pytest.approx(c.normal_force_n / k, rel=0.05)
+    finally:
+        arm.close()
+
+
+def test_softer_body_regions_and_metal_give_the_depths_of_their_springs():
+    depths = {}
+    for material, region in (("human", "abdomen"), ("human", "hand_fingers"),
+                             ("metal", None)):
+        arm, _ = _push(1000, material, 0.3, region, seconds=1.5)
+        (c,) = arm.contacts()
+        depths[region or material] = (c.penetration_m, c.normal_force_n)
+        arm.close()
+    for name, k_n_mm in (("abdomen", 10.0), ("hand_fingers", 75.0),
+                         ("metal", MATERIAL_SPRING_N_MM["metal"])):
+        d, f = depths[name]
+        assert d == pytest.approx(f / (1000.0 * k_n_mm), rel=0.05)
+    assert depths["abdomen"][0] > depths["hand_fingers"][0] > depths["metal"][0]
+
+
+def test_clearance_is_the_geometric_gap_to_the_nearest_link():
+    """A plate facing a forearm board 85 mm away: the true clearance is at most the
+    board's distance (the board is on the link's surface; another part may be nearer) and
+    on the forearm; moving the plate 50 mm out along the normal adds 50 mm."""
+    bi = 5  # forearm_py
+    gaps = []
+    for distance in (0.085, 0.135):
+        with SimArm(CFG, q0=SWEEP_Q) as probe:
+            plate = _facing_plate(probe, bi, distance, "metal")
+        with SimArm(CFG, scenario(plate), q0=SWEEP_Q) as arm:
+            d, link = arm.clearances()["plate"]
+            assert link == CFG.boards[bi].link
+            assert distance - 0.02 <= d <= distance + 1e-4
+            gaps.append(d)
+    assert gaps[1] - gaps[0] == pytest.approx(0.05, abs=1e-3)

@@ -296,6 +296,10 @@ BOX = {"name": "b", "material": "metal", "shape": "box", "size": [0.1, 0.1, 0.1]
                                   "waypoints": [{"t": 1, "pos": [0, 0, 0]},
                                                 {"t": 1, "pos": [1, 0, 0]}]}]},
      "obstacles[0].waypoints[1].t"),
+    ({"name": "x", "obstacles": [{**BOX, "body_region": "chest"}]},
+     "obstacles[0].body_region"),
+    ({"name": "x", "obstacles": [{**BOX, "material": "human", "body_region": "elbow"}]},
+     "obstacles[0].body_region"),
     ({"name": "x", "duration_s": 0}, "duration_s"),
     ({"name": "x", "arm": {"q0": [0, 0, 0]}}, "arm.q0"),
     ({"name": "x", "config": {"boards": []}}, "config.boards"),
@@ -308,6 +312,13 @@ BOX = {"name": "b", "material": "metal", "shape": "box", "size": [0.1, 0.1, 0.1]
 def test_errors_name_the_scenario_file_and_key(tmp_path, doc, key):
     e = _bad(tmp_path, doc)
     assert e.key == key
+
+
+def test_a_human_obstacle_has_a_body_region_a_hand_by_default():
+    hand = {**BOX, "material": "human"}
+    sc = parse_scenario({"name": "x", "obstacles": [
+        hand, {**hand, "name": "c", "body_region": "chest"}, BOX | {"name": "m"}]}, "x.yaml")
+    assert [o.region for o in sc.obstacles] == ["hand_fingers", "chest", None]
 
 
 def test_a_target_link_the_arm_does_not_have_is_an_error(tmp_path):
