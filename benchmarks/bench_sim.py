@@ -109,7 +109,7 @@ def bench_lockstep(cfg, scenario, duration: float, repeats: int) -> dict:
     arm = SimArm(cfg, scenario)
     n = int(round(duration * cfg.controller.rate_hz))
     qd = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
-    phys_ms = []
+    phys_ms, clear_ms = [], []
     try:
         for k in range(n):
             t = time.perf_counter()
@@ -118,16 +118,23 @@ def bench_lockstep(cfg, scenario, duration: float, repeats: int) -> dict:
             arm.truth(k / cfg.controller.rate_hz)
             arm.contacts()
             phys_ms.append((time.perf_counter() - t) * 1e3)
+            # the true-clearance query step_tick makes once per tick (timed again alone)
+            t = time.perf_counter()
+            arm._update_clearance()
+            clear_ms.append((time.perf_counter() - t) * 1e3)
     finally:
         arm.close()
     tick = pct(ticks_ms)
     phys = pct(phys_ms)
+    clear = pct(clear_ms)
     return {
         "scenario": scenario.name, "sim_s": duration, "repeats": repeats,
         "speed_x_realtime": {"median": round(float(np.median(speeds)), 2),
                              "min": round(min(speeds), 2), "max": round(max(speeds), 2)},
         "wall_s": [round(w, 3) for w in walls],
-        "tick_ms": tick, "physics_tick_ms": phys,
+        "tick_ms": tick, "physics_tick_ms": phys, "clearance_query_ms": clear,
+        "clearance_vs_physics_p50": round(clear["p50"] / phys["p50"], 3)
+        if phys["p50"] else None,
         "tick_vs_physics_p50": round(tick["p50"] / phys["p50"], 2) if phys["p50"] else None,
     }
 
@@ -206,6 +213,9 @@ def main() -> int:
     print(f"  physics alone    p50 {ls['physics_tick_ms']['p50']} ms  p99 "
           f"{ls['physics_tick_ms']['p99']} ms  (whole tick / physics = "
           f"{ls['tick_vs_physics_p50']}x)", flush=True)
+    print(f"  true-clearance query (once per tick, in the physics tick)  p50 "
+          f"{ls['clearance_query_ms']['p50']} ms  p99 {ls['clearance_query_ms']['p99']} ms  "
+          f"({ls['clearance_vs_physics_p50']} of the physics tick)", flush=True)
     rt = None
     if not args.no_realtime:
         rt = bench_realtime(cfg, scenario, args.realtime_s, args.nice)

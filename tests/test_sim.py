@@ -42,7 +42,7 @@ def test_full_method_is_safe_and_completes_in_every_scenario(name: str) -> None:
     assert r.outcome == ("touch" if name == "hand-touch" else "clear"), r.as_json()
     assert r.peak_contact_force_n <= 30.0
     assert r.completion_time_s is not None, r.as_json()
-    assert r.min_distance_mm is not None and r.min_distance_mm < 200.0  # it saw the obstacle
+    assert r.min_sensor_distance_mm is not None and r.min_sensor_distance_mm < 200.0  # seen
     lo, hi = r.tank_energy_j
     assert 0.1 - 1e-9 <= lo <= hi <= 2.0 + 1e-9
     assert log.target_distance_m[-1] < 0.01
@@ -57,25 +57,64 @@ def test_same_seed_same_result_other_seed_other_noise() -> None:
     c, lc = run("dynamic-human", duration=3.0, seed=8)
     strip = lambda r: {k: v for k, v in r.as_json().items() if k != "wall_time_s"}  # noqa: E731
     assert strip(a) == strip(b)
-    assert la.tcp_xyz == lb.tcp_xyz and la.min_distance_mm == lb.min_distance_mm
+    assert la.tcp_xyz == lb.tcp_xyz and la.min_sensor_distance_mm == lb.min_sensor_distance_mm
     assert la.tcp_xyz != lc.tcp_xyz  # the sensor noise reaches the arm's motion
 
 
-def test_metrics_outcome_rules() -> None:
-    assert outcome_of(0.0, False) == "clear"
-    assert outcome_of(0.0, True) == "touch"
-    assert outcome_of(30.0, True) == "touch"
-    assert outcome_of(30.5, True) == "collision"
-    log = RunLog(t=[0.1, 0.2, 0.3], min_distance_mm=[None, 50.0, 20.0],
-                 target_distance_m=[1, 1, 1], tcp_speed_m_s=[0.3, 0.2, 0.1],
-                 tcp_xyz=[(0, 0, 0)] * 3, tank_energy_j=[1.0, 0.5, 1.5],
-                 mode=["run", "stopping", "run"], peak_force_n=[0.0, 0.0, 55.0],
-                 contacts=[{}, {"link": "forearm_link"}, {"link": "forearm_link"}])
-    r = summarise(log, scenario="s", algorithm="vac", speed=0.3, seed=0,
-                  completion_time_s=None, wall_time_s=1.0)
-    assert r.outcome == "collision" and r.peak_contact_force_n == 55.0
-    assert r.first_contact_t == 0.2 and r.contact_tcp_speed_m_s == 0.2
-    assert r.min_distance_mm == 20.0 and r.tank_energy_j == (0.5, 1.5) and r.stops == 1
+def _log(forces: list[float], material: str = "human", region: str | None = "hand_fingers",
+         dt: float = 0.1, seen: dict | None = None) -> RunLog:
+    """A log with one obstacle pressing on the forearm with ``forces`` per tick."""
+    n = len(forces)
+    return RunLog(
+        t=[dt * (k + 1) for k in range(n)], min_sensor_distance_mm=[None] * n,
+        target_distance_m=[1.0] * n, tcp_speed_m_s=[0.2] * n, tcp_xyz=[(0, 0, 0)] * n,
+        tank_energy_j=[1.0] * n, mode=["run"] * n, peak_force_n=list(forces),
+        contacts=[[{"link": "forearm_link", "obstacle": "ob", "material": material,
+                    "body_region": region, "normal_force_n": f}] if f > 0 else []
+                  for f in forces],
+        clearance=[{"ob": (0.01 * (n - k) - 0.02, "forearm_link")} for k in range(n)],
+        first_seen=seen or {}, obstacles=["ob"])
+
+
+def _summary(log: RunLog):
+    return summarise(log, scenario="s", algorithm="vac", speed=0.3, seed=0,
+                     completion_time_s=None, wall_time_s=1.0)
+
+
+def test_contacts_are_judged_by_iso_ts_15066_limits_of_their_body_region() -> None:
+    # ISO/TS 15066 Annex A, hands and fingers: 140 N quasi-static, 280 N transient
+    assert _summary(_log([0, 250.0, 250.0, 0])).outcome == "touch"  # 0.2 s: transient
+    assert _summary(_log([0, 290.0, 0])).outcome == "collision"
+    held = [0] + [150.0] * 8 + [0]  # 0.8 s at 150 N: quasi-static beyond 0.5 s
+    r = _summary(_log(held))
+    assert r.outcome == "collision"
+    (e,) = r.contacts
+    assert e.phase == "quasi-static" and e.limit_n == 140.0 and e.body_region == "hand_fingers"
+    assert _summary(_log([0] + [130.0] * 8 + [0])).outcome == "touch"
+    # chest: 140 N / 280 N too; abdomen 110 N quasi-static
+    assert _summary(_log([0] + [120.0] * 8 + [0], region="abdomen")).outcome == "collision"
+    # the face permits no transient contact: judged by its 65 N at once
+    assert _summary(_log([0, 80.0, 0], region="face")).outcome == "collision"
+    # metal: any contact above 10 N is a collision
+    assert _summary(_log([0, 9.0, 0], "metal", None)).outcome == "touch"
+    assert _summary(_log([0, 11.0, 0], "metal", None)).outcome == "collision"
+    assert _summary(_log([0.0, 0.0])).outcome == "clear"
+    assert outcome_of(30.5, True, 30.0) == "collision" and outcome_of(0.0, False) == "clear"
+
+
+def test_result_has_true_clearance_first_detection_and_lead_time() -> None:
+    r = _summary(_log([0, 0, 0, 50.0, 0], seen={"ob": (0.1, 6)}))
+    js = r.as_json()
+    assert js["version"] == 2 and "min_distance_mm" not in js
+    assert js["min_clearance_mm"] == -10.0 and js["min_clearance_link"] == "forearm_link"
+    assert js["clearance"]["ob"] == {"min_clearance_mm": -10.0, "link": "forearm_link",
+                                     "t_s": 0.5}
+    assert js["first_seen"]["ob"] == {"t_s": 0.1, "board": 6}
+    (c,) = js["contacts"]
+    assert c["t_start_s"] == 0.4 and c["lead_time_s"] == 0.3 and c["seen_in_time"]
+    never = _summary(_log([0, 50.0, 0])).as_json()
+    assert never["contacts"][0]["lead_time_s"] == "never seen"
+    assert never["first_seen"] == {"ob": None}
 
 
 def test_table_has_every_cell_beside_the_paper() -> None:
@@ -101,7 +140,8 @@ def test_cli_json_and_plots(tmp_path) -> None:
     lines = out.stdout.strip().splitlines()
     assert len(lines) == 1  # one JSON object, nothing else on stdout
     j = json.loads(lines[0])
-    for k in ("outcome", "min_distance_mm", "completion_time_s", "peak_contact_force_n",
+    for k in ("outcome", "min_sensor_distance_mm", "min_clearance_mm", "clearance",
+              "first_seen", "contacts", "completion_time_s", "peak_contact_force_n",
               "contact_tcp_speed_m_s", "tank_energy_j"):
         assert k in j
     assert j["sim_time_s"] == pytest.approx(1.5, abs=0.01)

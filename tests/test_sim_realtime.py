@@ -168,14 +168,15 @@ def test_metrics_are_sane(rt) -> None:
         f"{len(log.t)} robot ticks in {DURATION_S} s ({run.load})"
     assert all(b > a for a, b in zip(log.t, log.t[1:], strict=False))
     n = len(log.t)
-    for f in ("min_distance_mm", "target_distance_m", "tcp_speed_m_s", "tcp_xyz", "mode",
+    for f in ("min_sensor_distance_mm", "target_distance_m", "tcp_speed_m_s", "tcp_xyz",
+              "mode",
               "peak_force_n", "contacts"):
         assert len(getattr(log, f)) == n, f
     # the box is never touched; what the sensors' truth saw is the summary's minimum
     assert out["outcome"] == "clear" and out["peak_contact_force_n"] == 0.0
-    seen = [d for d in log.min_distance_mm if d is not None]
+    seen = [d for d in log.min_sensor_distance_mm if d is not None]
     assert all(0.0 <= d <= cfg.sensors.max_range_mm for d in seen)
-    assert out["min_distance_mm"] == (round(min(seen), 1) if seen else None)
+    assert out["min_sensor_distance_mm"] == (round(min(seen), 1) if seen else None)
     lo, hi = out["tank_energy_j"]
     assert cfg.controller.tank_min_j - 1e-9 <= lo <= hi <= cfg.controller.tank_max_j + 1e-9
     assert max(log.tcp_speed_m_s) < 1.5 * cfg.trajectory.max_tcp_speed_m_s

@@ -4,7 +4,9 @@ description: >
   While the arm sweeps from the pick to the place pose, a metal bar comes at the wrist
   from the side it moves towards, and a metal plate comes up at the tool from below
   (boards 10 and 11 face them).  Both follow the wrist and stop 50 mm from the arm
-  (inside the 100 mm the controller keeps), hold for 1.5 s and withdraw.
+  (inside the 100 mm the controller keeps), hold for 1.5 s and withdraw.  They start
+  1.23 s into the run, when the arm is 1.2 s into the task (1.8 s until the arm's 0.57 s
+  stand-still at the start was removed, issue 10: the same moment of the sweep).
 duration_s: 15
 config:
   trajectory:
@@ -24,7 +26,7 @@ obstacles:
     pos: [0.41, 0.52, 0.55]
     motion: approach
     target: {link: wrist_3_link}
-    start_s: 1.8
+    start_s: 1.23
     speed_m_s: 0.15
     stop_distance_m: 0.05
     hold_s: 1.5
@@ -35,7 +37,7 @@ obstacles:
     pos: [0.66, 0.10, 0.05]
     motion: approach
     target: {link: wrist_3_link, offset: [0.0, 0.0922, 0.0]}   # the end cap
-    start_s: 1.8
+    start_s: 1.23
     speed_m_s: 0.15
     stop_distance_m: 0.05
     hold_s: 1.5

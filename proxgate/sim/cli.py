@@ -22,9 +22,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "allows; the same seed gives the same result.\n"
         "--realtime: every component its own process on the wall clock, over zenoh and "
         "the can-hub (or SocketCAN with --can socketcan:vcan0); docs/realtime.md.\n\n"
-        "Reports: outcome (clear, touch or collision), minimum sensor distance, time to "
-        "complete the trajectory, peak contact force, TCP speed at the first contact and "
-        "the tank energy's range.")
+        "Reports: outcome (clear, touch or collision: each contact judged against "
+        "ISO/TS 15066's limits for its body region, or 10 N for metal and plastic), the "
+        "lowest board reading, the true clearance to each obstacle and when a board first "
+        "reported it, each contact's force and lead time, time to complete the trajectory, "
+        "TCP speed at the first contact and the tank energy's range.")
     add_config_args(p, can=True)
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, metavar="NAME_OR_PATH",
                    help="a scenario of configs/scenarios (static-metal, dynamic-human, "
@@ -42,12 +44,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds at most (default: the scenario's duration_s)")
     p.add_argument("--touch-force", type=float, default=TOUCH_FORCE_N, metavar="N",
-                   help="peak contact force up to which a contact counts as a touch "
-                   f"rather than a collision (default {TOUCH_FORCE_N} N)")
+                   help="peak force up to which a contact with metal or plastic counts as a "
+                   f"touch rather than a collision (default {TOUCH_FORCE_N} N; humans are "
+                   "judged by their body region's ISO/TS 15066 limits)")
     p.add_argument("--json", action="store_true",
-                   help="print the result as one JSON object (keys outcome, "
-                   "min_distance_mm, completion_time_s, peak_contact_force_n, "
-                   "contact_tcp_speed_m_s, tank_energy_j, ...)")
+                   help="print the result as one JSON object (format version 2, "
+                   "docs/scenarios.md: keys outcome, min_sensor_distance_mm, "
+                   "min_clearance_mm, clearance, first_seen, contacts, completion_time_s, "
+                   "peak_contact_force_n, ...)")
     p.add_argument("--table", action="store_true",
                    help="reproduce the paper's Table II: static-metal at 0.3 and 1.0 m/s "
                    "under vac, vac+fuzzy, vac+qp and vac+qp+fuzzy, beside the paper's values")

@@ -76,6 +76,10 @@ class LockstepStack:
         self.last_status: dict[str, Any] | None = None
         self.last_truth: dict[str, Any] | None = None
         self.delivered = {"proximity": 0, "health": 0, "frames": 0, "malformed": 0}
+        # which obstacle each board's field last held (the world's truth), to name what a
+        # board's report is of; the first report of each obstacle: (scenario t, board)
+        self._board_obstacle: dict[int, str] = {}
+        self.first_seen: dict[str, tuple[float, int]] = {}
         self._prox_prefix = topics.key(cfg.robot, "proximity") + "/"
         self._health_prefix = topics.key(cfg.robot, "health") + "/"
         self._set_truth(self.arm.truth(0.0))
@@ -84,6 +88,9 @@ class LockstepStack:
 
     def _set_truth(self, truth: dict[str, Any]) -> None:
         self.last_truth = truth
+        for bid, name in zip(self.arm.board_ids, self.arm.sensed_obstacles, strict=False):
+            if name is not None:
+                self._board_obstacle[bid] = name
         self.firmware.set_truth({
             int(bid): (s.get("distance_mm"), s.get("material") or "none")
             for bid, s in truth["sensors"].items()})
@@ -92,8 +99,15 @@ class LockstepStack:
         for key, payload in outputs:
             raw = self.gateway.encode(key, payload)
             if key.startswith(self._prox_prefix):
-                self.controller.on_proximity(topics.loads(raw), t)
+                msg = topics.loads(raw)
+                self.controller.on_proximity(msg, t)
                 self.delivered["proximity"] += 1
+                if msg.get("distance_mm") is not None and msg.get("material") != "none":
+                    name = self._board_obstacle.get(msg.get("board"))
+                    if name is not None and name not in self.first_seen:
+                        # during the warm-up the world stands at scenario time 0
+                        t_sc = round(t - self.t0, 9) if self.tick else 0.0
+                        self.first_seen[name] = (t_sc, int(msg["board"]))
             elif key.startswith(self._health_prefix):
                 self.controller.on_health(topics.loads(raw), t)
                 self.delivered["health"] += 1
@@ -173,7 +187,8 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
     stack = LockstepStack(cfg, scenario, algorithm, seed, gui)
     duration = duration_s if duration_s is not None else scenario.duration_s
     goal = np.array(cfg.trajectory.waypoints[-1], dtype=float)
-    log = RunLog()
+    log = RunLog(obstacles=[o.name for o in scenario.obstacles])
+    log.first_seen = stack.first_seen
     completion: float | None = None
     wall0 = time.perf_counter()
     try:
@@ -186,7 +201,8 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
             tcp = stack.arm.tcp_position()
             status = stack.last_status or {}
             log.t.append(stack.scenario_t)
-            log.min_distance_mm.append(_min_truth_mm(stack.last_truth))
+            log.min_sensor_distance_mm.append(_min_truth_mm(stack.last_truth))
+            log.clearance.append(stack.arm.clearances())
             log.target_distance_m.append(float(np.linalg.norm(tcp - goal_xyz)))
             log.tcp_speed_m_s.append(stack.arm.tcp_speed())
             log.tcp_xyz.append((float(tcp[0]), float(tcp[1]), float(tcp[2])))
@@ -194,7 +210,7 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
                 log.tank_energy_j.append(float(status["tank_energy_j"]))
             log.mode.append(str((stack.last_cmd or {}).get("mode", "run")))
             log.peak_force_n.append(peak)
-            log.contacts.append(contacts[0].as_dict() if contacts else {})
+            log.contacts.append([c.as_dict() for c in contacts])
             if hooks and hooks.on_tick:
                 hooks.on_tick(stack.scenario_t, stack)
             if completion is None and getattr(stack.controller, "done", False) \

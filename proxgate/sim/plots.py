@@ -43,7 +43,7 @@ def write_plots(out_dir: str | Path, result: RunResult, log: RunLog,
 
     # Fig. 13: (a) minimum sensor distance, (b) distance to the target, over time.
     fig, (a, b) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    a.plot(log.t, [d if d is not None else float("nan") for d in log.min_distance_mm])
+    a.plot(log.t, [d if d is not None else float("nan") for d in log.min_sensor_distance_mm])
     a.axhline(100.0, ls="--", color="gray", lw=0.8, label="desired distance")
     a.set_ylabel("min. sensor distance [mm]")
     a.set_ylim(0, 210)

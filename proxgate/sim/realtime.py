@@ -637,7 +637,7 @@ class TickLogger:
         self.truth = m
         i = self._row_of.get(m.get("t_pub"))
         if i is not None:  # the truth of that very tick, published after it
-            self.log.min_distance_mm[i] = self.min_truth_mm(m)
+            self.log.min_sensor_distance_mm[i] = self.min_truth_mm(m)
 
     def _contacts(self, m: dict[str, Any]) -> None:
         cs = m.get("contacts")
@@ -650,7 +650,7 @@ class TickLogger:
             strongest = max(cs, key=lambda c: c["normal_force_n"])
             if strongest["normal_force_n"] >= self.log.peak_force_n[i]:
                 self.log.peak_force_n[i] = float(strongest["normal_force_n"])
-                self.log.contacts[i] = strongest
+            self.log.contacts[i] = list(cs)
 
     def _state(self, m: dict[str, Any]) -> None:
         import numpy as np
@@ -675,7 +675,7 @@ class TickLogger:
             self._row_of.pop(next(iter(self._row_of)))
         self.t_meas.append(t_meas)
         log.t.append(t_meas - self.t0)
-        log.min_distance_mm.append(self.min_truth_mm(self.truth))
+        log.min_sensor_distance_mm.append(self.min_truth_mm(self.truth))
         log.target_distance_m.append(float(np.linalg.norm(tcp - self.goal)))
         log.tcp_speed_m_s.append(float(np.linalg.norm(self.kin.tcp_jacobian() @ qd)))
         log.tcp_xyz.append((float(tcp[0]), float(tcp[1]), float(tcp[2])))
@@ -683,7 +683,7 @@ class TickLogger:
             log.tank_energy_j.append(float(self.status["tank_energy_j"]))
         log.mode.append(str((self.cmd or {}).get("mode", "stopped")))
         log.peak_force_n.append(0.0)
-        log.contacts.append({})
+        log.contacts.append([])
 
 
 @dataclasses.dataclass

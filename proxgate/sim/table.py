@@ -44,7 +44,7 @@ def format_table(results: dict[tuple[float, str], RunResult]) -> str:
         lines.append(f"{'':<8}" + "".join(f"{'paper ' + PAPER[(v, a)]:<{w}}"
                                            for a in ALGORITHMS))
     lines.append("")
-    lines.append("minimum sensor distance [mm] / peak contact force [N]:")
+    lines.append("true minimum clearance [mm] (< 0: penetration) / peak contact force [N]:")
     for v in SPEEDS:
         lines.append(f"{f'{v} m/s':<8}" + "".join(
             f"{_dist(results[(v, a)]):<{w}}" for a in ALGORITHMS))
@@ -52,7 +52,8 @@ def format_table(results: dict[tuple[float, str], RunResult]) -> str:
 
 
 def _dist(r: RunResult) -> str:
-    d = "n/a" if r.min_distance_mm is None else f"{r.min_distance_mm:.0f}"
+    mc = r.min_clearance
+    d = "n/a" if mc is None or mc.min_m is None else f"{1000.0 * mc.min_m:.0f}"
     return f"{d} / {r.peak_contact_force_n:.1f}"
 
 
