@@ -22,7 +22,8 @@ SCHEMA_VERSION = 1
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "default.yaml"
 MATERIALS = ("human", "metal", "plastic")
-ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim")
+ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim",
+              "vac-k0", "vac-k0+fuzzy")
 
 
 class ConfigError(ValueError):

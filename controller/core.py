@@ -102,6 +102,11 @@ class ControllerCore:
         self.use_qp = "+qp" in alg
         self.use_fuzzy = "+fuzzy" in alg
         self.use_vlim = alg.endswith("+vlim")
+        # The paper's plain VAC (vac, vac+fuzzy): eq. 13's gain k_d is the current
+        # stiffness K(t), and no acceleration limit (eq. 18 belongs to the QP's section
+        # IV-C).  vac-k0, vac-k0+fuzzy: the project's stronger reading of it (a fixed
+        # k_d = K0, eq. 18 and the TCP acceleration limit), docs/controller.md.
+        self.paper_vac = not self.use_qp and "-k0" not in alg
         self.kin = kin if kin is not None else Kinematics(cfg)
         K.warm_up()
         c = cfg.controller
@@ -140,6 +145,7 @@ class ControllerCore:
         self._mat = np.zeros(n, dtype=int)
         self._app = np.zeros(n)                  # approach speed, m/s
         self._F = np.zeros(n)                    # eq. 13 force of the latest reading [N]
+        self._F_used = np.zeros(n)               # plain VAC: the same at k_d = K(t)
         self._t_prox = np.full(n, -np.inf)       # min(arrival, t_rx) of the latest frame
         self._t_rx_last = np.full(n, -np.inf)
         self._t_newest_rx = -math.inf            # newest t_rx of any board, and its arrival
@@ -423,11 +429,16 @@ class ControllerCore:
         N = self._N
         N[:] = r_all[1:, :, 2]  # outward normals: the frames' z axes
 
-        # Obstacles: eq. 13 per board (computed as each reading arrived), the forces on
-        # the stacked admittance, the nearest obstacle.
+        # Obstacles: eq. 13 per board (computed as each reading arrived, with k_d = K0),
+        # the forces on the stacked admittance, the nearest obstacle.  The paper's plain
+        # VAC writes k_d for the current stiffness: the same law scaled by K(t) / K0.
         force = self._force
+        F = self._F
+        if self.paper_vac:
+            F = self._F_used
+            np.multiply(self._F, self.vac.k / self.k0, out=F)
         i_min, d_min, f_peak, robot_speed = K.obstacle_forces(
-            self._neg_coupling, self._F, N, self._dist, self.d_lim, J_tcp, self._qd_meas,
+            self._neg_coupling, F, N, self._dist, self.d_lim, J_tcp, self._qd_meas,
             force)
 
         # Damping ratio (Fig. 8) and stiffness schedule (Sec. III-D).
@@ -446,7 +457,7 @@ class ControllerCore:
         # Stacked tasks (eq. 14): TCP, sensor points along u_i = -n_i, posture; a board's
         # 1-D admittance at rest is cleared and its row weighs 0 (kernels.stack_tasks).
         Jst, x, w = self._J, self._x, self._w
-        K.stack_tasks(TASK_GAIN_1_S, W_SENSOR, REST_POSITION_M, REST_SPEED_M_S, self._F,
+        K.stack_tasks(TASK_GAIN_1_S, W_SENSOR, REST_POSITION_M, REST_SPEED_M_S, F,
                       self.vac.z, self.vac.zd, J_tcp, x_tcp, P, N, Js, ref.points,
                       ref.points_vel, q, ref.q, ref.qd, Jst, x, w)
         lb, ub = self._lb, self._ub
@@ -489,11 +500,15 @@ class ControllerCore:
                 return info
             qd[:] = res.qd
 
-        # Eq. 18, then the TCP's Cartesian acceleration (Table I) on the same segment.
+        # Eq. 18, then the TCP's Cartesian acceleration (Table I) on the same segment;
+        # not for the paper's plain VAC (the paper gives it no acceleration limit).
         qd_prev = self.qd_cmd
         out = np.empty(6)
-        K.acceleration_limit_into(qd_prev, qd, self._a_joint, dt, out)
-        K.cartesian_accel_limit(qd_prev, out, J_tcp, self.a_cart * dt)
+        if self.paper_vac:
+            out[:] = qd
+        else:
+            K.acceleration_limit_into(qd_prev, qd, self._a_joint, dt, out)
+            K.cartesian_accel_limit(qd_prev, out, J_tcp, self.a_cart * dt)
         if not math.isfinite(float(out @ out)):
             self._stop(dt)
             self.reason = "non-finite command"
@@ -551,8 +566,9 @@ class ControllerCore:
             "tcp_error_m": math.sqrt(float(e @ e)),
             "admittance_offset_m": math.sqrt(float(z3 @ z3)),
             "tcp_force_n": self._force[:3].tolist(),
-            "sensor_force_n": {b: f for b, f in zip(self._bid_str, self._F.tolist(),
-                                                    strict=True) if f > 0.0},
+            "sensor_force_n": {b: f for b, f in zip(
+                self._bid_str, (self._F_used if self.paper_vac else self._F).tolist(),
+                strict=True) if f > 0.0},
             "v_allowed_m_s": v_allowed,
         }
 

@@ -133,6 +133,8 @@ class Loop:
         qd = np.array([c["qd"] for c in self.cmds])
         qd_max = self.core.qd_max
         assert np.all(np.abs(qd) <= qd_max + 1e-9)
+        if self.core.paper_vac:
+            return  # the paper gives plain VAC no acceleration limit (eq. 18 is the QP's)
         acc = np.abs(np.diff(np.vstack([np.zeros(6), qd]), axis=0)) / self.dt
         assert acc.max() <= self.cfg.controller.max_joint_acceleration_rad_s2 * (1 + 1e-9)
 
@@ -386,8 +388,15 @@ def test_moves_the_sensor_away_from_an_obstacle(cfg_hold: config.Config, algorit
     assert all(x is not None for x in d)
     d = np.array(d, dtype=float)
     assert d.min() >= 60.0 - 0.5                 # it never comes closer
-    assert d[int(0.5 / lp.dt)] > 80.0            # it moved away quickly
-    assert d[-1] == pytest.approx(cfg_hold.controller.desired_distance_mm, abs=15.0)
+    if lp.core.paper_vac:
+        # eq. 13 at k_d = K(t): with K lowered to K_min the push is ten times weaker than
+        # at K0, and the TCP and posture tasks keep more of the compromise: the paper's
+        # plain VAC yields, but less (docs/controller.md, "Plain VAC")
+        assert d[int(1.0 / lp.dt)] > 70.0
+        assert 70.0 < d[-1] < cfg_hold.controller.desired_distance_mm
+    else:
+        assert d[int(0.5 / lp.dt)] > 80.0            # it moved away quickly
+        assert d[-1] == pytest.approx(cfg_hold.controller.desired_distance_mm, abs=15.0)
     st = lp.statuses[-1]
     assert st["nearest_board"] == board and st["nearest_material"] == "metal"
     assert st["stiffness_n_m"] < cfg_hold.controller.stiffness_n_m
@@ -402,6 +411,31 @@ def test_moves_the_sensor_away_from_an_obstacle(cfg_hold: config.Config, algorit
     assert np.abs(lp.q - np.array(HOME)).max() < 1e-2
     assert min(s["tank_energy_j"] for s in lp.statuses) >= cfg_hold.controller.tank_min_j
     lp.check_limits()
+
+
+@pytest.mark.parametrize("algorithm", ["vac", "vac+fuzzy", "vac-k0", "vac+qp"])
+def test_eq13_gain_is_the_current_stiffness_in_the_papers_plain_vac(
+        cfg_hold: config.Config, algorithm: str) -> None:
+    """Eq. 13, F = k_d (d_desired + delta_d - d): the paper's plain VAC takes k_d as the
+    current stiffness K(t) (the one applied over the last tick); the project's readings
+    (vac-k0, and the QP variants) a fixed k_d = K0 = 1000 N/m."""
+    lp = Loop(cfg_hold, algorithm)
+    lp.run(0.1)
+    lp.put_obstacle(5, 0.06, "metal")
+    k_prev, checked = None, 0
+    for _ in range(int(1.0 / lp.dt)):
+        d = lp.measure()[5][0] / 1000.0
+        _, st = lp.tick()
+        f = st["sensor_force_n"].get("5")
+        intrusion = cfg_hold.controller.desired_distance_mm / 1000.0 - d
+        if f is not None and k_prev is not None:
+            k_d = k_prev if lp.core.paper_vac else cfg_hold.controller.stiffness_n_m
+            assert f == pytest.approx(k_d * intrusion, rel=1e-9)
+            checked += 1
+        k_prev = st["stiffness_n_m"]
+    assert checked > 50
+    assert lp.core.paper_vac == (algorithm in ("vac", "vac+fuzzy"))
+    assert k_prev < 0.5 * cfg_hold.controller.stiffness_n_m  # K was lowered: the gains differ
 
 
 def test_keeps_away_from_an_approaching_human(cfg_hold: config.Config) -> None:
@@ -553,7 +587,8 @@ def test_limits_and_tank_bounds_hold_for_any_inputs(algorithm: str, dq: list[flo
         qd = np.array(cmd["qd"])
         assert np.all(np.isfinite(qd))
         assert np.all(np.abs(qd) <= core.qd_max + 1e-9)
-        assert np.abs(qd - prev).max() <= a * dt * (1 + 1e-9) + 1e-12   # eq. 18
+        if not core.paper_vac or cmd["mode"] != "run":  # eq. 18, and every stop's ramp
+            assert np.abs(qd - prev).max() <= a * dt * (1 + 1e-9) + 1e-12
         assert tank_lo - 1e-12 <= status["tank_energy_j"] <= tank_hi + 1e-12
         assert status["passive"] in (True, None)          # None: not run yet
         assert cmd["mode"] == "run" or not any(np.abs(qd) > np.abs(prev) + 1e-12)
