@@ -124,9 +124,13 @@ def test_table_has_every_cell_beside_the_paper() -> None:
         assert r.algorithm == a and r.speed_m_s == v
         assert table.PAPER[(v, a)] in text
         assert table.cell(r) in text
-    # ours: the full QP method is clear at both speeds, as in the paper
+    # the paper's pattern where the simulation reproduces it (docs/scenarios.md, "Table
+    # II"): plain VAC collides at both speeds, the QP with fuzzy damping is clear at both
     for v in table.SPEEDS:
+        assert results[(v, "vac")].outcome == "collision"
         assert results[(v, "vac+qp+fuzzy")].outcome == "clear"
+        assert results[(v, "vac+qp")].outcome in ("clear", "touch")
+    assert results[(1.0, "vac+fuzzy")].outcome == "collision"
     js = table.table_json(results)
     assert len(js["table"]) == 8
 

@@ -129,19 +129,19 @@ class LockstepStack:
         return self.arm.time
 
     def warm_up(self) -> float:
-        """Run the boards and the gateway, the world frozen at scenario time 0, until the
-        controller's inputs are all fresh and ``ok`` (at most ``WARM_UP_MAX_S``); the
-        controller gets the arm's state and the readings but does not tick.  Returns the
-        warm-up's length [s].  ``step`` calls it once, first."""
+        """Run the boards and the gateway, the world frozen at scenario time 0, until every
+        board's readings reach the controller fresh and ``ok`` (at most
+        ``WARM_UP_MAX_S``); the controller gets the readings but does not tick (its first
+        joint state comes with the first ``step``).  Returns the warm-up's length [s].
+        ``step`` calls it once, first."""
         if self.warmed_up:
             return self.t0
         self.warmed_up = True
         n_max = int(round(WARM_UP_MAX_S / self.dt))
         for k in range(n_max):
             t = round(k * self.dt, 9)
-            self.controller.on_joint_state(topics.loads(topics.dumps(
-                self.arm.joint_state(t))), t)
-            if not self.controller.input_problems(t):
+            boards = [p for p in self.controller.input_problems(t) if "joint state" not in p]
+            if not boards:
                 break
             self._firmware_and_gateway(t)
         self.t0 = self.t = round(k * self.dt, 9)
