@@ -744,9 +744,10 @@ def _trim(log: RunLog, t_max: float) -> RunLog:
     if n == len(log.t):
         return log
     out = RunLog()
+    per_run = ("tank_energy_j", "first_seen", "obstacles")  # not one entry per tick
     for f in dataclasses.fields(RunLog):
         seq = getattr(log, f.name)
-        setattr(out, f.name, list(seq[:n]) if f.name != "tank_energy_j" else list(seq))
+        setattr(out, f.name, list(seq[:n]) if f.name not in per_run else type(seq)(seq))
     return out
 
 
