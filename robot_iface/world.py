@@ -22,6 +22,7 @@ import yaml
 
 from common import config as cfgmod
 from common.config import ConfigError
+from robot_iface.body_model import BODY_REGIONS, DEFAULT_BODY_REGION
 
 SCENARIO_DIR = cfgmod.REPO_ROOT / "configs" / "scenarios"
 SHAPES = ("box", "cylinder", "capsule", "sphere", "human_arm")
@@ -75,6 +76,14 @@ class Obstacle:
     track: bool = True
     hold_s: float | None = None
     aim: bool = False  # approach/touch: local +z along the direction of motion
+    body_region: str | None = None  # human: ISO/TS 15066 body region (body_model.py)
+
+    @property
+    def region(self) -> str | None:
+        """The body region its contacts are judged by (humans only; default a hand)."""
+        if self.material != "human":
+            return None
+        return self.body_region or DEFAULT_BODY_REGION
 
 
 @dataclass(frozen=True)
@@ -150,7 +159,7 @@ class _Check:
 
 
 _COMMON_KEYS = ("name", "material", "shape", "size", "radius", "length", "hand", "forearm",
-                "motion", "pos", "rpy")
+                "motion", "pos", "rpy", "body_region")
 _MOTION_KEYS = {
     "static": (),
     "waypoints": ("waypoints", "loop"),
@@ -172,6 +181,12 @@ def _parse_obstacle(c: _Check, key: str, raw: Any) -> Obstacle:
         "motion": motion,
         "key": key,
     }
+    if "body_region" in m:
+        if kw["material"] != "human":
+            raise c.err(f"{key}.body_region", "no body_region for a "
+                        f"{kw['material']} obstacle (humans only)", m["body_region"])
+        kw["body_region"] = c.str_(f"{key}.body_region", m["body_region"],
+                                   list(BODY_REGIONS))
     shape = kw["shape"]
     need = {"box": ("size",), "cylinder": ("radius", "length"), "capsule": ("radius", "length"),
             "sphere": ("radius",), "human_arm": ()}[shape]
@@ -472,8 +487,8 @@ class OpenLoopPath:
 
     Each segment runs at one constant joint velocity, as fast as the joint limits and
     ``max_tcp_speed`` allow (the TCP speed, sampled along the segment through ``fk``,
-    never exceeds it), with ``dwell_s`` at rest on every waypoint.  This is what the arm
-    does without a controller reacting to obstacles: scenarios are checked against it
+    never exceeds it), with ``dwell_s`` at rest on every waypoint it reaches.  This is what
+    the arm does without a controller reacting to obstacles: scenarios are checked against it
     (an obstacle must be hit, or come within the desired distance, on this path).
     """
 
@@ -491,8 +506,10 @@ class OpenLoopPath:
             t_joint = float(np.max(np.abs(b - a) / qd_max))
             durations.append(max(t_tcp, t_joint, 1e-6))
         self.durations = np.array(durations)
-        # segment k moves during [start_k, start_k + durations_k), after a dwell
-        self.starts = np.array([self.dwell_s * (k + 1) + float(np.sum(self.durations[:k]))
+        # segment k moves during [start_k, start_k + durations_k), after the dwell on the
+        # waypoint the previous segment reached (none at the start: the arm is there
+        # already, as the controller's reference trajectory)
+        self.starts = np.array([self.dwell_s * k + float(np.sum(self.durations[:k]))
                                 for k in range(len(durations))])
 
     @property

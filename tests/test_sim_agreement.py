@@ -29,10 +29,10 @@ def test_realtime_run_agrees_with_lock_step(name: str) -> None:
     run = realtime.realtime_run(cfg, scenario, seed=0, nice=NICE)
     rt = run.result
     stops = "; ".join(f"{t:.2f} s {why}" for t, why in rt.stop_reasons) or "none"
-    where = (f"{name}: lock-step {lock.outcome} {lock.min_distance_mm} mm, real time "
-             f"{rt.outcome} {rt.min_distance_mm} mm; real-time controlled stops: {stops}; "
+    where = (f"{name}: lock-step {lock.outcome} {lock.min_sensor_distance_mm} mm, real time "
+             f"{rt.outcome} {rt.min_sensor_distance_mm} mm; real-time controlled stops: {stops}; "
              f"machine {run.load}")
     assert rt.outcome == lock.outcome, where
-    assert (rt.min_distance_mm is None) == (lock.min_distance_mm is None), where
-    if lock.min_distance_mm is not None:
-        assert abs(rt.min_distance_mm - lock.min_distance_mm) <= TOLERANCE_MM, where
+    assert (rt.min_sensor_distance_mm is None) == (lock.min_sensor_distance_mm is None), where
+    if lock.min_sensor_distance_mm is not None:
+        assert abs(rt.min_sensor_distance_mm - lock.min_sensor_distance_mm) <= TOLERANCE_MM, where

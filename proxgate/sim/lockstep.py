@@ -11,6 +11,14 @@ gives the same run.
 Timing: physics at ``robot_iface.physics_hz`` (1 kHz) in ``substeps`` per control tick
 (125 Hz); the boards' firmware and the gateway at 1 ms resolution; the world's ground
 truth is sampled once per control tick and held by the boards until the next one.
+
+Start-up: the boards boot (0.1 s) and the gateway learns each board's baseline before it
+calls the board ``ok``; until then the controller holds the arm (health ``unknown``).
+On a real cell the sensors are powered long before a task starts, so the stack is warmed
+up first (``warm_up``: the boards, the gateway and the controller's inputs run with the
+world frozen at scenario time 0) and the task clock starts once the controller would
+run: the scenario time (``scenario_t``, what the results report) is the stack's clock
+minus the warm-up.
 """
 
 from __future__ import annotations
@@ -34,6 +42,9 @@ from robot_iface.pybullet_arm import SimArm
 from robot_iface.world import Scenario
 
 FIRMWARE_DT = 0.001
+# Longest warm-up before the task clock starts anyway (the controller then stays stopped
+# and the run shows why).
+WARM_UP_MAX_S = 5.0
 
 
 @dataclass
@@ -60,12 +71,18 @@ class LockstepStack:
         self.guard = CommandGuard.from_config(cfg, qd_max=self.arm.qd_max)
         self.dt = 1.0 / cfg.controller.rate_hz
         self.fw_steps = max(1, int(round(self.dt / FIRMWARE_DT)))
-        self.t = 0.0
+        self.t = 0.0          # the stack's clock (firmware, gateway, controller)
+        self.t0 = 0.0         # the stack's clock at scenario time 0 (after the warm-up)
+        self.warmed_up = False
         self.tick = 0
         self.last_cmd: dict[str, Any] | None = None
         self.last_status: dict[str, Any] | None = None
         self.last_truth: dict[str, Any] | None = None
         self.delivered = {"proximity": 0, "health": 0, "frames": 0, "malformed": 0}
+        # which obstacle each board's field last held (the world's truth), to name what a
+        # board's report is of; the first report of each obstacle: (scenario t, board)
+        self._board_obstacle: dict[int, str] = {}
+        self.first_seen: dict[str, tuple[float, int]] = {}
         self._prox_prefix = topics.key(cfg.robot, "proximity") + "/"
         self._health_prefix = topics.key(cfg.robot, "health") + "/"
         self._set_truth(self.arm.truth(0.0))
@@ -74,6 +91,9 @@ class LockstepStack:
 
     def _set_truth(self, truth: dict[str, Any]) -> None:
         self.last_truth = truth
+        for bid, name in zip(self.arm.board_ids, self.arm.sensed_obstacles, strict=False):
+            if name is not None:
+                self._board_obstacle[bid] = name
         self.firmware.set_truth({
             int(bid): (s.get("distance_mm"), s.get("material") or "none")
             for bid, s in truth["sensors"].items()})
@@ -82,8 +102,15 @@ class LockstepStack:
         for key, payload in outputs:
             raw = self.gateway.encode(key, payload)
             if key.startswith(self._prox_prefix):
-                self.controller.on_proximity(topics.loads(raw), t)
+                msg = topics.loads(raw)
+                self.controller.on_proximity(msg, t)
                 self.delivered["proximity"] += 1
+                if msg.get("distance_mm") is not None and msg.get("material") != "none":
+                    name = self._board_obstacle.get(msg.get("board"))
+                    if name is not None and name not in self.first_seen:
+                        # during the warm-up the world stands at scenario time 0
+                        t_sc = round(t - self.t0, 9) if self.tick else 0.0
+                        self.first_seen[name] = (t_sc, int(msg["board"]))
             elif key.startswith(self._health_prefix):
                 self.controller.on_health(topics.loads(raw), t)
                 self.delivered["health"] += 1
@@ -99,8 +126,34 @@ class LockstepStack:
                     self._deliver(self.gateway.on_message(msg, ts), ts)
             self._deliver(self.gateway.poll(ts), ts)
 
+    @property
+    def scenario_t(self) -> float:
+        """Scenario time [s]: the arm's clock, 0 when the task starts."""
+        return self.arm.time
+
+    def warm_up(self) -> float:
+        """Run the boards and the gateway, the world frozen at scenario time 0, until every
+        board's readings reach the controller fresh and ``ok`` (at most
+        ``WARM_UP_MAX_S``); the controller gets the readings but does not tick (its first
+        joint state comes with the first ``step``).  Returns the warm-up's length [s].
+        ``step`` calls it once, first."""
+        if self.warmed_up:
+            return self.t0
+        self.warmed_up = True
+        n_max = int(round(WARM_UP_MAX_S / self.dt))
+        for k in range(n_max):
+            t = round(k * self.dt, 9)
+            boards = [p for p in self.controller.input_problems(t) if "joint state" not in p]
+            if not boards:
+                break
+            self._firmware_and_gateway(t)
+        self.t0 = self.t = round(k * self.dt, 9)
+        return self.t0
+
     def step(self) -> None:
         """One control tick: state -> controller -> guard -> physics -> sensing -> CAN."""
+        if not self.warmed_up:
+            self.warm_up()
         t = self.t
         js = self.arm.joint_state(t)
         self.controller.on_joint_state(topics.loads(topics.dumps(js)), t)
@@ -110,8 +163,8 @@ class LockstepStack:
         self.arm.apply_velocity(self.guard.output(t))
         self.arm.step_tick()
         self.tick += 1
-        self.t = round(self.tick * self.dt, 9)
-        self._set_truth(self.arm.truth(self.t))
+        self.t = round(self.t0 + self.tick * self.dt, 9)
+        self._set_truth(self.arm.truth(self.scenario_t))
         self._firmware_and_gateway(t)
 
     def close(self) -> None:
@@ -137,7 +190,8 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
     stack = LockstepStack(cfg, scenario, algorithm, seed, gui)
     duration = duration_s if duration_s is not None else scenario.duration_s
     goal = np.array(cfg.trajectory.waypoints[-1], dtype=float)
-    log = RunLog()
+    log = RunLog(obstacles=[o.name for o in scenario.obstacles])
+    log.first_seen = stack.first_seen
     completion: float | None = None
     wall0 = time.perf_counter()
     try:
@@ -149,8 +203,9 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
             peak = max((c.normal_force_n for c in contacts), default=0.0)
             tcp = stack.arm.tcp_position()
             status = stack.last_status or {}
-            log.t.append(stack.t)
-            log.min_distance_mm.append(_min_truth_mm(stack.last_truth))
+            log.t.append(stack.scenario_t)
+            log.min_sensor_distance_mm.append(_min_truth_mm(stack.last_truth))
+            log.clearance.append(stack.arm.clearances())
             log.target_distance_m.append(float(np.linalg.norm(tcp - goal_xyz)))
             log.tcp_speed_m_s.append(stack.arm.tcp_speed())
             log.tcp_xyz.append((float(tcp[0]), float(tcp[1]), float(tcp[2])))
@@ -159,13 +214,13 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
             log.mode.append(str((stack.last_cmd or {}).get("mode", "run")))
             log.reason.append(str((stack.last_cmd or {}).get("reason", "")))
             log.peak_force_n.append(peak)
-            log.contacts.append(contacts[0].as_dict() if contacts else {})
+            log.contacts.append([c.as_dict() for c in contacts])
             if hooks and hooks.on_tick:
-                hooks.on_tick(stack.t, stack)
+                hooks.on_tick(stack.scenario_t, stack)
             if completion is None and getattr(stack.controller, "done", False) \
                     and log.target_distance_m[-1] < 0.01:
-                completion = stack.t
-            if completion is not None and stack.t >= completion + 0.5:
+                completion = stack.scenario_t
+            if completion is not None and stack.scenario_t >= completion + 0.5:
                 break
     finally:
         stack.close()
