@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -136,27 +137,9 @@ def _check_no_overshoot(algorithm: str) -> None:
     assert sum(b > 0 for b in braked) >= len(braked) // 2, braked
 
 
-def test_no_joint_overshoots_its_position_limit_vac() -> None:
-    _check_no_overshoot("vac")
-
-
-def test_no_joint_overshoots_its_position_limit_vac_fuzzy() -> None:
-    _check_no_overshoot("vac+fuzzy")
-
-
-def test_no_joint_overshoots_its_position_limit_vac_qp() -> None:
-    _check_no_overshoot("vac+qp")
-
-
-def test_no_joint_overshoots_its_position_limit_vac_qp_fuzzy() -> None:
-    _check_no_overshoot("vac+qp+fuzzy")
-
-
-def test_no_joint_overshoots_its_position_limit_vac_qp_fuzzy_vlim() -> None:
-    _check_no_overshoot("vac+qp+fuzzy+vlim")
-
-
-assert len(ALGORITHMS) == 5  # one test per variant above
+@pytest.mark.parametrize("algorithm", ALGORITHMS)  # every variant, baselines included
+def test_no_joint_overshoots_its_position_limit(algorithm: str) -> None:
+    _check_no_overshoot(algorithm)
 
 
 # --- velocity, position and acceleration limits over random sensor inputs ------------
