@@ -1,0 +1,265 @@
+"""Obstacle memory, whole-link constraints and stopping distance (issue 11), unit level.
+
+References independent of the code under test: brute-force sampling of the sensor's
+field cap, the UR10's collision meshes (example-robot-data's STL files), finite
+differences of pinocchio's forward kinematics, and a 1-D braking simulation.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common import config
+from common.robot_model import ur10_urdf_path
+from controller import ssd
+from controller.kinematics import Kinematics
+from controller.links import CAPSULES, LinkConstraints
+from controller.memory import (
+    HUMAN,
+    METAL,
+    ObstacleMemory,
+    cap_distance,
+)
+from controller.qp import SafetyLimits
+
+CFG = config.load()
+KIN = Kinematics(CFG)
+COS45 = SIN45 = math.sqrt(0.5)
+
+
+def _cap_samples(p: np.ndarray, n: np.ndarray, d: float, k: int = 120) -> np.ndarray:
+    """Points of the cap {p + d u : angle(u, n) <= 45 deg}, densely."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    b = np.cross(n, a)
+    b /= np.linalg.norm(b)
+    c = np.cross(n, b)
+    th = np.linspace(0.0, math.pi / 4, k)[:, None]
+    ph = np.linspace(0.0, 2 * math.pi, 2 * k, endpoint=False)[None, :]
+    u = (np.cos(th)[..., None] * n + np.sin(th)[..., None]
+         * (np.cos(ph)[..., None] * b + np.sin(ph)[..., None] * c))
+    return (p + d * u).reshape(-1, 3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-0.4, 0.4), min_size=3, max_size=3),
+       st.lists(st.floats(-1, 1), min_size=3, max_size=3), st.floats(0.02, 0.2))
+def test_cap_distance_matches_brute_force(x, nraw, d):
+    n = np.asarray(nraw, float)
+    if np.linalg.norm(n) < 0.1:
+        n = np.array([0.0, 0.0, 1.0])
+    n /= np.linalg.norm(n)
+    p = np.zeros(3)
+    x = np.asarray(x, float)
+    u = np.empty(3)
+    got = cap_distance(x, p, n, d, COS45, SIN45, u)
+    pts = _cap_samples(p, n, d)
+    ref = float(np.min(np.linalg.norm(pts - x, axis=1)))
+    # the sampling's spacing (d pi / 4 / 120) bounds how far the reference can be above
+    assert got <= ref + 1e-9
+    assert got >= ref - 2 * d * math.pi / 4 / 119
+    nearest = x + got * u
+    assert np.min(np.linalg.norm(pts - nearest, axis=1)) < 0.01 * d + 1e-6
+
+
+def _board(i: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    KIN.update(q)
+    p, r, _ = KIN.arrays()
+    return p[1:].copy(), r[1:, :, 2].copy()
+
+
+def test_memory_keeps_an_obstacle_after_it_leaves_the_field_and_clears_when_seen_gone():
+    mem = ObstacleMemory(11)
+    P, N = _board(0, np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0]))
+    d = np.full(11, np.inf)
+    d[9] = 0.10
+    mat = np.zeros(11, dtype=np.int64)
+    mat[9] = METAL
+    app = np.zeros(11)
+    assert mem.update(0.0, P, N, d, mat, app) == 1
+    x = P[9] + 0.10 * N[9]
+    # the board turns away (its field no longer holds the point): still remembered
+    N2 = N.copy()
+    N2[9] = -N[9]
+    assert mem.update(1.0, P, N2, np.full(11, np.inf), mat, app) == 1
+    gap, e = mem.distance(x)
+    assert e >= 0 and gap == pytest.approx(-mem.uncertainty[e], abs=1e-9)
+    assert mem.uncertainty[e] == pytest.approx(0.003, rel=1e-6)   # 1 s of metal growth
+    # a board looking at the place from 150 mm that reads clear shows it gone
+    P3 = P.copy()
+    P3[0] = x - 0.15 * N[9]
+    N3 = N2.copy()
+    N3[0] = N[9]
+    assert mem.update(1.1, P3, N3, np.full(11, np.inf), mat, app) == 0
+    assert mem.status()["memory_cleared"] == 1
+
+
+def test_a_board_that_reads_the_obstacle_closer_does_not_clear_it():
+    mem = ObstacleMemory(11)
+    P, N = _board(0, np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0]))
+    d = np.full(11, np.inf)
+    d[9] = 0.10
+    mat = np.full(11, HUMAN, dtype=np.int64)
+    mem.update(0.0, P, N, d, mat, np.zeros(11))
+    N2 = N.copy()
+    N2[9] = -N[9]
+    d2 = np.full(11, np.inf)
+    d2[0] = 0.05   # board 1 sees something nearer than the remembered place
+    P2 = P.copy()
+    P2[0] = P[9] + 0.10 * N[9] - 0.15 * N[9]
+    N2[0] = N[9]
+    mem.update(0.05, P2, N2, d2, mat, np.zeros(11))
+    assert mem.status()["memory_cleared"] == 0
+
+
+@pytest.mark.parametrize("material", [HUMAN, METAL])
+def test_uncertainty_grows_by_material_and_times_out(material):
+    mem = ObstacleMemory(11)
+    P, N = _board(0, np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0]))
+    d = np.full(11, np.inf)
+    d[4] = 0.15
+    mat = np.full(11, material, dtype=np.int64)
+    mem.update(0.0, P, N, d, mat, np.zeros(11))
+    away = -N
+    gone_at = None
+    for k in range(1, 4001):
+        t = k * 0.01
+        if mem.update(t, P, away, np.full(11, np.inf), mat, np.zeros(11)) == 0:
+            gone_at = t
+            break
+    assert gone_at is not None
+    # human: 0.2 m/s until the 0.12 m bound (0.6 s); metal: the 30 s timeout
+    expect = 0.6 if material == HUMAN else 30.0
+    assert gone_at == pytest.approx(expect, abs=0.011)
+
+
+def test_memory_is_bounded_and_evicts_the_oldest():
+    mem = ObstacleMemory(3, capacity=8)
+    rng = np.random.default_rng(3)
+    N = np.tile([0.0, 0.0, 1.0], (3, 1))
+    for k in range(40):
+        P = rng.uniform(-1, 1, (3, 3))
+        mem.update(k * 0.01, P, N, np.full(3, 0.1), np.full(3, METAL, dtype=np.int64),
+                   np.zeros(3))
+    assert mem.n_active == 8 and int(mem.active.sum()) == 8
+    assert mem.status()["memory_evicted"] == 40 * 3 - 8
+    # the newest eight readings kept: 2 of t = 0.37, 3 each of 0.38 and 0.39
+    np.testing.assert_allclose(np.sort(mem.t[mem.active]), [0.37] * 2 + [0.38] * 3 + [0.39] * 3)
+
+
+def _load_stl(path: Path) -> np.ndarray:
+    raw = path.read_bytes()
+    if raw[:5] == b"solid" and b"facet" in raw[:300]:
+        v = [list(map(float, ln.split()[1:4])) for ln in raw.decode().splitlines()
+             if ln.strip().startswith("vertex")]
+        return np.array(v).reshape(-1, 3, 3)
+    n = struct.unpack("<I", raw[80:84])[0]
+    rec = np.frombuffer(raw[84:84 + 50 * n], dtype=np.dtype(
+        [("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]))
+    return rec["v"].astype(float)
+
+
+def _densify(tris: np.ndarray, h: float = 0.01) -> np.ndarray:
+    pts = [tris.reshape(-1, 3)]
+    for T in tris:
+        k = int(max(np.linalg.norm(T[1] - T[0]), np.linalg.norm(T[2] - T[0]),
+                    np.linalg.norm(T[2] - T[1])) / h)
+        if k < 1:
+            continue
+        a, b = np.meshgrid(np.arange(k + 1), np.arange(k + 1))
+        m = a + b <= k
+        pts.append(T[0] + (a[m] / k)[:, None] * (T[1] - T[0])
+                   + (b[m] / k)[:, None] * (T[2] - T[0]))
+    return np.vstack(pts)
+
+
+def _seg_dist(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(((v - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(v - (a + t[:, None] * ab), axis=1)
+
+
+@pytest.mark.parametrize("link,mesh", [
+    ("shoulder_link", "shoulder"), ("upper_arm_link", "upperarm"),
+    ("forearm_link", "forearm"), ("wrist_1_link", "wrist1"), ("wrist_2_link", "wrist2"),
+    ("wrist_3_link", "wrist3")])
+def test_capsules_contain_the_collision_mesh(link, mesh):
+    stl = ur10_urdf_path().parent.parent / "meshes" / "ur10" / "collision" / f"{mesh}.stl"
+    pts = _densify(_load_stl(stl))
+    caps = [(np.array(a), np.array(b), r) for lk, a, b, r in CAPSULES if lk == link]
+    assert caps
+    out = np.min(np.stack([_seg_dist(pts, a, b) - r for a, b, r in caps]), axis=0)
+    assert out.max() <= 0.0
+
+
+def test_link_rows_use_the_point_jacobian_of_the_closest_point():
+    mem = ObstacleMemory(11)
+    lc = LinkConstraints(KIN.model, mem)
+    q = np.array([0.3, -1.6, 1.9, -1.871, -1.571, 0.2])
+    P, N = _board(0, q)
+    d = np.full(11, np.inf)
+    d[9] = 0.12
+    mat = np.zeros(11, dtype=np.int64)
+    mat[9] = METAL
+    mem.update(0.0, P, N, d, mat, np.zeros(11))
+    G, h = np.zeros((20, 6)), np.zeros(20)
+    k = lc.rows_into(KIN.data, np.zeros(6), 0.008, SafetyLimits().kernel_args(), G, h, 0)
+    links = {lc.link_names[int(lc.row_link[r])] for r in range(k)}
+    assert "wrist_2_link" in links and "wrist_1_link" in links   # boardless links too
+    model, data = KIN.model, KIN.model.createData()
+    for r in range(k):
+        fid = model.getFrameId(lc.link_names[int(lc.row_link[r])], pin.FrameType.BODY)
+        pin.framesForwardKinematics(model, data, q)
+        x = lc.row_x[r].copy()
+        x_loc = data.oMf[fid].actInv(x)
+        Jfd = np.zeros((3, 6))
+        for j in range(6):
+            dq = np.zeros(6)
+            dq[j] = 1e-6
+            pin.framesForwardKinematics(model, data, q + dq)
+            Jfd[:, j] = (data.oMf[fid].act(x_loc) - x) / 1e-6
+        # the row is u^T J_x with u the unit direction toward the remembered cap
+        uu = np.empty(3)
+        gap = cap_distance(x, mem.p[0], mem.n[0], float(mem.d[0]), COS45, SIN45, uu)
+        assert gap == pytest.approx(lc.row_dist[r], abs=1e-9)
+        np.testing.assert_allclose(G[r], uu @ Jfd, atol=1e-5)
+        # eq. 19's damper at that gap (metal stop distance 20 mm), below the SSM bound
+        v_a = (lc.row_dist[r] - 0.02) / (0.2 - 0.02)
+        v_s = ssd.approach_limit(lc.row_dist[r] - 0.02, 0.003, ssd.LATENCY_S,
+                                 ssd.STOP_DECEL_M_S2)
+        assert h[r] == pytest.approx(min(v_a, v_s), abs=1e-9)
+
+
+def _simulate_stop(d0: float, v: float, v_h: float, t_r: float, a: float) -> float:
+    """Gap left [m] after the latency at speed v, then braking at a; obstacle at v_h."""
+    dt = 1e-5
+    gap, t, vv = d0, 0.0, v
+    while vv > 0.0:
+        gap -= (vv + v_h) * dt
+        t += dt
+        if t > t_r:
+            vv -= a * dt
+    return gap
+
+
+@pytest.mark.parametrize("s,v_h", [(0.05, 0.0), (0.1, 0.0), (0.15, 0.3), (0.03, 0.2),
+                                   (0.18, 1.0)])
+def test_approach_limit_stops_exactly_at_the_separation(s, v_h):
+    v = ssd.approach_limit(s, v_h, ssd.LATENCY_S, ssd.STOP_DECEL_M_S2)
+    assert v > 0.0
+    left = _simulate_stop(s, v, v_h, ssd.LATENCY_S, ssd.STOP_DECEL_M_S2)
+    assert left == pytest.approx(0.0, abs=2e-4)
+    assert _simulate_stop(s, 1.1 * v, v_h, ssd.LATENCY_S, ssd.STOP_DECEL_M_S2) < 0.0
+    assert ssd.stopping_travel(v, v_h) == pytest.approx(s, rel=1e-9)
+
+
+def test_approach_limit_is_zero_when_the_obstacle_alone_closes_the_gap():
+    assert ssd.approach_limit(0.01, 0.5, 0.04, 2.5) == 0.0
+    assert ssd.approach_limit(-0.01, 0.0, 0.04, 2.5) == 0.0
