@@ -27,10 +27,17 @@ import numpy as np
 
 from common import topics
 from common.config import ALGORITHMS, Config
+from controller import escape as escape_mod
 from controller import kernels as K
+from controller import links as links_mod
+from controller import memory as memory_mod
 from controller import qp as qpmod
+from controller import ssd
+from controller.escape import DetourPlanner, StuckMonitor
 from controller.fuzzy import DISTANCE_MM, FuzzyDamping
 from controller.kinematics import Kinematics
+from controller.links import LinkConstraints
+from controller.memory import ObstacleMemory
 from controller.tank import EnergyTank
 from controller.trajectory import JointTrajectory, RefSample
 from controller.vac import (
@@ -69,6 +76,11 @@ _NO_VAC_STATUS: dict[str, Any] = dict.fromkeys((
     "stiffness_desired_n_m", "tank_sigma", "tank_gamma", "tank_limited", "tank_paid_j",
     "tank_stored_j", "tank_returned_j", "V_j", "T_j", "W_j", "dW_j", "port_power_w",
     "dissipated_power_w", "passive"))
+# Issue 11's status fields, null when the additions are off (the paper's variants).
+_NO_MEMORY_STATUS: dict[str, Any] = dict.fromkeys((
+    "memory_entries", "memory_stored", "memory_cleared", "memory_timed_out",
+    "memory_evicted", "memory_min_gap_mm", "link_rows", "task_status", "stuck_events",
+    "escapes"))
 # Status fields that only a running tick computes (null while stopped).
 _NO_RUN_STATUS: dict[str, Any] = {"tcp_error_m": None, "admittance_offset_m": None,
                                   "tcp_force_n": None, "sensor_force_n": {},
@@ -93,7 +105,7 @@ class ControllerCore:
     """The controller as a pure function of its inputs and time (see module docstring)."""
 
     def __init__(self, cfg: Config, kin: Kinematics | None = None,
-                 algorithm: str | None = None) -> None:
+                 algorithm: str | None = None, memory: bool | None = None) -> None:
         alg = algorithm or cfg.controller.algorithm
         if alg not in ALGORITHMS:
             raise ValueError(f"algorithm: expected one of {list(ALGORITHMS)}, got {alg!r}")
@@ -123,8 +135,28 @@ class ControllerCore:
                                       self.alpha0)
         self.fuzzy = FuzzyDamping() if self.use_fuzzy else None
         self.limits = qpmod.SafetyLimits.from_config(c)
-        self.qp = (qpmod.SafetyQP(6, max_rows=n + 2 * qpmod.CARTESIAN_ROWS, mu=c.mu)
-                   if self.use_qp else None)
+        # Issue 11's additions (obstacle memory, whole-link rows, stopping distance,
+        # escape) belong to the full method; ``memory=False`` gives the paper's alone.
+        self.use_memory = (alg == ALGORITHMS[-1]) if memory is None else bool(memory)
+        self.memory: ObstacleMemory | None = None
+        self.links: LinkConstraints | None = None
+        self.stuck: StuckMonitor | None = None
+        self.planner: DetourPlanner | None = None
+        extra_rows = 0
+        if self.use_memory:
+            if "+qp" not in alg:
+                raise ValueError(f"memory: needs a +qp algorithm, got {alg!r}")
+            for mod in (memory_mod, links_mod, ssd, escape_mod):
+                mod.warm_up()
+            self.memory = ObstacleMemory(n, detection_limit_m=self.d_lim,
+                                         range_m=cfg.sensors.max_range_mm / 1000.0)
+            self.links = LinkConstraints(self.kin.model, self.memory)
+            self.stuck = StuckMonitor()
+            self.planner = DetourPlanner(self.kin.model, self.links, self.kin.q_lower,
+                                         self.kin.q_upper)
+            extra_rows = self.links.max_rows
+        self.qp = (qpmod.SafetyQP(6, max_rows=n + extra_rows + 2 * qpmod.CARTESIAN_ROWS,
+                                  mu=c.mu) if self.use_qp else None)
         self.mu = c.mu
         self.q_lower = np.asarray(self.kin.q_lower, float)
         self.q_upper = np.asarray(self.kin.q_upper, float)
@@ -199,6 +231,14 @@ class ControllerCore:
         self._bid_str = [str(b) for b in self.board_ids]
         self._obs_names = [f"obstacle:{b}" for b in self.board_ids]
         self._status_extra: dict[str, Any] = dict(_NO_RUN_STATUS)
+        self._t_now = 0.0
+        self._n_sensor_rows = 0
+        self.task_status = "running"     # running | stuck | escaping | holding | done
+        self.stuck_events = 0
+        self.escapes = 0
+        self._t_retry = -math.inf
+        self._detour_n = 0
+        self._n_obs_last = 0
 
     def _tcp_coupling(self) -> np.ndarray:
         """1 for boards rigidly on the TCP frame's link, else 0."""
@@ -353,15 +393,18 @@ class ControllerCore:
         kin.update(q)
         return np.vstack([kin.tcp_position()[None, :], kin.sensor_positions()])
 
-    def _plan(self, q: np.ndarray) -> None:
-        """Reference from the arm's pose through the waypoints not yet reached."""
+    def _plan(self, q: np.ndarray, via: list[np.ndarray] | None = None) -> None:
+        """Reference from the arm's pose (through ``via``, an escape's detour) through the
+        waypoints not yet reached."""
         wps = self.cfg.trajectory.waypoints
         rest = [np.asarray(w, float) for w in wps[self._wp_next:]] or [np.asarray(wps[-1])]
+        via = via or []
+        self._detour_n = len(via)
         self.traj = JointTrajectory(
-            [q, *rest], self._points, self.cfg.trajectory.max_tcp_speed_m_s, self.qd_max,
+            [q, *via, *rest], self._points, self.cfg.trajectory.max_tcp_speed_m_s, self.qd_max,
             self.a_joint, REF_TCP_ACCEL_FRACTION * self.a_cart,
             dwell_s=self.cfg.trajectory.dwell_s)
-        self._traj_base = self._wp_next
+        self._traj_base = self._wp_next - len(via)
         self.tau = 0.0
         self._next_arrival = 0.0
 
@@ -387,6 +430,7 @@ class ControllerCore:
         else:
             dt = min(max(t - self._t_last, 1e-6), 2.0 * self.period)
         self._t_last = t
+        self._t_now = t
         self.tick += 1
         self._status_extra = dict(_NO_RUN_STATUS)
         probs = self.input_problems(t)
@@ -422,6 +466,11 @@ class ControllerCore:
         P, Js = p_all[1:], J_all[1:]
         N = self._N
         N[:] = r_all[1:, :, 2]  # outward normals: the frames' z axes
+        if self.memory is not None:
+            self.memory.update(self._t_now, P, N, self._dist, self._mat, self._app)
+            if self._escape_step(q, dt):
+                return {"qp_status": "idle", "qp_ok": True, "qp_relaxed": False,
+                        "qp_iterations": 0, "qp_active": []}
 
         # Obstacles: eq. 13 per board (computed as each reading arrived), the forces on
         # the stacked admittance, the nearest obstacle.
@@ -508,10 +557,55 @@ class ControllerCore:
         self._status_extra = self._run_status(ref, x_tcp, v_allowed)
         return info
 
+    def _escape_step(self, q: np.ndarray, dt: float) -> bool:
+        """Stuck detection and escape (controller/escape.py), before this tick's solve.
+        True: this tick holds (a controlled-stop tick) instead of solving."""
+        assert self.stuck is not None and self.planner is not None and self.traj is not None
+        wps = self.cfg.trajectory.waypoints
+        if self.done or self._wp_next >= len(wps):
+            self.task_status = "done" if self.done else self.task_status
+            return False
+        t = self._t_now
+        if self.task_status == "holding":
+            if t < self._t_retry:
+                self._stop(dt)
+                self.reason = "stuck: no collision-free detour (holding)"
+                return True
+            return self._try_escape(q, dt)
+        reached = self.traj.waypoints_reached(self.tau)
+        if self.task_status == "escaping" and reached >= self._detour_n:
+            self.task_status = "running"
+        nxt = self.traj.waypoints[min(reached + 1, len(self.traj.waypoints) - 1)]
+        if self.stuck.update(t, q, nxt, self._n_obs_last > 0):
+            self.stuck_events += 1
+            self.task_status = "stuck"
+            return self._try_escape(q, dt)
+        return False
+
+    def _try_escape(self, q: np.ndarray, dt: float) -> bool:
+        assert self.planner is not None and self.stuck is not None
+        goal = np.asarray(self.cfg.trajectory.waypoints[self._wp_next], float)
+        via = self.planner.plan(q, goal)
+        self._stop(dt)
+        self.stuck.reset()
+        if via is None:
+            self.task_status = "holding"
+            self._t_retry = self._t_now + escape_mod.RETRY_S
+            self.reason = "stuck: no collision-free detour (holding)"
+            return True
+        self.escapes += 1
+        self.task_status = "escaping"
+        self.reason = f"stuck: detour through {len(via) - 1} via points"
+        self.vac.reset()
+        self._plan(q, via[:-1])
+        return True
+
     def _row_name(self, i: int, n_obs: int) -> str:
         """The name of G row ``i`` of the last ``_constraints``."""
-        if i < n_obs:
+        if i < self._n_sensor_rows:
             return self._obs_names[int(self._obs_idx[i])]
+        if i < n_obs and self.links is not None:
+            return self.links.row_name(i - self._n_sensor_rows)
         r = i - n_obs
         return (_VLIM_TCP if r < qpmod.CARTESIAN_ROWS else _VLIM_POINT)[
             r % qpmod.CARTESIAN_ROWS]
@@ -525,9 +619,20 @@ class ControllerCore:
         """
         assert self.qp is not None
         G, h = self.qp.rows
-        m = n_obs = K.obstacle_rows_into(
+        m = n_obs = self._n_sensor_rows = K.obstacle_rows_into(
             self._N, Js, self._dist_mm, self._metal, self._seen, self.qd_cmd, dt,
             *self._lim_args, G, h, self._obs_idx)
+        if self.links is not None:
+            # Issue 11: the stopping-distance bound on the sensor rows, then the
+            # whole-link rows toward the memory (first with them, so that the
+            # infeasibility relaxation covers them too).
+            ssd.limit_sensor_rows(h, self._obs_idx, n_obs, self._dist_mm, self._metal,
+                                  self._app, self.limits.human_stop_mm,
+                                  self.limits.metal_stop_mm, ssd.LATENCY_S,
+                                  ssd.STOP_DECEL_M_S2)
+            m = n_obs = n_obs + self.links.rows_into(self.kin.data, self.qd_cmd, dt,
+                                                     self._lim_args, G, h, n_obs)
+        self._n_obs_last = n_obs
         v_allowed = None
         if self.use_vlim and i_min >= 0:
             v = qpmod.cartesian_speed_limit(1000.0 * d_min,
@@ -555,6 +660,19 @@ class ControllerCore:
                                                     strict=True) if f > 0.0},
             "v_allowed_m_s": v_allowed,
         }
+
+    def _memory_status(self) -> dict[str, Any]:
+        """Issue 11's status fields (docs/topics.md); null without the additions."""
+        mem, links = self.memory, self.links
+        if mem is None or links is None:
+            return dict(_NO_MEMORY_STATUS)
+        out: dict[str, Any] = mem.status()
+        gap = links.min_gap
+        out.update({
+            "memory_min_gap_mm": 1000.0 * gap if math.isfinite(gap) else None,
+            "link_rows": links.n_rows, "task_status": self.task_status,
+            "stuck_events": self.stuck_events, "escapes": self.escapes})
+        return out
 
     def _cmd_payload(self, t: float) -> dict[str, Any]:
         msg = {"v": topics.SCHEMA_VERSION, "seq": self._seq_cmd, "t_pub": t,
@@ -616,5 +734,6 @@ class ControllerCore:
                 "passive": vs.passive,
             })
         msg.update(self._status_extra)
+        msg.update(self._memory_status())
         self._seq_status += 1
         return msg

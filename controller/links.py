@@ -258,3 +258,20 @@ class LinkConstraints:
 
     def row_name(self, r: int) -> str:
         return f"link:{self.link_names[int(self.row_link[r])]}:{int(self.row_entry[r])}"
+
+
+def warm_up() -> None:
+    """Compile (or load) ``link_rows_into`` with the controller's argument types."""
+    cap, nl = 2, 1
+    z3 = np.zeros((1, 3))
+    f = np.zeros(cap)
+    link_rows_into(
+        np.tile(np.eye(4), (1, 1, 1)), np.asfortranarray(np.zeros((6, 6))),
+        np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), z3, z3, np.ones(1),
+        np.ones((1, 6)), nl, np.zeros((cap, 3)), np.tile([0.0, 0.0, 1.0], (cap, 1)),
+        f + 0.1, f, np.zeros(cap, dtype=np.int64), f, np.ones(cap, dtype=np.bool_),
+        np.zeros(4), 0.7, 0.7, np.zeros(6), 0.008, 1.0, 0.1, 0.2, 0.05, 0.02, 0.05, 5.0,
+        ssd.LATENCY_S, ssd.STOP_DECEL_M_S2, 2, np.zeros((4, 6)), np.zeros(4), 0,
+        np.zeros(nl * cap), np.zeros((nl * cap, 3)), np.zeros((nl * cap, 3)),
+        np.zeros(nl * cap, dtype=np.int64), np.zeros(2, dtype=np.int64),
+        np.zeros(2, dtype=np.int64), np.zeros(2), np.zeros((2, 3)))
