@@ -87,8 +87,33 @@ def prox_msg(b: int, t: float, d: float, mat: str, app: float) -> dict:
             "ind_shift_ppm": 0.0, "sensor_flags": [], "health": "ok"}
 
 
-def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) -> dict:
-    core = ControllerCore(cfg, kin, algorithm)
+def fill_memory(core: ControllerCore, t: float) -> dict[str, np.ndarray]:
+    """Fill the obstacle memory to capacity with metal caps around the arm at Q0 (within
+    eq. 19's influence distance of the links, so the whole-link rows are all in use);
+    returns the arrays to restore before every tick (outside the timed step)."""
+    mem = core.memory
+    assert mem is not None
+    kin = core.kin
+    kin.update(Q0)
+    P, N = kin.sensor_positions(), kin.sensor_normals()
+    rng = np.random.default_rng(7)
+    for e in range(mem.capacity):
+        b = e % len(P)
+        mem.p[e] = P[b] + rng.uniform(-0.08, 0.08, 3)
+        mem.n[e] = N[b]
+        mem.d[e] = rng.uniform(0.06, 0.18)
+        mem.t[e] = t
+        mem.material[e] = 2   # metal: 30 s timeout, longer than the run
+        mem.board[e] = -1
+        mem.active[e] = True
+        mem.cleared[e] = 0
+    return {k: getattr(mem, k).copy() for k in ("p", "n", "d", "t", "material", "board",
+                                                "active", "cleared")}
+
+
+def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int,
+               memory: bool | None = None, full_memory: bool = False) -> dict:
+    core = ControllerCore(cfg, kin, algorithm, memory=memory)
     # Where the tick goes: the time inside kinematics, QP and fuzzy calls, per tick.
     parts = {"kinematics": 0, "qp": 0, "fuzzy": 0}
     part_ns: dict[str, list[int]] = {k: [] for k in parts}
@@ -118,8 +143,18 @@ def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) 
     pc = time.perf_counter_ns
     tc = time.thread_time_ns  # CPU time of this thread: without the waits for a core
     cpu_ns: list[int] = []
+    saved = fill_memory(core, t) if full_memory else None
+    if core.stuck is not None:
+        # every board sees something all the time here: a stuck arm by construction.  The
+        # tick is measured running; the escape planner's cost is measured apart.
+        core.stuck.stuck_s = math.inf
+    mem_min = None
+    link_rows: list[int] = []
     for k in range(ticks + 100):
         t += period
+        if saved is not None:  # keep the memory full (readings would clear some entries)
+            for name, arr in saved.items():
+                np.copyto(getattr(core.memory, name), arr)
         t0 = pc()
         core.on_joint_state({"v": 1, "seq": k, "t_pub": t, "t_meas": t, "q": q.tolist(),
                              "qd": qd.tolist(), "source": "bench"}, t)
@@ -143,6 +178,10 @@ def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) 
                 part_ns[name].append(v)
             modes[cmd["mode"]] = modes.get(cmd["mode"], 0) + 1
             qp_fail += 0 if status.get("qp_ok", True) else 1
+            if status.get("memory_entries") is not None:
+                mem_min = status["memory_entries"] if mem_min is None \
+                    else min(mem_min, status["memory_entries"])
+                link_rows.append(int(status["link_rows"]))
         qd = np.array(cmd["qd"])
         q = q + qd * period
     kin.update = kin_update  # type: ignore[method-assign]
@@ -151,7 +190,29 @@ def bench_tick(cfg: config.Config, kin: Kinematics, algorithm: str, ticks: int) 
     inside["rest_p50_us"] = stats_us(rest)["p50_us"]
     return {"step": stats_us(step_ns), "step_cpu": stats_us(cpu_ns), "feed": stats_us(feed_ns),
             "inside_step": inside,
-            "modes": modes, "qp_failures": qp_fail}
+            "modes": modes, "qp_failures": qp_fail,
+            "memory_entries_min": mem_min,
+            "memory_capacity": None if core.memory is None else core.memory.capacity,
+            "link_rows_p50": float(np.median(link_rows)) if link_rows else None}
+
+
+def bench_escape(cfg: config.Config, kin: Kinematics, n: int = 10) -> dict:
+    """DetourPlanner.plan with the memory full, from Q0 to a pose 1.2 rad of shoulder
+    pan away (found or not within its bound of state checks)."""
+    core = ControllerCore(cfg, kin, ALGORITHMS[-1], memory=True)
+    fill_memory(core, 0.0)
+    assert core.planner is not None
+    goal = Q0 + np.array([1.2, 0.0, 0.0, 0.0, 0.0, 0.0])
+    out, found, checks = [], 0, []
+    for _ in range(n):
+        c0 = core.planner.checks
+        t0 = time.perf_counter_ns()
+        via = core.planner.plan(Q0, goal)
+        out.append(time.perf_counter_ns() - t0)
+        checks.append(core.planner.checks - c0)
+        found += via is not None
+    return {"plan": stats_us(out), "found": f"{found}/{n}",
+            "checks_p50": float(np.median(checks))}
 
 
 def per_frame_baseline(kin: Kinematics) -> Callable[[np.ndarray], None]:
@@ -354,20 +415,32 @@ def main() -> int:
     ticks = {}
     gc.collect()
     gc.freeze()  # as the controller process does after start-up
-    for alg in ALGORITHMS:
-        r = bench_tick(cfg, kin, alg, args.ticks)
-        ticks[alg] = r
-        print(f"tick {alg:>18}: step p50 {r['step']['p50_us']} us, p99 {r['step']['p99_us']}"
+    # The paper's variants (the full method with memory=False is the paper's own last
+    # variant), then the full method with issue 11's additions, memory full.
+    runs = [(alg, alg, False if alg == ALGORITHMS[-1] else None, False) for alg in ALGORITHMS]
+    runs.append((f"{ALGORITHMS[-1]} +memory full", ALGORITHMS[-1], True, True))
+    for label, alg, mem, full in runs:
+        r = bench_tick(cfg, kin, alg, args.ticks, memory=mem, full_memory=full)
+        ticks[label] = r
+        print(f"tick {label:>31}: step p50 {r['step']['p50_us']} us, p99 {r['step']['p99_us']}"
               f" us, max {r['step']['max_us']} us; input handlers p50 {r['feed']['p50_us']} us;"
               f" modes {r['modes']}, QP failures {r['qp_failures']}")
+        if r["memory_entries_min"] is not None:
+            print(f"{'':>24}memory: {r['memory_entries_min']}/{r['memory_capacity']} entries "
+                  f"(fewest in any tick), link rows p50 {r['link_rows_p50']}")
         print(f"{'':>24}step CPU time (this thread only, without preemption): p50 "
               f"{r['step_cpu']['p50_us']} us, p99 {r['step_cpu']['p99_us']} us")
         i = r["inside_step"]
         print(f"{'':>24}inside the step (p50): kinematics {i['kinematics_p50_us']} us, QP "
               f"{i['qp_p50_us']} us, fuzzy {i['fuzzy_p50_us']} us, the rest (laws, "
               f"constraint rows, payloads) {i['rest_p50_us']} us")
-    full = ticks["vac+qp+fuzzy+vlim"]["step"]
-    full_cpu = ticks["vac+qp+fuzzy+vlim"]["step_cpu"]
+    esc = bench_escape(cfg, kin)
+    print(f"escape planning (memory full, OMPL RRT-Connect): p50 {esc['plan']['p50_us']} us, "
+          f"max {esc['plan']['max_us']} us, found {esc['found']}, state checks p50 "
+          f"{esc['checks_p50']}")
+    full = ticks[f"{ALGORITHMS[-1]} +memory full"]["step"]
+    full_cpu = ticks[f"{ALGORITHMS[-1]} +memory full"]["step_cpu"]
+    paper = ticks[ALGORITHMS[-1]]["step"]
     verdict = {"tick_p99_us": full["p99_us"], "tick_p99_target_us": 500.0,
                "tick_p99_ok": full["p99_us"] <= 500.0,
                "tick_cpu_p99_us": full_cpu["p99_us"],
@@ -376,14 +449,17 @@ def main() -> int:
                "fuzzy_ok": fz_res["speedup_p50"] >= 200.0,
                # machine-independent: the tick in units of the bare piqp solve it contains
                "tick_p50_over_piqp_p50": round(
-                   full["p50_us"] / qp_res["piqp_update_solve"]["p50_us"], 2)}
+                   full["p50_us"] / qp_res["piqp_update_solve"]["p50_us"], 2),
+               # what issue 11's additions cost, against the paper's method in this run
+               "memory_full_over_paper_p50": round(full["p50_us"] / paper["p50_us"], 2)}
     print(f"targets: tick p99 {full['p99_us']} us <= 500 us: {verdict['tick_p99_ok']} "
           f"(CPU time p99 {full_cpu['p99_us']} us: {verdict['tick_cpu_p99_ok']}; load average "
           f"{info['loadavg'][0]:.1f} on {info['cpus']} CPUs); "
           f"fuzzy {fz_res['speedup_p50']}x >= 200x: {verdict['fuzzy_ok']}; tick p50 = "
           f"{verdict['tick_p50_over_piqp_p50']}x piqp's update+solve alone (same run)")
     print(json.dumps({"benchmark": "controller", "machine": info, "kinematics": kin_res,
-                      "qp": qp_res, "fuzzy": fz_res, "tick": ticks, "verdict": verdict}))
+                      "qp": qp_res, "fuzzy": fz_res, "tick": ticks, "escape": esc,
+                      "verdict": verdict}))
     return 0
 
 
