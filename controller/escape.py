@@ -38,6 +38,7 @@ FLOOR_Z_M = 0.02
 MAX_CHECKS = 20000
 RETRY_S = 2.0
 SEGMENT_RAD = 0.02   # motion checks along an edge at this joint-space resolution
+START_REGION_RAD = 0.3
 
 
 class StuckMonitor:
@@ -183,11 +184,13 @@ class DetourPlanner:
                     return False
                 if np.allclose(q, q_start):
                     return True
-                # near the start, moving away from the obstacle is allowed
+                # near the start (where the arm is stuck, closer than the clearance), any
+                # state no closer than the start itself (within 5 mm) lets it get out
                 ok = planner_self.valid(q)
-                if not ok and np.linalg.norm(q - q_start) < 0.15:
+                if not ok and np.linalg.norm(q - q_start) < START_REGION_RAD:
                     gap, floor = planner_self.gaps(q)
-                    ok = gap > min(start_gap, planner_self.clearance) and floor >= FLOOR_Z_M
+                    ok = gap >= min(start_gap, planner_self.clearance) - 0.005 \
+                        and floor >= FLOOR_Z_M
                 return ok
 
         checker = Checker(si)
@@ -210,8 +213,10 @@ class DetourPlanner:
         path = pdef.getSolutionPath()
         self._limit = self.checks + self.max_checks // 4
         og.PathSimplifier(si).simplifyMax(path)
-        pts = [np.array(space.copyToReals(path.getState(k)))
-               for k in range(path.getStateCount())]
+        pts = []
+        for k in range(path.getStateCount()):
+            st_k = path.getState(k)
+            pts.append(np.array([st_k[i] for i in range(6)]))
         self.found += 1
         return pts[1:]
 
