@@ -116,6 +116,35 @@ def make_scene(rng: np.random.Generator, k: int, kin) -> dict:
             "obstacles": obstacles}
 
 
+def in_the_way(path: Path) -> bool:
+    """The scene is a test: a static obstacle comes within 20 mm of the arm (or hits
+    it) on the waypoints joined in joint space, or a person reaches for a link; and
+    nothing is within 0.2 m at the pick and place poses.  Checked on the pybullet arm
+    placed kinematically along the path (no physics)."""
+    from robot_iface.pybullet_arm import SimArm
+    from robot_iface.world import load_scenario, scenario_config
+
+    sc = load_scenario(path)
+    if not sc.obstacles:
+        return False
+    cfg = scenario_config(sc, None, {})
+    wps = np.array(cfg.trajectory.waypoints)
+    statics = [o.name for o in sc.obstacles if o.motion == "static"]
+    with SimArm(cfg, sc) as arm:
+        for q in (wps[0], wps[-1]):
+            arm.reset(q)
+            if any(arm.min_gap(o.name) < 0.2 for o in sc.obstacles if o.motion == "static"):
+                return False
+        if len(statics) < len(sc.obstacles):
+            return True
+        for a, b in zip(wps[:-1], wps[1:], strict=True):
+            for s in np.linspace(0.0, 1.0, 41):
+                arm.reset(a + s * (b - a))
+                if min(arm.min_gap(n) for n in statics) < 0.02:
+                    return True
+    return False
+
+
 def _plain(x):
     """numpy scalars to Python numbers, recursively (for yaml)."""
     if isinstance(x, dict):
@@ -210,12 +239,16 @@ def main() -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
-    paths = []
-    for k in range(args.scenes):
-        sc = make_scene(rng, k, kin)
+    paths: list[Path] = []
+    tried = 0
+    while len(paths) < args.scenes:
+        sc = make_scene(rng, len(paths), kin)
+        tried += 1
         p = out / f"{sc['name']}.yaml"
         p.write_text(yaml.safe_dump(_plain(sc), sort_keys=False))
-        paths.append(p)
+        if in_the_way(p):
+            paths.append(p)
+    print(f"{len(paths)} scenes in the arm's way out of {tried} generated", file=sys.stderr)
     results: dict[str, list[dict]] = {}
     t0 = time.time()
     for v in args.variants.split(","):

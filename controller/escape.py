@@ -33,12 +33,12 @@ from controller.memory import cap_distance
 
 STUCK_S = 2.0
 PROGRESS_RAD = 0.02
-CLEARANCE_M = 0.07
+CLEARANCE_M = 0.03   # beyond memory.EXTENT_M: 80 mm from the seen point
 FLOOR_Z_M = 0.02
 MAX_CHECKS = 20000
 RETRY_S = 2.0
 SEGMENT_RAD = 0.02   # motion checks along an edge at this joint-space resolution
-START_REGION_RAD = 0.3
+START_REGION_RAD = 0.4
 
 
 class StuckMonitor:
@@ -71,7 +71,8 @@ class StuckMonitor:
 @njit
 def min_gap(H: np.ndarray, cg: np.ndarray, ca: np.ndarray, cb: np.ndarray, cr: np.ndarray,
             cfloor: np.ndarray, mp: np.ndarray, mn: np.ndarray, md: np.ndarray,
-            munc: np.ndarray, mactive: np.ndarray, cos_h: float, sin_h: float) -> tuple:
+            munc: np.ndarray, mactive: np.ndarray, extent: float, cos_h: float,
+            sin_h: float) -> tuple:
     """(smallest capsule-to-cap gap [m], lowest floor clearance of the capsules flagged in
     ``cfloor`` [m]) at the joint placements H; same closest-point search as the rows."""
     a = np.empty(3)
@@ -105,7 +106,7 @@ def min_gap(H: np.ndarray, cg: np.ndarray, ca: np.ndarray, cb: np.ndarray, cr: n
                 for r in range(3):
                     x[r] = a[r] + tt * (b[r] - a[r])
                 dd = cap_distance(x, mp[e], mn[e], md[e], cos_h, sin_h, u) - cr[c] \
-                    - munc[e]
+                    - munc[e] - extent
                 if dd < best:
                     best = dd
     return best, floor
@@ -142,7 +143,7 @@ class DetourPlanner:
             self._H[g] = self.data.oMi[j].homogeneous
         m, lk = self.mem, self.links
         return min_gap(self._H, lk.cg, lk.ca, lk.cb, lk.cr, self._cfloor, m.p, m.n, m.d,
-                       m.uncertainty, m.active, m.cos_h, m.sin_h)
+                       m.uncertainty, m.active, m.extent, m.cos_h, m.sin_h)
 
     def valid(self, q: np.ndarray) -> bool:
         self.checks += 1
@@ -226,4 +227,4 @@ def warm_up() -> None:
     H = np.tile(np.eye(4), (1, 1, 1))
     z3 = np.zeros((1, 3))
     min_gap(H, np.zeros(1, dtype=np.int64), z3, z3, np.ones(1), np.ones(1, dtype=np.bool_),
-            z3, z3 + 1.0, np.ones(1), np.zeros(1), np.ones(1, dtype=np.bool_), 0.7, 0.7)
+            z3, z3 + 1.0, np.ones(1), np.zeros(1), np.ones(1, dtype=np.bool_), 0.05, 0.7, 0.7)

@@ -7,7 +7,7 @@ every point of every triangle, sampled at 1 cm, lies inside; tested).  Per tick,
 link and each active entry of ``controller.memory.ObstacleMemory``, the closest point x of
 the link's capsules to the entry's cap, the pessimistic gap
 
-    d = cap_distance(x) - capsule radius - entry uncertainty,
+    d = cap_distance(x) - capsule radius - entry uncertainty - memory.EXTENT_M,
 
 and the unit direction u from x toward the cap.  The nearest pairs (at most ``max_rows``,
 those with d under eq. 19's influence distance) become rows
@@ -55,8 +55,8 @@ def link_rows_into(H: np.ndarray, Jw: np.ndarray, cg: np.ndarray, cl: np.ndarray
                    ca: np.ndarray, cb: np.ndarray, cr: np.ndarray, cmask: np.ndarray,
                    n_links: int, mp: np.ndarray, mn: np.ndarray, md: np.ndarray,
                    munc: np.ndarray, mmat: np.ndarray, mapp: np.ndarray,
-                   mactive: np.ndarray, growth: np.ndarray, cos_h: float, sin_h: float,
-                   qd_now: np.ndarray, dt: float, v_max: float, v_retreat: float,
+                   mactive: np.ndarray, growth: np.ndarray, extent: float, cos_h: float,
+                   sin_h: float, qd_now: np.ndarray, dt: float, v_max: float, v_retreat: float,
                    influence_m: float, human_stop_m: float, metal_stop_m: float,
                    sphere_threshold: float, a_max: float, t_r: float, a_stop: float,
                    max_rows: int, G: np.ndarray, h: np.ndarray, m0: int,
@@ -110,7 +110,7 @@ def link_rows_into(H: np.ndarray, Jw: np.ndarray, cg: np.ndarray, cl: np.ndarray
                 for r in range(3):
                     x[r] = a[r] + tt * (b[r] - a[r])
                 dd = cap_distance(x, mp[e], mn[e], md[e], cos_h, sin_h, u) - cr[c] \
-                    - munc[e]
+                    - munc[e] - extent
                 if dd < pd[k]:
                     pd[k] = dd
                     pc[k] = c
@@ -247,7 +247,7 @@ class LinkConstraints:
         k, best = link_rows_into(
             H, data.J, self.cg, self.cl, self.ca, self.cb, self.cr, self.cmask,
             len(self.link_names), mem.p, mem.n, mem.d, mem.uncertainty, mem.material,
-            mem.approach, mem.active, mem.growth, mem.cos_h, mem.sin_h, qd_now, dt,
+            mem.approach, mem.active, mem.growth, mem.extent, mem.cos_h, mem.sin_h, qd_now, dt,
             v_max, v_ret, infl_mm / 1000.0, hs_mm / 1000.0, ms_mm / 1000.0, thr, a_max,
             ssd.LATENCY_S, ssd.STOP_DECEL_M_S2, self.max_rows, G, h, m0, self._pd,
             self._px, self._pu, self._pc, self.row_link, self.row_entry, self.row_dist,
@@ -270,7 +270,7 @@ def warm_up() -> None:
         np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), z3, z3, np.ones(1),
         np.ones((1, 6)), nl, np.zeros((cap, 3)), np.tile([0.0, 0.0, 1.0], (cap, 1)),
         f + 0.1, f, np.zeros(cap, dtype=np.int64), f, np.ones(cap, dtype=np.bool_),
-        np.zeros(4), 0.7, 0.7, np.zeros(6), 0.008, 1.0, 0.1, 0.2, 0.05, 0.02, 0.05, 5.0,
+        np.zeros(4), 0.05, 0.7, 0.7, np.zeros(6), 0.008, 1.0, 0.1, 0.2, 0.05, 0.02, 0.05, 5.0,
         ssd.LATENCY_S, ssd.STOP_DECEL_M_S2, 2, np.zeros((4, 6)), np.zeros(4), 0,
         np.zeros(nl * cap), np.zeros((nl * cap, 3)), np.zeros((nl * cap, 3)),
         np.zeros(nl * cap, dtype=np.int64), np.zeros(2, dtype=np.int64),

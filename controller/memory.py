@@ -42,6 +42,10 @@ GROWTH_M_S = np.array([0.2, 0.2, 0.003, 0.02])
 TIMEOUT_S = np.array([1.0, 2.0, 30.0, 30.0])
 MAX_UNCERTAINTY_M = 0.12
 CLEAR_MARGIN_M = 0.02
+# What a reading shows is one point of an object, on the cap; the object goes on beyond
+# the field, where no board looks.  Every gap is taken this much smaller: the radius of a
+# hand or forearm (robot_iface.world's human_arm: 40 and 45 mm), a pole, a box's edge.
+EXTENT_M = 0.05
 # A board's new reading overwrites its own latest entry while the board has moved less
 # than this since it (else it starts a new one: a trail of caps along what it swept past).
 SAME_ENTRY_MOVE_M = 0.02
@@ -222,6 +226,7 @@ class ObstacleMemory:
         self.cos_h = math.cos(CONE_HALF_ANGLE_RAD)
         self.sin_h = math.sin(CONE_HALF_ANGLE_RAD)
         self.growth = GROWTH_M_S.astype(float).copy()
+        self.extent = EXTENT_M
         self.timeout = TIMEOUT_S.astype(float).copy()
         self.p = np.zeros((capacity, 3))
         self.n = np.zeros((capacity, 3))
@@ -258,13 +263,14 @@ class ObstacleMemory:
 
     def distance(self, x: np.ndarray) -> tuple[float, int]:
         """Pessimistic distance [m] from the world point ``x`` to the nearest entry (cap
-        distance less its uncertainty), and that entry (-1, inf when empty).  Slow path."""
+        distance less its uncertainty and ``EXTENT_M``), and that entry (-1, inf when
+        empty).  Slow path."""
         best, arg = math.inf, -1
         u = np.empty(3)
         x = np.asarray(x, dtype=float)
         for e in np.flatnonzero(self.active).tolist():
             dd = cap_distance(x, self.p[e], self.n[e], float(self.d[e]), self.cos_h,
-                              self.sin_h, u) - float(self.uncertainty[e])
+                              self.sin_h, u) - float(self.uncertainty[e]) - self.extent
             if dd < best:
                 best, arg = dd, e
         return best, arg

@@ -23,6 +23,7 @@ from controller import ssd
 from controller.kinematics import Kinematics
 from controller.links import CAPSULES, LinkConstraints
 from controller.memory import (
+    EXTENT_M,
     HUMAN,
     METAL,
     ObstacleMemory,
@@ -90,7 +91,7 @@ def test_memory_keeps_an_obstacle_after_it_leaves_the_field_and_clears_when_seen
     N2[9] = -N[9]
     assert mem.update(1.0, P, N2, np.full(11, np.inf), mat, app) == 1
     gap, e = mem.distance(x)
-    assert e >= 0 and gap == pytest.approx(-mem.uncertainty[e], abs=1e-9)
+    assert e >= 0 and gap == pytest.approx(-mem.uncertainty[e] - EXTENT_M, abs=1e-9)
     assert mem.uncertainty[e] == pytest.approx(0.003, rel=1e-6)   # 1 s of metal growth
     # a board looking at the place from 150 mm that reads clear shows it gone
     P3 = P.copy()
@@ -228,7 +229,7 @@ def test_link_rows_use_the_point_jacobian_of_the_closest_point():
         # the row is u^T J_x with u the unit direction toward the remembered cap
         uu = np.empty(3)
         gap = cap_distance(x, mem.p[0], mem.n[0], float(mem.d[0]), COS45, SIN45, uu)
-        assert gap == pytest.approx(lc.row_dist[r], abs=1e-9)
+        assert gap - EXTENT_M == pytest.approx(lc.row_dist[r], abs=1e-9)
         np.testing.assert_allclose(G[r], uu @ Jfd, atol=1e-5)
         # eq. 19's damper at that gap (metal stop distance 20 mm), below the SSM bound
         v_a = (lc.row_dist[r] - 0.02) / (0.2 - 0.02)
