@@ -228,6 +228,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1100)
     ap.add_argument("--out", default="/tmp/proxgate-mem-scenes")
     ap.add_argument("--variants", default="off,on")
+    ap.add_argument("--only", default="", help="run only these scene indices (a,b-c)")
     args = ap.parse_args()
     from proxgate.sim.cli import _import_pybullet_quietly
 
@@ -249,6 +250,12 @@ def main() -> int:
         if in_the_way(p):
             paths.append(p)
     print(f"{len(paths)} scenes in the arm's way out of {tried} generated", file=sys.stderr)
+    if args.only:
+        keep: set[int] = set()
+        for part in args.only.split(","):
+            a, _, b = part.partition("-")
+            keep.update(range(int(a), int(b or a) + 1))
+        paths = [p for k, p in enumerate(paths) if k in keep]
     results: dict[str, list[dict]] = {}
     t0 = time.time()
     for v in args.variants.split(","):
