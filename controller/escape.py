@@ -130,6 +130,7 @@ class DetourPlanner:
         self.checks = 0
         self.plans = 0
         self.found = 0
+        self.unavailable = False   # the ompl package could not be imported
         self._H = np.zeros_like(links.H)
         names = links.link_names
         self._cfloor = np.array([names[int(c)] in ("forearm_link", "wrist_1_link",
@@ -156,9 +157,14 @@ class DetourPlanner:
         """Via points (the start excluded, the goal included) of a collision-free
         joint-space path, or None.  The start may be closer than the clearance (it is
         where the arm got stuck); the goal must be clear."""
-        from ompl import base as ob
-        from ompl import geometric as og
-        from ompl import util as ou
+        try:
+            from ompl import base as ob
+            from ompl import geometric as og
+            from ompl import util as ou
+        except ImportError:  # not installed: no detour, so the core holds (safe)
+            self.plans += 1
+            self.unavailable = True
+            return None
 
         self.plans += 1
         q_start = np.asarray(q_start, float)
