@@ -4,7 +4,10 @@
 
 - tick: ``ControllerCore.step`` (kinematics, trajectory, admittance, tank, fuzzy, QP,
   acceleration limit, payloads) with all 11 sensors seeing an obstacle, closed loop on a
-  kinematic arm, per algorithm; the input handlers (``on_*``) are timed separately.
+  kinematic arm, per algorithm (``vac+qp+fuzzy+vlim`` with ``memory=False``: the paper's
+  method); then the full method with issue 11's additions and the obstacle memory kept
+  full (48 entries, 16 whole-link rows); the input handlers (``on_*``) timed separately.
+- escape: the detour planner with the memory full (controller/escape.py).
 - kinematics: ``Kinematics.update`` (one batched pass) against the per-frame pinocchio
   queries it replaces (computeJointJacobians + updateFramePlacements + 12
   getFrameJacobian and placements).
@@ -14,7 +17,8 @@
   ``ControlSystemSimulation`` when scikit-fuzzy's control API can load (it needs
   networkx), else its functional Mamdani API (trapmf / interp_membership / defuzz).
 
-Targets: tick p99 <= 0.5 ms, fuzzy >= 200x faster than scikit-fuzzy.  The tick is also
+Targets: tick p99 <= 0.5 ms (the full method, memory full), fuzzy >= 200x faster than
+scikit-fuzzy.  The tick is also
 timed in thread CPU time, which leaves out the time the process waited for a core (on a
 shared machine the wall-clock p99 measures the other jobs).  Prints machine info, medians
 and p99, and one JSON object as the last line.
