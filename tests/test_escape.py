@@ -159,3 +159,41 @@ def test_core_reports_stuck_then_escapes_or_holds(blocked_goal):
         assert core.escapes == 0 and core.stuck_events >= 1
     else:
         assert core.escapes >= 1
+
+
+def test_no_motion_keeps_the_constraints_controlled_stop():
+    """When the QP has no solution even after the relaxation (here: every solve fails),
+    the full method brakes to zero within the joint acceleration limit (eq. 18)."""
+    from controller.qp import QPResult
+
+    cfg = config.load(overrides={"trajectory": {"waypoints": [START.tolist(),
+                                                               GOAL.tolist()]}})
+    core = ControllerCore(cfg, KIN)
+    q = START.copy()
+    dt = core.period
+    a_max = cfg.controller.max_joint_acceleration_rad_s2
+    prev = np.zeros(6)
+    failing = False
+    modes = []
+    for k in range(int(2.5 / dt)):
+        t = 100.0 + k * dt
+        if k == int(1.5 / dt):   # moving by now; from here on no motion keeps the rows
+            assert np.max(np.abs(core.qd_cmd)) > 0.05
+            core.qp.solve_rows = lambda *a, **kw: QPResult(  # type: ignore[union-attr]
+                np.zeros(6), False, "primal_infeasible", [], 0)
+            failing = True
+        core.on_joint_state({"v": 1, "seq": k, "t_pub": t, "t_meas": t, "q": q.tolist(),
+                             "qd": core.qd_cmd.tolist(), "source": "test"}, t)
+        for b in CFG.board_ids:
+            core.on_proximity(_prox(b, t, 120.0 if b == 10 else None), t)
+            core.on_health({"v": 1, "board": b, "state": "ok"}, t)
+        cmd, _ = core.step(t)
+        qd = np.asarray(cmd["qd"])
+        if failing:
+            modes.append(cmd["mode"])
+            assert np.all(np.abs(qd - prev) <= a_max * dt + 1e-9)
+            assert np.all(np.abs(qd) <= np.abs(prev) + 1e-12)   # never speeds up
+        prev = qd
+        q = q + qd * dt
+    assert modes[0] == "stopping" and modes[-1] == "stopped"
+    assert np.allclose(prev, 0.0)
