@@ -25,6 +25,7 @@ DEFAULT_CONFIG = REPO_ROOT / "configs" / "default.yaml"
 MATERIALS = ("human", "metal", "plastic")
 ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim",
               "vac-k0", "vac-k0+fuzzy")
+FULL_METHOD = "vac+qp+fuzzy+vlim"  # the paper's full method (and issue 11's additions)
 
 
 class ConfigError(ValueError):
@@ -167,6 +168,10 @@ class ControllerConfig:
     mu: float = 0.01
     tcp_frame: str = "tool0"
     joint_state_max_age_ticks: int = 2
+    # issue 11's additions to the full method (obstacle memory, whole-link rows, stopping
+    # distance, escape): opt-in until an obstacle that vanishes unseen is cleared
+    # (docs/controller.md, "Obstacle memory")
+    obstacle_memory: bool = False
 
 
 @dataclass(frozen=True)
@@ -403,6 +408,7 @@ def _parse(file: str, data: Any) -> Config:
     c_kw = _dc_kwargs(v, "controller", top.get("controller"), ControllerConfig, {
         "rate_hz": lambda k, x: v.num(k, x, 10.0, 500.0),
         "algorithm": lambda k, x: v.str_(k, x, ALGORITHMS),
+        "obstacle_memory": v.bool_,
         "mass_kg": pos, "stiffness_n_m": pos, "damping_ns_m": pos,
         "desired_distance_mm": pos, "detection_limit_mm": pos,
         "tank_min_j": pos, "tank_max_j": pos, "tank_initial_j": pos,
