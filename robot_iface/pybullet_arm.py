@@ -35,7 +35,15 @@ import pybullet as pb
 from common.config import Config, ConfigError
 from common.robot_model import ur10_urdf_path
 from robot_iface import sensing
-from robot_iface.world import ApproachTrack, Obstacle, Scenario, quat_from_rpy, waypoint_pose
+from robot_iface.world import (
+    PARKED,
+    ApproachTrack,
+    Obstacle,
+    Scenario,
+    present,
+    quat_from_rpy,
+    waypoint_pose,
+)
 
 ROBOT_GROUP = 0x1
 OBSTACLE_GROUP = 0x2
@@ -326,8 +334,13 @@ class SimArm:
     def _place_obstacles(self, t: float, h: float) -> None:
         c = self.client
         for body, o in zip(self.obstacle_ids, self.obstacles, strict=True):
-            if o.motion == "static":
+            if not present(o, t):  # not yet in the cell (appear_s)
                 if h == 0.0:
+                    pb.resetBasePositionAndOrientation(body, list(PARKED), (0, 0, 0, 1),
+                                                       physicsClientId=c)
+                continue
+            if o.motion == "static":
+                if h == 0.0 or t - h < o.appear_s:  # at the start, or just appeared
                     pb.resetBasePositionAndOrientation(body, list(o.pos), quat_from_rpy(o.rpy),
                                                        physicsClientId=c)
                 continue

@@ -26,6 +26,14 @@ from common.config import ConfigError
 SCENARIO_DIR = cfgmod.REPO_ROOT / "configs" / "scenarios"
 SHAPES = ("box", "cylinder", "capsule", "sphere", "human_arm")
 MOTIONS = ("static", "waypoints", "approach", "touch")
+# Where an obstacle waits before its ``appear_s``: far below the cell, out of every ray's
+# and every link's reach.
+PARKED = (0.0, 0.0, -100.0)
+PLANE_DEFAULTS = {"name": "plane", "material": "plastic", "size": [4.0, 4.0],
+                  "center": [0.0, 0.0], "thickness": 0.05}
+# The UR10's base stands on z = 0 within this radius [m]: a plane there must be below it.
+BASE_FOOTPRINT_M = 0.1
+BASE_CLEARANCE_M = 0.005  # the base mesh reaches 1 mm below z = 0
 # A human hand and forearm (capsules, metres): radius, length of the cylindrical part.
 HAND = (0.04, 0.10)
 FOREARM = (0.045, 0.25)
@@ -75,6 +83,7 @@ class Obstacle:
     track: bool = True
     hold_s: float | None = None
     aim: bool = False  # approach/touch: local +z along the direction of motion
+    appear_s: float = 0.0  # absent (parked at PARKED) before this scenario time
 
 
 @dataclass(frozen=True)
@@ -86,6 +95,8 @@ class Scenario:
     config: dict[str, Any] = field(default_factory=dict)  # overrides of config keys
     q0: tuple[float, ...] | None = None  # initial joints (default: first waypoint)
     obstacles: tuple[Obstacle, ...] = ()
+    tags: dict[str, Any] = field(default_factory=dict)  # free metadata, not interpreted
+    after_completion_s: float = 0.5  # the run goes on this long after the task completes
 
     def obstacle(self, name: str) -> Obstacle:
         for o in self.obstacles:
@@ -147,7 +158,7 @@ class _Check:
 
 
 _COMMON_KEYS = ("name", "material", "shape", "size", "radius", "length", "hand", "forearm",
-                "motion", "pos", "rpy")
+                "motion", "pos", "rpy", "appear_s")
 _MOTION_KEYS = {
     "static": (),
     "waypoints": ("waypoints", "loop"),
@@ -192,6 +203,8 @@ def _parse_obstacle(c: _Check, key: str, raw: Any) -> Obstacle:
                         c.num(f"{key}.{part}.length", pm.get("length", default[1]), 0.0))
     if "rpy" in m:
         kw["rpy"] = c.vec(f"{key}.rpy", m["rpy"], 3)
+    if "appear_s" in m:
+        kw["appear_s"] = c.num(f"{key}.appear_s", m["appear_s"], 0.0)
 
     if motion == "waypoints":
         if "pos" in m:
@@ -252,8 +265,8 @@ def parse_scenario(data: Any, path: str | Path, links: Sequence[str] | None = No
     ``links``, when given, are the arm's link names that ``target.link`` must be one of.
     """
     c = _Check(str(path))
-    m = c.mapping("", data, ("name", "description", "duration_s", "config", "arm", "obstacles"),
-                  ("name",))
+    m = c.mapping("", data, ("name", "description", "duration_s", "config", "arm", "obstacles",
+                             "tags", "plane", "after_completion_s"), ("name",))
     name = c.str_("name", m["name"])
     desc = m.get("description", "")
     if not isinstance(desc, str):
@@ -274,6 +287,12 @@ def parse_scenario(data: Any, path: str | Path, links: Sequence[str] | None = No
     if not isinstance(oraw, list):
         raise c.err("obstacles", "a list of obstacles", oraw)
     obstacles = tuple(_parse_obstacle(c, f"obstacles[{i}]", o) for i, o in enumerate(oraw))
+    if m.get("plane") is not None:
+        obstacles = (*obstacles, _parse_plane(c, m["plane"]))
+    tags = m.get("tags") or {}
+    if not isinstance(tags, dict) or not all(isinstance(k, str) for k in tags):
+        raise c.err("tags", "a mapping of free keys (strings) to values", tags)
+    after = c.num("after_completion_s", m.get("after_completion_s", 0.5), 0.0)
     seen: set[str] = set()
     for o in obstacles:
         if o.name in seen:
@@ -283,7 +302,33 @@ def parse_scenario(data: Any, path: str | Path, links: Sequence[str] | None = No
             raise c.err(f"{o.key}.target.link", f"a link of the arm: one of {list(links)}",
                         o.target.link)
     return Scenario(name=name, path=str(path), description=desc.strip(), duration_s=duration,
-                    config=over, q0=q0, obstacles=obstacles)
+                    config=over, q0=q0, obstacles=obstacles, tags=dict(tags),
+                    after_completion_s=after)
+
+
+def _parse_plane(c: _Check, raw: Any) -> Obstacle:
+    """``plane:``, a floor or table: a static box whose top face is at ``z``."""
+    m = c.mapping("plane", raw, ("name", "z", "material", "size", "center", "thickness",
+                                 "appear_s"), ("z",))
+    v = {**PLANE_DEFAULTS, **m}
+    z = c.num("plane.z", v["z"])
+    sx, sy = c.vec("plane.size", v["size"], 2, 0.0, lo_open=True)
+    cx, cy = c.vec("plane.center", v["center"], 2)
+    th = c.num("plane.thickness", v["thickness"], 0.0, lo_open=True)
+    over_base = abs(cx) < sx / 2 + BASE_FOOTPRINT_M and abs(cy) < sy / 2 + BASE_FOOTPRINT_M
+    if over_base and z > -BASE_CLEARANCE_M:
+        raise c.err("plane.z", "a height <= -0.005 (the plane reaches under the robot's base, "
+                    "which stands on z = 0), or a size/center that keeps it beside the base",
+                    z)
+    return Obstacle(name=c.str_("plane.name", v["name"]),
+                    material=c.str_("plane.material", v["material"], cfgmod.MATERIALS),
+                    shape="box", key="plane", size=(sx, sy, th), pos=(cx, cy, z - th / 2),
+                    appear_s=c.num("plane.appear_s", v.get("appear_s", 0.0), 0.0))
+
+
+def present(o: Obstacle, t: float) -> bool:
+    """Whether obstacle ``o`` is in the cell at scenario time ``t`` (see ``appear_s``)."""
+    return t >= o.appear_s
 
 
 def scenario_names() -> list[str]:

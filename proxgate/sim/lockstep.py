@@ -130,7 +130,8 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
                  seed: int = 0, duration_s: float | None = None, gui: bool = False,
                  touch_force_n: float = TOUCH_FORCE_N,
                  hooks: Hooks | None = None) -> tuple[RunResult, RunLog]:
-    """Run one scenario to its end (or the trajectory's completion plus a settle time)."""
+    """Run one scenario to its end, or to the trajectory's completion plus the scenario's
+    ``after_completion_s``."""
     stack = LockstepStack(cfg, scenario, algorithm, seed, gui)
     duration = duration_s if duration_s is not None else scenario.duration_s
     goal = np.array(cfg.trajectory.waypoints[-1], dtype=float)
@@ -161,7 +162,8 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
             if completion is None and getattr(stack.controller, "done", False) \
                     and log.target_distance_m[-1] < 0.01:
                 completion = stack.t
-            if completion is not None and stack.t >= completion + 0.5:
+            if completion is not None and \
+                    stack.t >= completion + getattr(scenario, "after_completion_s", 0.5):
                 break
     finally:
         stack.close()
