@@ -1,0 +1,1 @@
+"""Campaigns: seeded scenes x algorithms, summaries, plots, sensor coverage."""
