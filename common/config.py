@@ -22,7 +22,9 @@ SCHEMA_VERSION = 1
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "default.yaml"
 MATERIALS = ("human", "metal", "plastic")
-ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim")
+# The paper's variants, then the peer baselines of controller/baselines.py (issue 10).
+ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim",
+              "stop", "ssm", "neo")
 
 
 class ConfigError(ValueError):

@@ -27,6 +27,7 @@ import numpy as np
 
 from common import topics
 from common.config import ALGORITHMS, Config
+from controller import baselines
 from controller import kernels as K
 from controller import qp as qpmod
 from controller.fuzzy import DISTANCE_MM, FuzzyDamping
@@ -199,6 +200,8 @@ class ControllerCore:
         self._bid_str = [str(b) for b in self.board_ids]
         self._obs_names = [f"obstacle:{b}" for b in self.board_ids]
         self._status_extra: dict[str, Any] = dict(_NO_RUN_STATUS)
+        # peer baselines (stop, ssm, neo) run in place of _run: controller/baselines.py
+        self.baseline = baselines.make(alg, self)
 
     def _tcp_coupling(self) -> np.ndarray:
         """1 for boards rigidly on the TCP frame's link, else 0."""
@@ -404,7 +407,9 @@ class ControllerCore:
                 self._halted = False
                 self.vac.reset()
                 self._plan(self._q)
-            qp_info = self._run(dt)
+                if self.baseline is not None:
+                    self.baseline.reset()
+            qp_info = self._run(dt) if self.baseline is None else self.baseline.run(self, dt)
         return self._cmd_payload(t), self._status_payload(t, qp_info)
 
     def _stop(self, dt: float) -> None:

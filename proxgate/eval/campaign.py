@@ -1,0 +1,295 @@
+"""A campaign: N generated scenes x algorithms, run in parallel worker processes.
+
+Tasks are plain dicts, so the same function runs in a local process pool (spawn) or on
+a dask.distributed cluster (``--scheduler``).  Each scene is generated once
+(proxgate.eval.scenes), then run under every algorithm with its obstacles and without
+them (the completion-time reference: the same task and algorithm, nothing in the way).
+
+Per run the worker records, beside ``RunResult.as_json()``, what the observer measures
+each control tick in the same world: per obstacle the true minimum clearance to the arm
+(pybullet closest points, geometry) and which link, its contacts and peak normal force,
+and when a board first reported something within the detection limit while that
+obstacle was near (``near_m``) the arm.  Where the run's result already carries per-contact
+outcomes or lead times (the simulation's own contact model), those are used instead.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from proxgate.eval import scenes as scenegen
+from proxgate.eval import stats
+
+NEAR_M = 0.25  # an obstacle this near the arm may be what a board reports
+GAP_REACH_M = 0.5  # closest points are searched this far (beyond: "far")
+
+
+# ---------------------------------------------------------------------------
+# The worker side
+
+
+@dataclass
+class _Obs:
+    name: str
+    material: str
+    motion: str
+    shape: str
+    link_target: str | None
+    appear_s: float
+    min_gap: float = math.inf
+    min_link: str | None = None
+    first_contact: float | None = None
+    peak_force: float = 0.0
+    first_seen: float | None = None
+
+
+@dataclass
+class Observer:
+    """Per-tick ground truth of a lock-step run (Hooks.on_tick)."""
+
+    scene_tags: dict[str, Any]
+    detection_mm: float
+    obs: list[_Obs] = field(default_factory=list)
+    first_detection: float | None = None
+    _bodies: list[int] = field(default_factory=list)
+
+    def on_tick(self, t: float, stack: Any) -> None:
+        import pybullet as pb
+
+        arm = stack.arm
+        if not self.obs:
+            tags = {o["name"]: o for o in self.scene_tags.get("obstacles", [])}
+            for o, body in zip(arm.obstacles, arm.obstacle_ids, strict=True):
+                tg = tags.get(o.name, {})
+                self.obs.append(_Obs(o.name, o.material, tg.get("motion", o.motion), o.shape,
+                                     tg.get("link"), o.appear_s))
+                self._bodies.append(body)
+        truth = stack.last_truth or {}
+        seen = any((s.get("distance_mm") is not None and s["distance_mm"] < self.detection_mm)
+                   for s in truth.get("sensors", {}).values())
+        if seen and self.first_detection is None:
+            self.first_detection = t
+        for o, body in zip(self.obs, self._bodies, strict=True):
+            if t < o.appear_s:
+                continue
+            pts = pb.getClosestPoints(body, arm.robot, distance=GAP_REACH_M,
+                                      physicsClientId=arm.client)
+            if pts:
+                p = min(pts, key=lambda p: p[8])
+                g = float(p[8])
+                if g < o.min_gap:
+                    o.min_gap = g
+                    o.min_link = arm.link_names.get(p[4], str(p[4]))
+                if seen and o.first_seen is None and g < NEAR_M:
+                    o.first_seen = t
+        for c in arm.contacts():
+            for o in self.obs:
+                if o.name == c.obstacle:
+                    if o.first_contact is None:
+                        o.first_contact = t
+                    o.peak_force = max(o.peak_force, float(c.normal_force_n))
+
+
+def _result_contacts(res: dict[str, Any], name: str) -> list[dict[str, Any]]:
+    """Per-contact entries of the run's result for one obstacle, if the result has any."""
+    cs = res.get("contacts")
+    if not isinstance(cs, list):
+        return []
+    return [c for c in cs if isinstance(c, dict) and c.get("obstacle") == name]
+
+
+def _worst(outcomes: Iterable[str]) -> str | None:
+    outs = [o for o in outcomes if o in stats.OUTCOMES]
+    return max(outs, key=stats.OUTCOMES.index) if outs else None
+
+
+def _encounter(o: _Obs, res: dict[str, Any], touch_force_n: float) -> dict[str, Any]:
+    from proxgate.sim.metrics import outcome_of
+
+    mine = outcome_of(o.peak_force, o.first_contact is not None, touch_force_n)
+    theirs = _result_contacts(res, o.name)
+    outcome = _worst(c.get("outcome", "") for c in theirs) or mine
+    lead = None
+    leads = [c.get("lead_time_s") for c in theirs if "lead_time_s" in c]
+    if theirs and leads:
+        known = [x for x in leads if isinstance(x, (int, float))]
+        lead = min(known) if len(known) == len(leads) else None  # any "never seen": None
+    elif o.first_contact is not None and o.first_seen is not None:
+        lead = o.first_contact - o.first_seen
+    return {
+        "name": o.name, "material": o.material, "motion": o.motion, "shape": o.shape,
+        "link_target": o.link_target, "outcome": outcome,
+        "min_clearance_mm": None if not math.isfinite(o.min_gap)
+        else round(1000.0 * max(o.min_gap, 0.0), 1),
+        "closest_link": o.min_link,
+        "peak_force_n": round(o.peak_force, 2),
+        "first_contact_t_s": o.first_contact, "first_seen_t_s": o.first_seen,
+        "lead_time_s": None if lead is None else round(lead, 3),
+    }
+
+
+def run_task(task: dict[str, Any]) -> dict[str, Any]:
+    """One unit of work: ``{"kind": "scene", ...}`` or ``{"kind": "run", ...}``."""
+    from proxgate.sim.cli import _import_pybullet_quietly
+
+    _import_pybullet_quietly()
+    if task["kind"] == "scene":
+        data = scenegen.generate(task["seed"], task["index"])
+        return {"kind": "scene", "index": task["index"], "data": data}
+    from proxgate.sim.lockstep import Hooks, run_lockstep
+    from proxgate.sim.metrics import TOUCH_FORCE_N
+    from robot_iface.world import parse_scenario, scenario_config
+
+    data = task["scene"]
+    if task.get("free"):
+        data = scenegen.without_obstacles(data)
+    sc = parse_scenario(data, f"{data['name']}.yaml")
+    alg = task["algorithm"]
+    cfg = scenario_config(sc, task.get("config"), {"controller": {"algorithm": alg}})
+    obs = Observer(data.get("tags", {}), cfg.controller.detection_limit_mm)
+    touch = float(task.get("touch_force_n", TOUCH_FORCE_N))
+    r, _ = run_lockstep(cfg, sc, algorithm=alg, seed=int(task.get("noise_seed", 0)),
+                        hooks=Hooks(on_tick=obs.on_tick), touch_force_n=touch)
+    res = r.as_json()
+    encs = [_encounter(o, res, touch) for o in obs.obs]
+    gaps = [e["min_clearance_mm"] for e in encs if e["min_clearance_mm"] is not None]
+    tags = data.get("tags", {})
+    return {
+        "kind": "run", "free": bool(task.get("free")), "scene": task["scene"]["name"],
+        "index": tags.get("index"), "algorithm": alg,
+        "speed_m_s": cfg.trajectory.max_tcp_speed_m_s,
+        "speed_band": tags.get("speed_band",
+                               scenegen.speed_band(cfg.trajectory.max_tcp_speed_m_s)),
+        "outcome": _worst([r.outcome, *(e["outcome"] for e in encs)]) or r.outcome,
+        "completion_time_s": r.completion_time_s,
+        "min_clearance_mm": min(gaps) if gaps else None,
+        "peak_force_n": round(r.peak_contact_force_n, 2),
+        "first_detection_t_s": obs.first_detection,
+        "obstacles": encs, "result": res,
+    }
+
+
+# ---------------------------------------------------------------------------
+# Executors: local process pool, or dask.distributed
+
+
+class LocalPool:
+    """A spawn-context process pool (fresh interpreters: pybullet and numba state are
+    never forked)."""
+
+    def __init__(self, workers: int):
+        import multiprocessing as mp
+
+        self._pool = mp.get_context("spawn").Pool(workers, maxtasksperchild=50)
+
+    def map_unordered(self, fn: Callable[[dict[str, Any]], dict[str, Any]],
+                      tasks: list[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+        yield from self._pool.imap_unordered(fn, tasks)
+
+    def close(self) -> None:
+        self._pool.close()
+        self._pool.join()
+
+
+class DaskPool:
+    """Tasks on an existing dask.distributed scheduler (its workers need proxgate)."""
+
+    def __init__(self, address: str, client: Any = None, as_completed: Any = None):
+        if client is None:
+            try:
+                from dask.distributed import Client
+                from dask.distributed import as_completed as ac
+            except ImportError:
+                raise SystemExit("proxgate eval: --scheduler needs dask.distributed "
+                                 "(pip install 'proxgate[eval]')") from None
+            client, as_completed = Client(address), ac
+        self.client, self._as_completed = client, as_completed
+
+    def map_unordered(self, fn: Callable[[dict[str, Any]], dict[str, Any]],
+                      tasks: list[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+        futures = self.client.map(fn, tasks, pure=False)
+        for fut in self._as_completed(futures):
+            yield fut.result()
+
+    def close(self) -> None:
+        self.client.close()
+
+
+# ---------------------------------------------------------------------------
+# The campaign
+
+
+@dataclass
+class Campaign:
+    scenes: int
+    algorithms: list[str]
+    seed: int = 0
+    out: Path = Path("campaign")
+    config: str | None = None
+    free_runs: bool = True
+
+    def scene_tasks(self) -> list[dict[str, Any]]:
+        return [{"kind": "scene", "seed": self.seed, "index": i} for i in range(self.scenes)]
+
+    def run_tasks(self, scene_data: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        tasks = []
+        for data in scene_data:
+            for a in self.algorithms:
+                base = {"kind": "run", "scene": data, "algorithm": a, "config": self.config,
+                        "noise_seed": data["tags"]["index"]}
+                tasks.append(base)
+                if self.free_runs:
+                    tasks.append({**base, "free": True})
+        return tasks
+
+
+def join_free(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The obstacle runs, each with the completion time of its obstacle-free twin."""
+    free = {(r["scene"], r["algorithm"]): r["completion_time_s"]
+            for r in records if r.get("free")}
+    return [{**r, "free_completion_time_s": free.get((r["scene"], r["algorithm"]))}
+            for r in records if not r.get("free")]
+
+
+def run_campaign(c: Campaign, pool: Any, progress: Callable[[str, int, int], None]
+                 ) -> dict[str, Any]:
+    """Generate, run, write ``scenes/``, ``results.jsonl``, ``summary.json`` and
+    ``summary.md`` under ``c.out``; returns the summary."""
+    c.out.mkdir(parents=True, exist_ok=True)
+    sdir = c.out / "scenes"
+    sdir.mkdir(exist_ok=True)
+    import yaml
+
+    scene_data: list[dict[str, Any]] = []
+    tasks = c.scene_tasks()
+    for k, res in enumerate(pool.map_unordered(run_task, tasks), 1):
+        scene_data.append(res["data"])
+        (sdir / f"{res['data']['name']}.yaml").write_text(
+            yaml.safe_dump(res["data"], sort_keys=False))
+        progress("scenes", k, len(tasks))
+    scene_data.sort(key=lambda d: d["tags"]["index"])
+    tasks = c.run_tasks(scene_data)
+    records: list[dict[str, Any]] = []
+    with open(c.out / "runs.jsonl", "w") as f:
+        for k, res in enumerate(pool.map_unordered(run_task, tasks), 1):
+            records.append(res)
+            f.write(json.dumps(res) + "\n")
+            f.flush()
+            progress("runs", k, len(tasks))
+    joined = join_free(records)
+    joined.sort(key=lambda r: (r["index"], c.algorithms.index(r["algorithm"])))
+    with open(c.out / "results.jsonl", "w") as f:
+        for r in joined:
+            f.write(json.dumps(r) + "\n")
+    summary = stats.summarise(joined, c.algorithms)
+    summary["seed"] = c.seed
+    summary["cpus"] = os.cpu_count()
+    (c.out / "summary.json").write_text(json.dumps(summary, indent=1))
+    (c.out / "summary.md").write_text(stats.format_markdown(summary) + "\n")
+    return summary
