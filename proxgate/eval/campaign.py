@@ -135,13 +135,32 @@ def _encounter(o: _Obs, res: dict[str, Any], touch_force_n: float) -> dict[str, 
 
 
 def run_task(task: dict[str, Any]) -> dict[str, Any]:
-    """One unit of work: ``{"kind": "scene", ...}`` or ``{"kind": "run", ...}``."""
+    """One unit of work: ``{"kind": "scene", ...}`` or ``{"kind": "run", ...}``.  A run
+    that raises is returned as a record with ``error`` (counted, not summarised), so one
+    broken run does not end the campaign."""
+    if task["kind"] == "run":
+        try:
+            return _run(task)
+        except Exception as e:  # noqa: BLE001 - reported in the record and the summary
+            return {"kind": "run", "free": bool(task.get("free")),
+                    "scene": task["scene"]["name"],
+                    "index": task["scene"].get("tags", {}).get("index"),
+                    "algorithm": task["algorithm"], "error": f"{type(e).__name__}: {e}"}
+    return _scene(task)
+
+
+def _scene(task: dict[str, Any]) -> dict[str, Any]:
     from proxgate.sim.cli import _import_pybullet_quietly
 
     _import_pybullet_quietly()
-    if task["kind"] == "scene":
-        data = scenegen.generate(task["seed"], task["index"])
-        return {"kind": "scene", "index": task["index"], "data": data}
+    data = scenegen.generate(task["seed"], task["index"])
+    return {"kind": "scene", "index": task["index"], "data": data}
+
+
+def _run(task: dict[str, Any]) -> dict[str, Any]:
+    from proxgate.sim.cli import _import_pybullet_quietly
+
+    _import_pybullet_quietly()
     from proxgate.sim.lockstep import Hooks, run_lockstep
     from proxgate.sim.metrics import TOUCH_FORCE_N
     from robot_iface.world import parse_scenario, scenario_config
@@ -249,12 +268,27 @@ class Campaign:
         return tasks
 
 
-def join_free(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The obstacle runs, each with the completion time of its obstacle-free twin."""
-    free = {(r["scene"], r["algorithm"]): r["completion_time_s"]
-            for r in records if r.get("free")}
-    return [{**r, "free_completion_time_s": free.get((r["scene"], r["algorithm"]))}
-            for r in records if not r.get("free")]
+def join_free(records: list[dict[str, Any]], algorithms: list[str] | None = None
+              ) -> list[dict[str, Any]]:
+    """The obstacle runs, each with the completion time of its obstacle-free twin.
+
+    With ``algorithms``, only scenes whose obstacle runs finished under every one of them
+    (a campaign summarised while it runs compares like with like).  Runs that failed
+    (``error``) are left out; ``errors`` counts them."""
+    ok = [r for r in records if "error" not in r]
+    free = {(r["scene"], r["algorithm"]): r["completion_time_s"] for r in ok if r.get("free")}
+    runs = [{**r, "free_completion_time_s": free.get((r["scene"], r["algorithm"]))}
+            for r in ok if not r.get("free")]
+    if algorithms:
+        have: dict[str, set[str]] = {}
+        for r in runs:
+            have.setdefault(r["scene"], set()).add(r["algorithm"])
+        runs = [r for r in runs if have[r["scene"]] >= set(algorithms)]
+    return runs
+
+
+def errors(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in records if "error" in r]
 
 
 def run_campaign(c: Campaign, pool: Any, progress: Callable[[str, int, int], None]
@@ -282,7 +316,7 @@ def run_campaign(c: Campaign, pool: Any, progress: Callable[[str, int, int], Non
             f.write(json.dumps(res) + "\n")
             f.flush()
             progress("runs", k, len(tasks))
-    joined = join_free(records)
+    joined = join_free(records, c.algorithms)
     joined.sort(key=lambda r: (r["index"], c.algorithms.index(r["algorithm"])))
     with open(c.out / "results.jsonl", "w") as f:
         for r in joined:
@@ -290,6 +324,8 @@ def run_campaign(c: Campaign, pool: Any, progress: Callable[[str, int, int], Non
     summary = stats.summarise(joined, c.algorithms)
     summary["seed"] = c.seed
     summary["cpus"] = os.cpu_count()
+    summary["errors"] = [{k: r[k] for k in ("scene", "algorithm", "free", "error")}
+                         for r in errors(records)]
     (c.out / "summary.json").write_text(json.dumps(summary, indent=1))
     (c.out / "summary.md").write_text(stats.format_markdown(summary) + "\n")
     return summary

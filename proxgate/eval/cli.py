@@ -55,10 +55,13 @@ def _summarise_dir(d: Path, algs: list[str] | None, plots: bool) -> dict:
 
     records = [json.loads(line) for line in (d / "runs.jsonl").read_text().splitlines()
                if line.strip()]
-    joined = campaign.join_free(records)
-    present = sorted({r["algorithm"] for r in joined})
+    present = {r["algorithm"] for r in records}
     order = [a for a in (algs or ALGORITHMS) if a in present]
+    joined = campaign.join_free(records, order)
+    joined.sort(key=lambda r: (r["index"], order.index(r["algorithm"])))
     summary = stats.summarise(joined, order)
+    summary["errors"] = [{k: r[k] for k in ("scene", "algorithm", "free", "error")}
+                         for r in campaign.errors(records)]
     (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in joined))
     (d / "summary.json").write_text(json.dumps(summary, indent=1))
     (d / "summary.md").write_text(stats.format_markdown(summary) + "\n")
@@ -76,7 +79,9 @@ def run(args: argparse.Namespace) -> int:
 
     algs = _algorithms(args.algorithms)
     if args.summarise:
-        summary = _summarise_dir(Path(args.summarise), algs, not args.no_plots)
+        summary = _summarise_dir(Path(args.summarise),
+                                 None if args.algorithms == "all" else algs,
+                                 not args.no_plots)
         print(stats.format_markdown(summary))
         return 0
     if args.scenes < 1:
