@@ -4,7 +4,10 @@
         [--repeats 3] [--realtime-s 15] [--no-realtime] [--nice N]
 
 - lock-step: ``run_lockstep`` on a 6 s scenario, ``--repeats`` times: simulated seconds
-  per wall second (median over the runs) and the wall time of each control tick (p50,
+  per wall second (median over the runs), and per CPU second of the process (the real-time
+  factor of one core, target 5x: issue 10) beside a bare pybullet step loop on the same
+  arm and obstacles (physics alone, the floor no stack can beat); the wall time of each
+  control tick (p50,
   p99; every core: physics, sensing, 11 boards' firmware at 1 ms, gateway, controller,
   guard).  Baseline, same run: the pybullet physics and sensing alone (``SimArm``: apply
   the command, 8 x 1 ms substeps, ray-cast truth) per tick, so the ratio says what the
@@ -89,8 +92,31 @@ def cpu_seconds(pid: int) -> float | None:
 # ---------------------------------------------------------------------------------------
 
 
+def bare_pybullet(cfg, scenario, duration: float) -> dict:
+    """The floor: the same arm and obstacles, pybullet's physics steps alone (velocity
+    motors set once per tick, no sensing, no stack), simulated seconds per CPU second."""
+    import pybullet as pb
+
+    arm = SimArm(cfg, scenario)
+    n = int(round(duration * cfg.controller.rate_hz))
+    try:
+        c0, w0 = time.process_time(), time.perf_counter()
+        for k in range(n):
+            qd = [0.3 if (k // 200) % 2 == 0 else -0.3, 0.0, 0.0, 0.0, 0.0, 0.0]
+            pb.setJointMotorControlArray(arm.robot, arm.joints, pb.VELOCITY_CONTROL,
+                                         targetVelocities=qd, forces=arm.effort_max.tolist(),
+                                         physicsClientId=arm.client)
+            for _ in range(arm.substeps):
+                pb.stepSimulation(physicsClientId=arm.client)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    finally:
+        arm.close()
+    return {"per_core_x_realtime": round(duration / cpu, 1),
+            "wall_x_realtime": round(duration / wall, 1)}
+
+
 def bench_lockstep(cfg, scenario, duration: float, repeats: int) -> dict:
-    speeds, ticks_ms, walls = [], [], []
+    speeds, ticks_ms, walls, per_core = [], [], [], []
     for _ in range(repeats):
         last = [time.perf_counter()]
 
@@ -99,10 +125,12 @@ def bench_lockstep(cfg, scenario, duration: float, repeats: int) -> dict:
             ticks_ms.append((now - last[0]) * 1e3)
             last[0] = now
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result, log = run_lockstep(cfg, scenario, duration_s=duration,
                                    hooks=Hooks(on_tick=on_tick))
         wall = time.perf_counter() - t0
+        # CPU seconds of this process: the factor one core gives, whatever the load
+        per_core.append(result.sim_time_s / (time.process_time() - c0))
         walls.append(wall)
         speeds.append(result.sim_time_s / result.wall_time_s)
     # the physics and sensing alone, as many ticks
@@ -126,6 +154,11 @@ def bench_lockstep(cfg, scenario, duration: float, repeats: int) -> dict:
         "scenario": scenario.name, "sim_s": duration, "repeats": repeats,
         "speed_x_realtime": {"median": round(float(np.median(speeds)), 2),
                              "min": round(min(speeds), 2), "max": round(max(speeds), 2)},
+        "per_core_x_realtime": {"median": round(float(np.median(per_core)), 2),
+                                "min": round(min(per_core), 2),
+                                "max": round(max(per_core), 2)},
+        "bare_pybullet": bare_pybullet(cfg, scenario, duration),
+        "target_per_core_x_realtime": 5.0,
         "wall_s": [round(w, 3) for w in walls],
         "tick_ms": tick, "physics_tick_ms": phys,
         "tick_vs_physics_p50": round(tick["p50"] / phys["p50"], 2) if phys["p50"] else None,
@@ -201,6 +234,12 @@ def main() -> int:
     print(f"lock-step {ls['scenario']}, {ls['sim_s']} s simulated x {ls['repeats']}: "
           f"{ls['speed_x_realtime']['median']}x real time (median; "
           f"{ls['speed_x_realtime']['min']}-{ls['speed_x_realtime']['max']})", flush=True)
+    bare = ls["bare_pybullet"]
+    print(f"  per core (CPU time): {ls['per_core_x_realtime']['median']}x real time "
+          f"(target 5x); bare pybullet step loop, same arm and obstacles: "
+          f"{bare['per_core_x_realtime']}x (lock-step / bare = "
+          f"{ls['per_core_x_realtime']['median'] / bare['per_core_x_realtime']:.3f})",
+          flush=True)
     print(f"  tick wall time   p50 {ls['tick_ms']['p50']} ms  p99 {ls['tick_ms']['p99']} ms",
           flush=True)
     print(f"  physics alone    p50 {ls['physics_tick_ms']['p50']} ms  p99 "

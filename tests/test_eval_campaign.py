@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import sys
+from concurrent.futures import Future
 
 import numpy as np
 import pytest
@@ -89,19 +90,29 @@ class _Fut:
 
 
 class _FakeClient:
-    def map(self, fn, tasks, pure=True):
+    def submit(self, fn, task, pure=True):
         assert pure is False  # every task is a fresh simulation
-        return [_Fut(fn(t)) for t in tasks]
+        return _Fut(fn(task))
+
+    def scheduler_info(self):
+        return {"workers": {"a": {"nthreads": 2}, "b": {"nthreads": 1}}}
 
     def close(self):
         pass
 
 
-def test_dask_pool_yields_every_result_as_completed():
+class _Done:
+    def __init__(self, fs):
+        self.done = set(fs)
+
+
+def test_dask_pool_submits_and_waits_through_the_client():
     pool = campaign.DaskPool("tcp://127.0.0.1:1", client=_FakeClient(),
-                             as_completed=lambda fs: reversed(list(fs)))
-    out = list(pool.map_unordered(lambda t: t["x"] * 2, [{"x": 1}, {"x": 2}, {"x": 3}]))
-    assert sorted(out) == [2, 4, 6]
+                             wait=lambda fs, return_when: _Done(fs[:1]))
+    assert pool.workers == 3
+    futs = {pool.submit(lambda t: t["x"] * 2, {"x": x}) for x in (1, 2, 3)}
+    done = pool.wait_any(futs)
+    assert len(done) == 1 and next(iter(done)).result() in (2, 4, 6)
 
 
 def test_scheduler_without_dask_is_a_clear_error(monkeypatch):
@@ -112,8 +123,15 @@ def test_scheduler_without_dask_is_a_clear_error(monkeypatch):
 
 
 class _Serial:
-    def map_unordered(self, fn, tasks):
-        return map(fn, tasks)
+    workers = 1
+
+    def submit(self, fn, task):
+        f = Future()
+        f.set_result(fn(task))
+        return f
+
+    def wait_any(self, futures):
+        return set(futures)
 
     def close(self):
         pass
@@ -134,3 +152,9 @@ def test_one_scene_end_to_end(tmp_path):
     assert summary["per_algorithm"]["vac+qp+fuzzy+vlim"]["overall"]["n"] == 1
     assert (tmp_path / "scenes" / "gen-5-0000.yaml").is_file()
     assert (tmp_path / "summary.md").read_text().startswith("1 scenes, 1 runs")
+    # started again: the scene and both runs are found, nothing is redone
+    calls = []
+    again = campaign.run_campaign(c, _Serial(), lambda st, k, n: calls.append((st, k, n)))
+    assert again == summary or again["per_algorithm"] == summary["per_algorithm"]
+    assert ("runs", 2, 2) in calls and len((tmp_path / "runs.jsonl").read_text()
+                                           .splitlines()) == 2

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -195,7 +195,8 @@ def _run(task: dict[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------
-# Executors: local process pool, or dask.distributed
+# Executors: local process pool, or dask.distributed.  Both: submit(fn, task) -> future,
+# wait_any(futures) -> the finished ones (future.result() gives the record).
 
 
 class LocalPool:
@@ -204,37 +205,48 @@ class LocalPool:
 
     def __init__(self, workers: int):
         import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
 
-        self._pool = mp.get_context("spawn").Pool(workers, maxtasksperchild=50)
+        self.workers = workers
+        self._ex = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
 
-    def map_unordered(self, fn: Callable[[dict[str, Any]], dict[str, Any]],
-                      tasks: list[dict[str, Any]]) -> Iterator[dict[str, Any]]:
-        yield from self._pool.imap_unordered(fn, tasks)
+    def submit(self, fn: Callable[[dict[str, Any]], dict[str, Any]], task: dict[str, Any]
+               ) -> Any:
+        return self._ex.submit(fn, task)
+
+    def wait_any(self, futures: set[Any]) -> set[Any]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        return wait(futures, return_when=FIRST_COMPLETED).done
 
     def close(self) -> None:
-        self._pool.close()
-        self._pool.join()
+        self._ex.shutdown(wait=True, cancel_futures=True)
 
 
 class DaskPool:
     """Tasks on an existing dask.distributed scheduler (its workers need proxgate)."""
 
-    def __init__(self, address: str, client: Any = None, as_completed: Any = None):
+    def __init__(self, address: str, client: Any = None, wait: Any = None):
         if client is None:
             try:
                 from dask.distributed import Client
-                from dask.distributed import as_completed as ac
+                from dask.distributed import wait as dwait
             except ImportError:
                 raise SystemExit("proxgate eval: --scheduler needs dask.distributed "
                                  "(pip install 'proxgate[eval]')") from None
-            client, as_completed = Client(address), ac
-        self.client, self._as_completed = client, as_completed
+            client, wait = Client(address), dwait
+        self.client, self._wait = client, wait
+        info = getattr(client, "scheduler_info", None)
+        self.workers = max(1, sum(w.get("nthreads", 1) for w in
+                                  (info() if callable(info) else {}).get("workers", {})
+                                  .values()) or 1)
 
-    def map_unordered(self, fn: Callable[[dict[str, Any]], dict[str, Any]],
-                      tasks: list[dict[str, Any]]) -> Iterator[dict[str, Any]]:
-        futures = self.client.map(fn, tasks, pure=False)
-        for fut in self._as_completed(futures):
-            yield fut.result()
+    def submit(self, fn: Callable[[dict[str, Any]], dict[str, Any]], task: dict[str, Any]
+               ) -> Any:
+        return self.client.submit(fn, task, pure=False)
+
+    def wait_any(self, futures: set[Any]) -> set[Any]:
+        return set(self._wait(list(futures), return_when="FIRST_COMPLETED").done)
 
     def close(self) -> None:
         self.client.close()
@@ -293,29 +305,71 @@ def errors(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def run_campaign(c: Campaign, pool: Any, progress: Callable[[str, int, int], None]
                  ) -> dict[str, Any]:
-    """Generate, run, write ``scenes/``, ``results.jsonl``, ``summary.json`` and
-    ``summary.md`` under ``c.out``; returns the summary."""
+    """Generate, run, write ``scenes/``, ``runs.jsonl``, ``results.jsonl``,
+    ``summary.json`` and ``summary.md`` under ``c.out``; returns the summary.
+
+    Scene by scene: a scene's runs go before the next scene is generated (at most as
+    many tasks in flight as the pool has workers), so a campaign stopped early has whole
+    scenes.  Scenes already in ``scenes/`` and runs already in ``runs.jsonl`` (a campaign
+    interrupted and started again with the same arguments) are not redone."""
+    import yaml
+
     c.out.mkdir(parents=True, exist_ok=True)
     sdir = c.out / "scenes"
     sdir.mkdir(exist_ok=True)
-    import yaml
-
-    scene_data: list[dict[str, Any]] = []
-    tasks = c.scene_tasks()
-    for k, res in enumerate(pool.map_unordered(run_task, tasks), 1):
-        scene_data.append(res["data"])
-        (sdir / f"{res['data']['name']}.yaml").write_text(
-            yaml.safe_dump(res["data"], sort_keys=False))
-        progress("scenes", k, len(tasks))
-    scene_data.sort(key=lambda d: d["tags"]["index"])
-    tasks = c.run_tasks(scene_data)
+    runs_path = c.out / "runs.jsonl"
     records: list[dict[str, Any]] = []
-    with open(c.out / "runs.jsonl", "w") as f:
-        for k, res in enumerate(pool.map_unordered(run_task, tasks), 1):
-            records.append(res)
-            f.write(json.dumps(res) + "\n")
-            f.flush()
-            progress("runs", k, len(tasks))
+    if runs_path.is_file():
+        records = [json.loads(x) for x in runs_path.read_text().splitlines() if x.strip()]
+        records = [r for r in records if "error" not in r]  # failed runs: try again
+    done = {(r["scene"], r["algorithm"], bool(r.get("free"))) for r in records}
+    n_runs = c.scenes * len(c.algorithms) * (2 if c.free_runs else 1)
+    k_runs = 0
+    scene_tasks = c.scene_tasks()
+    run_queue: list[dict[str, Any]] = []
+    inflight: dict[Any, dict[str, Any]] = {}
+    width = max(1, int(getattr(pool, "workers", 1)))
+    k_scenes = 0
+
+    def scene_loaded(data: dict[str, Any]) -> None:
+        nonlocal k_runs, k_scenes
+        k_scenes += 1
+        progress("scenes", k_scenes, c.scenes)
+        for t in c.run_tasks([data]):
+            if (data["name"], t["algorithm"], bool(t.get("free"))) in done:
+                k_runs += 1
+            else:
+                run_queue.append(t)
+        progress("runs", k_runs, n_runs)
+
+    with open(runs_path, "w") as f:
+        for r in records:
+            f.write(json.dumps(r) + "\n")
+        while scene_tasks or run_queue or inflight:
+            while len(inflight) < width and (run_queue or scene_tasks):
+                if run_queue:
+                    t = run_queue.pop(0)
+                else:
+                    t = scene_tasks.pop(0)
+                    cached = sdir / f"gen-{c.seed}-{t['index']:04d}.yaml"
+                    if cached.is_file():
+                        scene_loaded(yaml.safe_load(cached.read_text()))
+                        continue
+                inflight[pool.submit(run_task, t)] = t
+            for fut in pool.wait_any(set(inflight)):
+                inflight.pop(fut)
+                res = fut.result()
+                if res["kind"] == "scene":
+                    data = res["data"]
+                    (sdir / f"{data['name']}.yaml").write_text(
+                        yaml.safe_dump(data, sort_keys=False))
+                    scene_loaded(data)
+                else:
+                    records.append(res)
+                    f.write(json.dumps(res) + "\n")
+                    f.flush()
+                    k_runs += 1
+                    progress("runs", k_runs, n_runs)
     joined = join_free(records, c.algorithms)
     joined.sort(key=lambda r: (r["index"], c.algorithms.index(r["algorithm"])))
     with open(c.out / "results.jsonl", "w") as f:
