@@ -23,8 +23,9 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "default.yaml"
 MATERIALS = ("human", "metal", "plastic")
 # The paper's variants, then the peer baselines of controller/baselines.py (issue 10).
-ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim",
-              "stop", "ssm", "neo")
+PAPER_ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim")
+BASELINES = ("stop", "ssm", "neo")
+ALGORITHMS = PAPER_ALGORITHMS + BASELINES
 
 
 class ConfigError(ValueError):

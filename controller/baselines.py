@@ -161,7 +161,9 @@ class _Baseline:
         core._waypoint_reached()
         core.done = core._wp_next >= len(core.cfg.trajectory.waypoints) \
             and core.tau >= core.traj.duration
-        core._status_extra = {**core._status_extra, "v_allowed_m_s": v_allowed,
+        ref = core.traj.sample(core.tau)
+        core.kin.update(core._q)
+        core._status_extra = {**core._run_status(ref, core.kin.arrays()[0][0], v_allowed),
                               "speed_scale": tau_rate}
         return info
 

@@ -94,6 +94,24 @@ class Loop:
         return out
 
 
+@pytest.mark.parametrize("algorithm", ["stop", "ssm", "neo"])
+def test_tracks_the_trajectory_to_the_end_without_obstacles(algorithm):
+    lp = Loop(algorithm)
+    goal = np.array(lp.cfg.trajectory.waypoints[-1])
+    x, sts = [], []
+    while not lp.core.done and lp.t < 10.0:
+        sts.append(lp.tick())
+        lp.kin.update(lp.q)
+        x.append(lp.kin.tcp_position())
+    assert lp.core.done
+    lp.until(lp.t + 0.5)
+    assert np.abs(lp.q - goal).max() < 1e-3
+    assert all(s["mode"] == "run" for s in sts[1:])
+    assert max(s["tcp_error_m"] for s in sts[1:]) < 5e-3
+    v = np.linalg.norm(np.diff(np.array(x), axis=0), axis=1) / lp.dt
+    assert v.max() <= lp.cfg.trajectory.max_tcp_speed_m_s * 1.03
+
+
 def test_stop_stops_within_the_acceleration_limit_and_resumes_after_the_hold():
     lp = Loop("stop")
     lp.until(1.5)
