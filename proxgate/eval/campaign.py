@@ -57,11 +57,16 @@ class Observer:
     detection_mm: float
     obs: list[_Obs] = field(default_factory=list)
     first_detection: float | None = None
+    planned_completion: float | None = None
     _bodies: list[int] = field(default_factory=list)
 
     def on_tick(self, t: float, stack: Any) -> None:
         import pybullet as pb
 
+        if self.planned_completion is None:
+            st = stack.last_status or {}
+            if st.get("traj_duration_s") is not None:  # the task as first planned
+                self.planned_completion = t - stack.dt + float(st["traj_duration_s"])
         arm = stack.arm
         if not self.obs:
             tags = {o["name"]: o for o in self.scene_tags.get("obstacles", [])}
@@ -187,6 +192,8 @@ def _run(task: dict[str, Any]) -> dict[str, Any]:
                                scenegen.speed_band(cfg.trajectory.max_tcp_speed_m_s)),
         "outcome": _worst([r.outcome, *(e["outcome"] for e in encs)]) or r.outcome,
         "completion_time_s": r.completion_time_s,
+        "planned_completion_s": None if obs.planned_completion is None
+        else round(obs.planned_completion, 3),
         "min_clearance_mm": min(gaps) if gaps else None,
         "peak_force_n": round(r.peak_contact_force_n, 2),
         "first_detection_t_s": obs.first_detection,

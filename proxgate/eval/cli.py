@@ -33,7 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, metavar="PATH",
                    help="config file (default configs/default.yaml)")
     p.add_argument("--no-free-runs", action="store_true",
-                   help="skip the obstacle-free reference runs (no completion ratios)")
+                   help="skip the obstacle-free reference runs (half the work): completion "
+                   "times are then compared with the task as the controller planned it")
     p.add_argument("--summarise", metavar="DIR", default=None,
                    help="only summarise (and plot) the runs.jsonl already in DIR")
     p.add_argument("--no-plots", action="store_true")

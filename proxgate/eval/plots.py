@@ -73,9 +73,9 @@ def write_plots(out_dir: str | Path, summary: dict[str, Any],
         plt.close(fig)
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4))
-    ratios = [[r["completion_time_s"] / r["free_completion_time_s"] for r in records
+    ratios = [[r["completion_time_s"] / stats.reference_time(r) for r in records
                if r["algorithm"] == a and r.get("completion_time_s") is not None
-               and r.get("free_completion_time_s")] for a in algs]
+               and stats.reference_time(r)] for a in algs]
     a1.boxplot([x or [float("nan")] for x in ratios], showfliers=True)
     a1.set_xticks(range(1, len(algs) + 1))
     a1.set_xticklabels(algs, rotation=40, ha="right", fontsize=7)

@@ -60,10 +60,17 @@ def _r(x: float | None, nd: int = 3) -> float | None:
     return None if x is None else round(x, nd)
 
 
+def reference_time(r: dict[str, Any]) -> float | None:
+    """What a run's completion time is compared with: the same task and algorithm run
+    without obstacles, or (campaigns with --no-free-runs) the task as the controller
+    first planned it (start plus the reference trajectory's duration)."""
+    return r.get("free_completion_time_s") or r.get("planned_completion_s")
+
+
 def run_block(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Outcome rates, completion ratio, true clearance and peak force of some runs."""
-    ratios = [r["completion_time_s"] / r["free_completion_time_s"] for r in runs
-              if r.get("completion_time_s") is not None and r.get("free_completion_time_s")]
+    ratios = [r["completion_time_s"] / reference_time(r) for r in runs
+              if r.get("completion_time_s") is not None and reference_time(r)]
     clear = [r["min_clearance_mm"] for r in runs if r.get("min_clearance_mm") is not None]
     forces = [r["peak_force_n"] for r in runs if r["outcome"] != "clear"]
     return {
