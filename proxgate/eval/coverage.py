@@ -1,7 +1,8 @@
 """Sensor coverage of the arm's surface, and an optimised board layout (pure but for FK).
 
-The arm's surface is sampled uniformly by area on the URDF's collision meshes (the STL
-files pybullet collides with) of the moving links.  A surface point p with outward normal
+The arm's surface is sampled uniformly by area on the convex hulls of the URDF's
+collision meshes of the moving links (pybullet collides a moving link's STL as its convex
+hull, so that is the surface the simulated obstacles touch).  A surface point p with outward normal
 n is *covered at distance D* in a pose when a point of an obstacle D in front of it,
 p + D n, lies in some board's field: within the board's range and within its cone
 (``CONE_HALF_ANGLE_DEG``, the same 45 degrees the simulated boards cast their rays in).
@@ -70,8 +71,22 @@ def link_meshes(urdf: Path | None = None) -> dict[str, np.ndarray]:
             tris = tris * np.array([float(x) for x in scale.group(1).split()])
         if "<origin" in c.group(0):
             raise ValueError(f"{urdf}: {name}: collision origins are not handled")
-        out[name] = tris
+        out[name] = convex_hull(tris)
     return out
+
+
+def convex_hull(tris: np.ndarray) -> np.ndarray:
+    """The convex hull's triangles (outward winding) of a mesh: what pybullet collides
+    with for a moving link's STL (it replaces a concave mesh by its hull)."""
+    from scipy.spatial import ConvexHull
+
+    pts = np.unique(tris.reshape(-1, 3).round(7), axis=0)
+    hull = ConvexHull(pts)
+    t = pts[hull.simplices]
+    flip = np.einsum("ij,ij->i", np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]),
+                     hull.equations[:, :3]) < 0
+    t[flip] = t[flip][:, [0, 2, 1]]
+    return t
 
 
 def sample_surface(tris: np.ndarray, n: int, rng: np.random.Generator
@@ -228,10 +243,23 @@ def optimise(arm: Any, poses: Sequence[Sequence[float]], surf: Surface,
         covs = np.stack([covered(frames, surf, np.full(len(p), li), p, n, d / 1000.0,
                                  range_m) for d in distances_mm])  # (D, C, K, J)
         cand[li] = (p, n, covs)
-    cur = np.stack([covered(frames, surf, board_link, board_p, board_n, d / 1000.0, range_m)
-                    for d in distances_mm])  # (D, B, K, J)
-    before = objective(cur)
+    before = objective(np.stack([covered(frames, surf, board_link, board_p, board_n,
+                                         d / 1000.0, range_m) for d in distances_mm]))
+    # start from the valid candidate nearest each configured board (the configured
+    # positions need not lie on the link's surface), then ascend
     bp, bn = board_p.copy(), board_n.copy()
+    cur = np.zeros((len(distances_mm), len(board_link), frames.shape[0], len(surf.link)),
+                   dtype=bool)
+    for b in range(len(board_link)):
+        li = int(board_link[b])
+        p, n, covs = cand[li]
+        placed = [o for o in range(b) if board_link[o] == li]
+        order = np.argsort(np.linalg.norm(p - board_p[b], axis=1)
+                           - 0.05 * (n @ board_n[b]))
+        c = next(int(c) for c in order
+                 if all(np.linalg.norm(p[c] - bp[o]) >= MIN_SPACING_M for o in placed))
+        bp[b], bn[b] = p[c], n[c]
+        cur[:, b] = covs[:, c]
     for _ in range(passes):
         changed = False
         for b in range(len(board_link)):
@@ -253,3 +281,21 @@ def optimise(arm: Any, poses: Sequence[Sequence[float]], surf: Surface,
         if not changed:
             break
     return bp, bn, before, objective(cur)
+
+
+def surface_offsets(arm: Any, links: Sequence[str], positions: np.ndarray) -> list[float]:
+    """Signed distance [m] of each board's position from its link's collision surface
+    (pybullet closest points: < 0 inside the link, > 0 standing off it)."""
+    import pybullet as pb
+
+    probe = pb.createCollisionShape(pb.GEOM_SPHERE, radius=1e-4, physicsClientId=arm.client)
+    out = []
+    for link, p in zip(links, positions, strict=True):
+        pos, rot = arm._link_frame(arm.link_index[link])
+        body = pb.createMultiBody(0, probe, basePosition=(pos + rot @ p).tolist(),
+                                  physicsClientId=arm.client)
+        pts = pb.getClosestPoints(body, arm.robot, 1.0, linkIndexB=arm.link_index[link],
+                                  physicsClientId=arm.client)
+        pb.removeBody(body, physicsClientId=arm.client)
+        out.append(min(q[8] for q in pts) + 1e-4 if pts else float("inf"))
+    return out

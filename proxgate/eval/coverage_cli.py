@@ -76,7 +76,13 @@ def run(args: argparse.Namespace) -> int:
         poses = _poses(cfg, arm, args.poses)
         frames = cov.link_frames(arm, poses)
         out["layout"] = cov.report(frames, surf, b_link, b_p, b_n, range_m)
-        text = [_fmt(out["layout"], f"coverage of {cfg.path} boards over {len(poses)} poses")]
+        links = [b.link for b in cfg.boards]
+        off = cov.surface_offsets(arm, links, b_p)
+        out["layout"]["surface_offset_mm"] = {str(b.id): round(1000 * o, 1)
+                                              for b, o in zip(cfg.boards, off, strict=True)}
+        text = [_fmt(out["layout"], f"coverage of {cfg.path} boards over {len(poses)} poses"),
+                "  board distance from its link's surface [mm] (< 0 inside): " + ", ".join(
+                    f"{k}: {v:g}" for k, v in out["layout"]["surface_offset_mm"].items())]
         if args.optimise:
             p, n, before, after = cov.optimise(arm, poses, surf, b_link, b_p, b_n, range_m)
             out["optimised"] = cov.report(frames, surf, b_link, p, n, range_m)
