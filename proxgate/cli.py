@@ -23,7 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "robot": ("robot_iface.cli", "drive a pybullet UR10 or a real UR controller from the commands"),
     "sim": ("proxgate.sim.cli", "run the whole simulated stack on a scenario (the main job)"),
     "eval": ("proxgate.eval.cli", "randomized campaign: generated scenes x algorithms, summary"),
-    "coverage": ("proxgate.eval.coverage_cli", "how much of the arm the boards see; a better layout"),
+    "coverage": ("proxgate.eval.coverage_cli", "how much of the arm the boards see, a layout"),
     "monitor": ("proxgate.monitor", "live terminal view of the cell, from zenoh alone"),
     "record": ("proxgate.record", "record CAN frames and every proxgate topic into MCAP"),
     "replay": ("proxgate.replay", "replay a recorded CAN log through gateway and controller"),
