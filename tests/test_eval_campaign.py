@@ -146,6 +146,8 @@ def test_one_scene_end_to_end(tmp_path):
     assert len(lines) == 1
     r = json.loads(lines[0])
     assert r["free_completion_time_s"] is not None and r["free_completion_time_s"] > 0
+    # the task as planned: the reference trajectory of this scene, started at once
+    assert r["planned_completion_s"] == pytest.approx(r["free_completion_time_s"], abs=1.0)
     assert {o["name"] for o in r["obstacles"]} == \
         {o["name"] for o in json.loads(json.dumps(r))["obstacles"]}
     assert r["outcome"] in stats.OUTCOMES
@@ -158,3 +160,11 @@ def test_one_scene_end_to_end(tmp_path):
     assert again == summary or again["per_algorithm"] == summary["per_algorithm"]
     assert ("runs", 2, 2) in calls and len((tmp_path / "runs.jsonl").read_text()
                                            .splitlines()) == 2
+
+
+def test_eval_cli_names_a_bad_algorithm():
+    from proxgate.cli import main
+
+    with pytest.raises(SystemExit, match=r"--algorithms: expected names from .*'neo'.* got "
+                       r"\['bogus'\]"):
+        main(["eval", "--algorithms", "vac,bogus", "--scenes", "1"])
