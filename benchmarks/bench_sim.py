@@ -117,6 +117,7 @@ def bare_pybullet(cfg, scenario, duration: float) -> dict:
 
 def bench_lockstep(cfg, scenario, duration: float, repeats: int) -> dict:
     speeds, ticks_ms, walls, per_core = [], [], [], []
+    run_lockstep(cfg, scenario, duration_s=0.2)  # compile and load once: not timed
     for _ in range(repeats):
         last = [time.perf_counter()]
 
