@@ -23,8 +23,11 @@ SCHEMA_VERSION = 1
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "default.yaml"
 MATERIALS = ("human", "metal", "plastic")
-ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim",
-              "vac-k0", "vac-k0+fuzzy")
+# The paper's variants, the project's strong reading of plain VAC (docs/controller.md),
+# then the peer baselines of controller/baselines.py (issue 10).
+PAPER_ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim")
+BASELINES = ("stop", "ssm", "neo")
+ALGORITHMS = PAPER_ALGORITHMS + ("vac-k0", "vac-k0+fuzzy") + BASELINES
 FULL_METHOD = "vac+qp+fuzzy+vlim"  # the paper's full method (and issue 11's additions)
 
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from common import topics
 from common.config import ALGORITHMS, FULL_METHOD, Config
+from controller import baselines
 from controller import escape as escape_mod
 from controller import kernels as K
 from controller import links as links_mod
@@ -254,6 +255,8 @@ class ControllerCore:
         self._t_retry = -math.inf
         self._detour_n = 0
         self._n_obs_last = 0
+        # peer baselines (stop, ssm, neo) run in place of _run: controller/baselines.py
+        self.baseline = baselines.make(alg, self)
 
     def _tcp_coupling(self) -> np.ndarray:
         """1 for boards rigidly on the TCP frame's link, else 0."""
@@ -473,7 +476,9 @@ class ControllerCore:
                 self._halted = False
                 self.vac.reset()
                 self._plan(self._q)
-            qp_info = self._run(dt)
+                if self.baseline is not None:
+                    self.baseline.reset()
+            qp_info = self._run(dt) if self.baseline is None else self.baseline.run(self, dt)
         self._limit_command(qd_prev, t, dt)
         return self._cmd_payload(t), self._status_payload(t, qp_info)
 
