@@ -230,9 +230,9 @@ def main() -> int:
     ap.add_argument("--variants", default="off,on")
     ap.add_argument("--only", default="", help="run only these scene indices (a,b-c)")
     args = ap.parse_args()
-    from proxgate.sim.cli import _import_pybullet_quietly
+    from robot_iface.quiet_import import import_quietly
 
-    _import_pybullet_quietly()
+    import_quietly("pybullet")
     from common import config
     from controller.kinematics import Kinematics
 

@@ -27,13 +27,12 @@ import numpy as np
 
 from common import topics
 from common.config import ALGORITHMS, FULL_METHOD, Config
-from controller import baselines
+from controller import baselines, ssd
 from controller import escape as escape_mod
 from controller import kernels as K
 from controller import links as links_mod
 from controller import memory as memory_mod
 from controller import qp as qpmod
-from controller import ssd
 from controller.escape import DetourPlanner, StuckMonitor
 from controller.fuzzy import DISTANCE_MM, FuzzyDamping
 from controller.kinematics import Kinematics

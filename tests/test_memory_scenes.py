@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from proxgate.sim.cli import _import_pybullet_quietly
+from robot_iface.quiet_import import import_quietly
 
-_import_pybullet_quietly()
+import_quietly("pybullet")
 
 from controller.core import ControllerCore  # noqa: E402
 from proxgate.sim import lockstep as L  # noqa: E402

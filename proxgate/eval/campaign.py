@@ -155,17 +155,17 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def _scene(task: dict[str, Any]) -> dict[str, Any]:
-    from proxgate.sim.cli import _import_pybullet_quietly
+    from robot_iface.quiet_import import import_quietly
 
-    _import_pybullet_quietly()
+    import_quietly("pybullet")
     data = scenegen.generate(task["seed"], task["index"])
     return {"kind": "scene", "index": task["index"], "data": data}
 
 
 def _run(task: dict[str, Any]) -> dict[str, Any]:
-    from proxgate.sim.cli import _import_pybullet_quietly
+    from robot_iface.quiet_import import import_quietly
 
-    _import_pybullet_quietly()
+    import_quietly("pybullet")
     from proxgate.sim.lockstep import Hooks, run_lockstep
     from proxgate.sim.metrics import TOUCH_FORCE_N
     from robot_iface.world import parse_scenario, scenario_config

@@ -53,9 +53,9 @@ def _fmt(rep: dict, title: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from proxgate.sim.cli import _import_pybullet_quietly
+    from robot_iface.quiet_import import import_quietly
 
-    _import_pybullet_quietly()
+    import_quietly("pybullet")
     import yaml
 
     from common import config as cfgmod
