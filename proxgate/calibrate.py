@@ -523,8 +523,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dry-run", action="store_true",
                    help="show the fit, do not write the config")
     p.add_argument("--keep-baseline", action="store_true",
-                   help="do not write cap_baseline_ff (the gateway keeps learning the "
-                   "baseline at start-up)")
+                   help="do not write cap_baseline_ff into the config (the gateway keeps "
+                   "the baseline its re-baseline stored in its state directory)")
     p.add_argument("--no-rebaseline", action="store_true",
                    help="do not ask the gateway to re-baseline the board after the first "
                    "baseline")
@@ -774,7 +774,7 @@ def _session(args: argparse.Namespace, cfg: Config, session: Session, link: _Lin
     old = cfg.board(board).calibration
     values = res.calibration_values(old, write_baseline=not args.keep_baseline)
     was = (f"baseline {old.cap_baseline_ff:g} fF" if old.cap_baseline_ff
-           else "baseline learned at start-up")
+           else "no baseline in the config")
     print(f"config now: {_flow(dict(old.cap_amplitude_ff))} fF, decay {old.cap_decay_mm:g} mm, "
           f"{was}\nnew:        {_flow(values)}", flush=True)
     out: dict[str, Any] = {"config": cfg.path, "calibration": values, "written": False,
