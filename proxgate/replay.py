@@ -445,8 +445,9 @@ def record_lockstep(cfg: Config, scenario: Any, out_path: str | Path, duration_s
     from proxgate.sim.lockstep import LockstepStack
 
     out = Path(out_path)
-    text = config_to_yaml(cfg)
     stack = LockstepStack(cfg, scenario, algorithm, seed)
+    # the run's config: with the baselines the stack gave its gateway
+    text = config_to_yaml(stack.cfg)
     meta = {"robot": cfg.robot, "proxgate_version": __version__, "source": "lockstep",
             "scenario": str(getattr(scenario, "name", "")), "seed": str(seed),
             "algorithm": stack.algorithm, "config": CONFIG_ATTACHMENT,

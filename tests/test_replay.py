@@ -41,6 +41,8 @@ def incident(tmp_path_factory: pytest.TempPathFactory) -> dict:
     scenario = load_scenario("static-metal")
     cfg = scenario_config(scenario)
     path = rp.record_lockstep(cfg, scenario, d / "incident.mcap", DURATION_S, seed=7)
+    # the recorded config: the scenario's, with the simulated boards' baselines given
+    cfg = cfgmod.loads(rp.read_mcap(path).config_text, str(path))
     cmds = [r.payload for r in mcap_io.iter_zenoh_messages(path, topics.joint_velocity_cmd(ROBOT))]
     return {"dir": d, "path": path, "cfg": cfg, "recorded": cmds}
 
@@ -299,7 +301,7 @@ def test_can_log_with_a_fixed_pose_ticks_at_the_config_rate(incident: dict) -> N
     assert [c["t_pub"] for c in r.commands] == ticks
     assert all(c["t_state"] == c["t_pub"] for c in r.commands)  # always a fresh state
     assert all(math.isfinite(v) for c in r.commands for v in c["qd"])
-    # once the boards are calibrated (baselines learned) the controller runs
+    # once the boards' given baselines are verified the controller runs
     assert r.commands[0]["mode"] == "stopped" and r.commands[-1]["mode"] == "run"
 
 
