@@ -291,6 +291,9 @@ def test_sandbox_keeps_what_each_unit_needs(root):
     gw = parse(unitdir(root) / "proxgate-gateway.service")["Service"]
     assert "AF_CAN" in words({"S": gw}, "S", "RestrictAddressFamilies")  # the boards' bus
     assert gw["CapabilityBoundingSet"][-1] == "CAP_NET_ADMIN"  # SO_RCVBUFFORCE only
+    # the stored baselines ($STATE_DIRECTORY/baselines.json) survive restarts, writable
+    # under ProtectSystem=strict
+    assert gw["StateDirectory"][-1] == "proxgate"
     rec = parse(unitdir(root) / "proxgate-record.service")["Service"]
     assert "AF_CAN" in words({"S": rec}, "S", "RestrictAddressFamilies")
     assert rec["StateDirectory"][-1] == "proxgate"  # -d /var/lib/proxgate/rec is writable
