@@ -131,6 +131,12 @@ class TrajectoryConfig:
     )
     max_tcp_speed_m_s: float = 0.3
     dwell_s: float = 0.0
+    # Task interface (docs/tasks.md): "config" follows the waypoints above at start,
+    # "goals" holds the pose until a task/goal arrives; goals may pre-empt either way.
+    source: str = "config"
+    goal_tolerance_rad: float = 0.01
+    stuck_timeout_s: float = 5.0
+    reference_timeout_s: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -315,6 +321,10 @@ def _parse_trajectory(v: _V, key: str, raw: Any) -> TrajectoryConfig:
         "waypoints": wps,
         "max_tcp_speed_m_s": lambda k, x: v.num(k, x, 0.0, 2.0, lo_open=True),
         "dwell_s": lambda k, x: v.num(k, x, 0.0),
+        "source": lambda k, x: v.str_(k, x, ("config", "goals")),
+        "goal_tolerance_rad": lambda k, x: v.num(k, x, 0.0, 0.5, lo_open=True),
+        "stuck_timeout_s": lambda k, x: v.num(k, x, 0.0, 600.0, lo_open=True),
+        "reference_timeout_s": lambda k, x: v.num(k, x, 0.0, 1.0, lo_open=True),
     }))
 
 

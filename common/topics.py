@@ -62,6 +62,29 @@ def contacts(robot: str) -> str:
     return key(robot, "world", "contacts")
 
 
+def task_goal(robot: str) -> str:
+    """Goal requests to the controller (docs/topics.md, task interface)."""
+    return key(robot, "task", "goal")
+
+
+def task_cancel(robot: str) -> str:
+    return key(robot, "task", "cancel")
+
+
+def task_ack(robot: str) -> str:
+    """The controller's answer to each goal and cancel request."""
+    return key(robot, "task", "ack")
+
+
+def task_status(robot: str) -> str:
+    return key(robot, "task", "status")
+
+
+def task_reference(robot: str) -> str:
+    """A streamed joint-velocity reference from an external program."""
+    return key(robot, "task", "reference")
+
+
 def alive(robot: str, process: str = "*") -> str:
     """Liveliness token of each running proxgate process."""
     return key(robot, "alive", process)

@@ -64,6 +64,10 @@ trajectory:
     - [1.2, -1.9, 1.9, -1.571, -1.571, 0.0]
   max_tcp_speed_m_s: 0.3
   dwell_s: 0.0
+  source: config            # or goals: hold the pose until a task/goal (docs/tasks.md)
+  goal_tolerance_rad: 0.01  # every joint this near the last waypoint: succeeded
+  stuck_timeout_s: 5.0      # no progress toward the goal this long while running: stuck
+  reference_timeout_s: 0.1  # a streamed reference older than this: controlled stop
 
 robot_iface:
   backend: pybullet

@@ -171,15 +171,28 @@ class LoopTiming:
         }
 
 
-def _feed(core: Any, inbox: Inbox, overflow_seen: list[int]) -> None:
-    """Hand everything that arrived to the core, in order; malformed ones are counted."""
+def _feed(core: Any, inbox: Inbox, overflow_seen: list[int], tasks: Any = None) -> None:
+    """Hand everything that arrived to the core (and the task runner: goals, cancels,
+    references, robot status), in order; malformed ones are counted."""
     handlers = {"proximity": core.on_proximity, "health": core.on_health,
                 "state": core.on_joint_state}
+    if tasks is not None:
+        handlers.update({"task/goal": tasks.on_goal, "task/cancel": tasks.on_cancel,
+                         "robot/status": tasks.on_robot_status})
     for kind, key, t_rx, msg, reason in inbox.take():
+        if key == "task/reference" and tasks is not None:
+            why = reason if msg is None else tasks.on_reference(msg, t_rx)
+            if why and msg is None:
+                core.count_malformed(key, why)
+            continue
         if msg is None:
             core.count_malformed(key, reason)
+            if key == "task/goal" and tasks is not None:
+                tasks.on_malformed_goal(reason, t_rx)
         elif kind in handlers:
             _deliver(core, handlers[kind], key, msg, t_rx)
+        elif key in handlers:
+            _deliver(core, handlers[key], key, msg, t_rx)
     extra = inbox.overflow - overflow_seen[0]
     if extra > 0:
         overflow_seen[0] += extra
@@ -239,6 +252,10 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
         inbox.put(str(sample.key_expr), sample.payload.to_bytes(), clock())
 
     from controller.qp import controlled_stop
+    from controller.tasks import TaskRunner
+
+    tasks = TaskRunner.from_config(core, cfg) if hasattr(core, "set_reference") else None
+    goals_only = cfg.trajectory.source == "goals"
 
     with bus.open_session(cfg.zenoh) as session:
         token = session.liveliness().declare_token(topics.alive(robot, "controller"))
@@ -247,8 +264,12 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
             priority=zenoh.Priority.REAL_TIME, express=True)
         pub_status = session.declare_publisher(
             topics.controller_status(robot), congestion_control=zenoh.CongestionControl.DROP)
+        pub_ack = session.declare_publisher(topics.task_ack(robot))
+        pub_task = session.declare_publisher(topics.task_status(robot))
         subs = [session.declare_subscriber(k, on_sample) for k in (
-            topics.proximity(robot), topics.health(robot), topics.joint_state(robot))]
+            topics.proximity(robot), topics.health(robot), topics.joint_state(robot),
+            topics.task_goal(robot), topics.task_cancel(robot), topics.task_reference(robot),
+            topics.robot_status(robot))]
         timing = LoopTiming(period)
         wd_period = sdnotify.watchdog_period()
         _log(f"{cfg.controller.algorithm} at {cfg.controller.rate_hz:g} Hz, "
@@ -279,8 +300,11 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
                     deadline += skip * period
                 jitter = now - deadline
 
-                _feed(core, inbox, overflow_seen)
-                cmd, status = core.step(clock())
+                _feed(core, inbox, overflow_seen, tasks)
+                t_tick = clock()
+                if tasks is not None:
+                    tasks.before_step(t_tick)
+                cmd, status = core.step(t_tick)
                 status["loop"] = timing.status()
                 if qp is not None:  # eq. 14-19 solves that failed (each a controlled stop)
                     status.setdefault("qp_solves", qp.solves)
@@ -288,13 +312,19 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
                     status.setdefault("qp_failures_by_status", dict(qp.failures_by_status))
                 pub_cmd.put(topics.dumps(cmd))
                 pub_status.put(topics.dumps(status))
+                if tasks is not None:
+                    for m in tasks.take_acks():
+                        pub_ack.put(topics.dumps(m))
+                    for m in tasks.after_step(t_tick, status):
+                        pub_task.put(topics.dumps(m))
                 timing.record(jitter, time.monotonic() - now)
 
                 if wd_period is not None and now - t_wd >= wd_period:
                     sdnotify.watchdog()
                     t_wd = now
                 if (stop.is_set() or (duration is not None and now - t_start >= duration)
-                        or (exit_when_done and bool(getattr(core, "done", False)))):
+                        or (exit_when_done and not goals_only
+                            and bool(getattr(core, "done", False)))):
                     break
             sdnotify.stopping()
             # Shutdown: decelerate from the last command within the acceleration limit
@@ -315,10 +345,17 @@ def _serve(cfg: Config, core: Any, stop: StopFlag, duration: float | None,
             # Always (also after an exception in the loop): zero velocity, mode stopped.
             pub_cmd.put(topics.dumps(_stop_command(cmd, [0.0] * 6, clock(), "stopped",
                                                    algorithm)))
+            if tasks is not None:
+                for m in tasks.take_acks():
+                    pub_ack.put(topics.dumps(m))
+                for m in tasks.shutdown(clock()):
+                    pub_task.put(topics.dumps(m))
             for s in subs:
                 s.undeclare()
             token.undeclare()
             pub_cmd.undeclare()
             pub_status.undeclare()
+            pub_ack.undeclare()
+            pub_task.undeclare()
     _log(f"stopped after {timing.ticks} ticks ({timing.missed} missed deadlines)")
     return 0

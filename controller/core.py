@@ -171,7 +171,14 @@ class ControllerCore:
         self._seq_status = 0
         self.traj: JointTrajectory | None = None
         self.tau = 0.0
-        self._wp_next = 0            # first config waypoint not yet reached
+        # The reference's waypoints: the config's at start, replaced at run time by
+        # ``set_reference`` (controller/tasks.py); empty = hold the arm's pose.
+        self.waypoints: list[np.ndarray] = [np.asarray(w, float)
+                                            for w in cfg.trajectory.waypoints]
+        self.max_tcp_speed = cfg.trajectory.max_tcp_speed_m_s
+        self.dwell_s = cfg.trajectory.dwell_s
+        self._stream: Any = None
+        self._wp_next = 0            # first waypoint not yet reached
         self._traj_base = 0          # config index of the trajectory's second waypoint
         self._next_arrival = 0.0     # trajectory time of the next waypoint arrival
         self._last_vac: VacStep | None = None
@@ -353,17 +360,41 @@ class ControllerCore:
         kin.update(q)
         return np.vstack([kin.tcp_position()[None, :], kin.sensor_positions()])
 
+    @property
+    def q_meas(self) -> np.ndarray | None:
+        """The latest measured joint positions (None before the first joint state)."""
+        return self._q
+
+    def set_reference(self, waypoints: list[np.ndarray] | tuple, max_tcp_speed_m_s: float,
+                      dwell_s: float = 0.0, stream: Any = None) -> None:
+        """Follow ``waypoints`` from the arm's pose (now, or when the inputs next allow
+        motion); empty: hold the pose.  ``stream``: a streamed reference with
+        ``reset(q)`` and ``JointTrajectory.sample``'s interface, followed instead
+        (controller/tasks.py).  The new reference starts at rest where the arm is; eq. 18
+        bounds the change of command as always."""
+        self._stream = stream
+        self.waypoints = [np.asarray(w, float) for w in waypoints]
+        self.max_tcp_speed = float(max_tcp_speed_m_s)
+        self.dwell_s = float(dwell_s)
+        self._wp_next = 0
+        self.done = not self.waypoints
+        if not self._halted and self._q is not None:
+            self._plan(self._q)
+
     def _plan(self, q: np.ndarray) -> None:
         """Reference from the arm's pose through the waypoints not yet reached."""
-        wps = self.cfg.trajectory.waypoints
-        rest = [np.asarray(w, float) for w in wps[self._wp_next:]] or [np.asarray(wps[-1])]
-        self.traj = JointTrajectory(
-            [q, *rest], self._points, self.cfg.trajectory.max_tcp_speed_m_s, self.qd_max,
-            self.a_joint, REF_TCP_ACCEL_FRACTION * self.a_cart,
-            dwell_s=self.cfg.trajectory.dwell_s)
         self._traj_base = self._wp_next
         self.tau = 0.0
         self._next_arrival = 0.0
+        if self._stream is not None:
+            self._stream.reset(q)
+            self.traj = self._stream
+            return
+        wps = self.waypoints
+        rest = list(wps[self._wp_next:]) or [wps[-1] if wps else q.copy()]
+        self.traj = JointTrajectory(
+            [q, *rest], self._points, self.max_tcp_speed, self.qd_max,
+            self.a_joint, REF_TCP_ACCEL_FRACTION * self.a_cart, dwell_s=self.dwell_s)
 
     def _waypoint_reached(self) -> None:
         """Advance ``_wp_next`` past the waypoints the reference has reached."""
@@ -372,7 +403,7 @@ class ControllerCore:
             return
         reached = self.traj.waypoints_reached(self.tau)  # in traj indexing, start = 0
         self._wp_next = max(self._wp_next, min(self._traj_base + reached,
-                                               len(self.cfg.trajectory.waypoints)))
+                                               len(self.waypoints)))
         arrivals = self.traj.arrivals
         self._next_arrival = arrivals[reached + 1] if reached + 1 < len(arrivals) \
             else math.inf
@@ -503,8 +534,7 @@ class ControllerCore:
         self.reason = ""
         self.tau = min(self.tau + dt, self.traj.duration)
         self._waypoint_reached()
-        self.done = self._wp_next >= len(self.cfg.trajectory.waypoints) \
-            and self.tau >= self.traj.duration
+        self.done = self._wp_next >= len(self.waypoints) and self.tau >= self.traj.duration
         self._status_extra = self._run_status(ref, x_tcp, v_allowed)
         return info
 
