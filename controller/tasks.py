@@ -44,6 +44,9 @@ MAX_TCP_SPEED_M_S = 2.0   # as trajectory.max_tcp_speed_m_s's bound (common/conf
 # A robot/status older than this (5 of its 10 Hz periods) means the robot is not running.
 ROBOT_STATUS_MAX_AGE_S = 0.5
 STATUS_PERIOD_S = 0.1     # steady task/status rate of the current goal (10 Hz)
+# The controller counts as ready if it ran within this long: a goal that comes during a
+# short controlled stop (a stale message) is accepted and waits in ``stopped``.
+READY_GRACE_S = 1.0
 
 
 class GoalRejected(ValueError):
@@ -480,6 +483,7 @@ class TaskRunner:
         self._seq_status = 0
         self._t_stream_pub = -math.inf
         self.acks: list[dict[str, Any]] = []
+        self._t_run: float | None = None
         if hold_at_start:
             core.set_reference([], limits.default_speed_m_s, 0.0)
 
@@ -505,7 +509,8 @@ class TaskRunner:
             self.acks.append(self.mgr._ack(t, "goal", gid, False, "busy: a reference "
                                            "stream is active (ask to preempt)", rq))
             return
-        ack = self.mgr.submit(msg, t, core.mode, core.reason)
+        ran = self._t_run is not None and t - self._t_run <= READY_GRACE_S
+        ack = self.mgr.submit(msg, t, "run" if ran else core.mode, core.reason)
         if ack["accepted"]:
             self.streaming = False
         self.acks.append(ack)
@@ -549,6 +554,8 @@ class TaskRunner:
 
     def after_step(self, t: float, status: dict[str, Any]) -> list[dict[str, Any]]:
         """The ``task/status`` payloads to publish after the core's tick at ``t``."""
+        if status.get("mode") == "run":
+            self._t_run = t
         q = self.core.q_meas
         out = self.mgr.update(t, None if q is None else q.tolist(), status)
         if self.streaming:

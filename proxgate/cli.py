@@ -27,6 +27,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("proxgate.replay", "replay a recorded CAN log through gateway and controller"),
     "calibrate": ("proxgate.calibrate", "commission a board: baseline and distance-curve fit"),
     "can-hub": ("proxgate.canhub", "a userspace CAN bus for the processes of one host (no vcan)"),
+    "goal": ("proxgate.goal", "send the arm a joint-space goal (and wait for its outcome)"),
+    "cancel": ("proxgate.cancel", "cancel a goal, or every goal and the reference stream"),
 }
 
 

@@ -135,7 +135,7 @@ class MonitorState:
         self.health: dict[int, _Stream] = {}
         self.single: dict[str, _Stream] = {k: _Stream() for k in
                                            ("controller", "command", "joints", "robot",
-                                            "gateway")}
+                                            "gateway", "task")}
         self.topics: dict[str, _Stream] = {}
         self.processes: dict[str, dict[str, Any]] = {}
         self.malformed: dict[str, int] = {}
@@ -212,6 +212,11 @@ class MonitorState:
             return self.single["robot"]
         if sub == "gateway/stats":
             return self.single["gateway"]
+        if sub == "task/status":
+            _str(msg, "goal_id", optional=False)
+            _str(msg, "status", optional=False)
+            _num(msg, "remaining_rad")
+            return self.single["task"]
         return None  # other proxgate topics: counted and rated only
 
     def _bad(self, key: str, kind: str, reason: str, t: float) -> None:
@@ -288,6 +293,10 @@ class MonitorState:
         g = self.single["gateway"]
         gateway = {**self._fresh(g, "gateway", t), **{
             k: (g.msg or {}).get(k) for k in ("frames_total", "kernel_drops", "dropped")}}
+        tm = self.single["task"].msg or {}
+        task = {"seen": self.single["task"].t_last is not None, **{
+            k: tm.get(k) for k in ("goal_id", "status", "reason", "remaining_rad",
+                                   "queued")}}
         procs = {name: dict(self.processes.get(name, {"alive": False, "since": None}),
                             seen=name in self.processes)
                  for name in sorted(set(EXPECTED_PROCESSES) | set(self.processes))}
@@ -298,7 +307,7 @@ class MonitorState:
             "t": t, "robot_name": self.robot,
             "router": {"connected": bool(self.connected), "since": self.connected_since},
             "boards": boards, "controller": controller, "command": command, "robot": robot,
-            "gateway": gateway, "processes": procs,
+            "gateway": gateway, "processes": procs, "task": task,
             "malformed": {"total": sum(self.malformed.values()),
                           "by_topic": dict(self.malformed), "last": self.last_malformed},
             "messages": self.messages, "foreign": self.foreign, "topics": topics_out,
@@ -398,6 +407,21 @@ def _malformed_line(snap: dict[str, Any]) -> Any:
                 overflow="ellipsis", no_wrap=True)
 
 
+def _task_line(t: dict[str, Any]) -> str:
+    """The current goal (task/status): id, status, distance to go."""
+    from rich.markup import escape
+
+    if not t.get("seen"):
+        return "goal -"
+    st = t.get("status") or "-"
+    colour = {"succeeded": "green", "aborted": "red", "stuck": "red", "stopped": "yellow",
+              "slowed": "yellow"}.get(st)
+    st = f"[{colour}]{st}[/]" if colour else st
+    rem = t.get("remaining_rad")
+    return (f"goal {escape(str(t.get('goal_id'))[:12])} {st}"
+            + ("" if rem is None else f" {rem:.2f} rad"))
+
+
 def render_compact(snap: dict[str, Any]) -> Any:
     """Every section on one 80x24 screen: boards on the left, controller, robot and
     processes on the right, joint speeds across the bottom."""
@@ -429,8 +453,9 @@ def render_compact(snap: dict[str, Any]) -> Any:
         f"{mode} {_f(c['algorithm'])}",
         f"reason {_f(c['reason'])}",
         f"tank {_f(c['tank_energy_j'], '{:.3f}')} J  zeta {_f(c['damping_ratio'], '{:.2f}')}",
-        f"K {_f(c['stiffness_n_m'], '{:.0f}')} D {_f(c['damping_ns_m'], '{:.0f}')}",
+        f"K {_f(c['stiffness_n_m'], '{:.0f}')} D {_f(c['damping_ns_m'], '{:.0f}')}  "
         f"QP {_f(c['qp_status'])} act {len(c['qp_active'] or [])}",
+        _task_line(snap.get("task") or {}),
         f"near {_f(c['nearest_mm'])} mm {_f(c['nearest_material'])} "
         f"b{_f(c['nearest_board'], '{}')}",
         f"status {_f(c['rate_hz'], '{:.0f}')} Hz {_age(c)}",
@@ -467,6 +492,7 @@ def render_snapshot(snap: dict[str, Any]) -> Any:
     """The full layout (a terminal of at least ``FULL_MIN_WIDTH`` x ``FULL_MIN_HEIGHT``)."""
     from rich import box
     from rich.console import Group
+    from rich.markup import escape
     from rich.table import Table
     from rich.text import Text
 
@@ -506,6 +532,9 @@ def render_snapshot(snap: dict[str, Any]) -> Any:
     ct.add_row("status rate / age", f"{_f(c['rate_hz'])} Hz / {_age(c)}")
     ct.add_row("command", f"{_f(cmd['mode'])}  qd {_f(cmd['qd'], '{:+.3f}')}")
     ct.add_row("command rate / age", f"{_f(cmd['rate_hz'])} Hz / {_age(cmd)}")
+    tk = snap.get("task") or {}
+    ct.add_row("goal", _task_line(tk)[5:] + (f"  {escape(tk['reason'])}" if tk.get("reason")
+                                             else ""))
     r = snap["robot"]
     rt = Table(title="robot", show_header=False, title_justify="left", box=None,
                pad_edge=False, title_style="bold")

@@ -25,7 +25,8 @@ from common.config import DEFAULT_CONFIG, REPO_ROOT, AuthConfig, ConfigError, Ze
 
 ACL = REPO_ROOT / "configs" / "zenoh-acl.json5"
 ROBOT = "ur10"
-USERS = ("gateway", "controller", "robot", "monitor", "record", "calibrate", "intruder")
+USERS = ("gateway", "controller", "robot", "monitor", "record", "calibrate", "intruder",
+         "task")
 CMD = topics.joint_velocity_cmd(ROBOT)
 
 
@@ -221,6 +222,49 @@ def test_monitor_reads_everything_and_liveliness_only_of_own_process(cell):
         lsub.undeclare()
         sub.undeclare()
         for s in (monitor, monitor2, gateway, intruder, controller):
+            s.close()
+
+
+def test_unauthorised_session_cannot_send_goals_or_references(cell):
+    """Only the ``task`` identity's goals, cancels and references reach the controller;
+    the controller's acks and task status reach the application, which cannot forge
+    them."""
+    ep, files = cell
+    controller = session(ep, files, "controller")
+    app = session(ep, files, "task")
+    others = {u: session(ep, files, u) for u in ("intruder", "monitor", "gateway", "robot")}
+    keys = [topics.task_goal(ROBOT), topics.task_cancel(ROBOT), topics.task_reference(ROBOT)]
+    inbox, back = Inbox(), Inbox()
+    subs = [controller.declare_subscriber(topics.key(ROBOT, "task", "*"), inbox),
+            app.declare_subscriber(topics.task_ack(ROBOT), back)]
+    try:
+        for s in [controller, app, *others.values()]:
+            assert list(s.info.routers_zid()), "session not connected to the router"
+        time.sleep(0.3)
+
+        def req(sender: str) -> bytes:
+            return topics.dumps({"v": 1, "seq": 0, "t_pub": 0.0, "goal_id": sender,
+                                 "waypoints": [[0.0] * 6], "qd": [0.0] * 6})
+
+        for name, s in others.items():
+            for k in keys:
+                s.put(k, req(name))
+        app.put(topics.task_ack(ROBOT), req("forged-ack"))   # the application only asks
+        for k in keys:
+            app.put(k, req("task"))
+        ack = req("controller-ack")
+        controller.put(topics.task_ack(ROBOT), ack)
+        assert back.wait_for(ack), "the controller's ack did not reach the application"
+        assert inbox.wait_for(req("task")), "the authorised goal did not arrive"
+        time.sleep(0.3)
+        got = sorted((k.rsplit("/", 1)[1], json.loads(p)["goal_id"]) for k, p in inbox.items)
+        assert got == [("ack", "controller-ack"), ("cancel", "task"), ("goal", "task"),
+                       ("reference", "task")], got
+        assert [json.loads(p)["goal_id"] for p in back.payloads()] == ["controller-ack"]
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        for s in [controller, app, *others.values()]:
             s.close()
 
 

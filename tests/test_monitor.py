@@ -146,6 +146,22 @@ def test_controller_command_and_robot_sections():
     assert "STALE" not in line_with(text(s, 5.1), "mode / algorithm")
 
 
+def test_task_status_shows_the_current_goal():
+    s = MonitorState(R, BOARDS)
+    assert s.snapshot(1.0)["task"]["seen"] is False
+    s.ingest(topics.task_status(R), topics.dumps({
+        "v": 1, "seq": 3, "t_pub": 1.0, "goal_id": "place-2", "status": "stopped",
+        "reason": "board 6 lost", "remaining_rad": 1.25, "queued": ["x"]}), 1.0)
+    t = s.snapshot(1.1)["task"]
+    assert (t["goal_id"], t["status"], t["reason"], t["remaining_rad"], t["queued"]) == \
+        ("place-2", "stopped", "board 6 lost", 1.25, ["x"])
+    assert "place-2 stopped 1.25 rad  board 6 lost" in line_with(text(s, 1.1), "goal")
+    # a status without its goal id is malformed: counted, not shown
+    assert not s.ingest(topics.task_status(R), topics.dumps({"v": 1, "seq": 4, "t_pub": 1.2,
+                                                              "status": "active"}), 1.2)
+    assert s.snapshot(1.3)["task"]["goal_id"] == "place-2"
+
+
 def test_liveliness_appear_disappear_marks_that_publishers_data_stale_at_once():
     s = MonitorState(R, BOARDS)
     snap = s.snapshot(0.0)

@@ -55,6 +55,9 @@ def test_monitor_fits_the_terminal(router: str, cols: int, rows: int) -> None:
                     s.put(topics.joint_state(R), joints(t))
                     s.put(topics.robot_status(R), robot_status(t))
                     s.put(topics.joint_velocity_cmd(R), cmd(t))
+                    s.put(topics.task_status(R), topics.dumps({
+                        "v": 1, "seq": i, "t_pub": t, "goal_id": "pick-1",
+                        "status": "slowed", "reason": "", "remaining_rad": 0.42}))
                     screen = _tmux(sock, "capture-pane", "-p", "-t", "mon")
                     if "end_cap" in screen and "alive" in screen and "61.0" in screen:
                         break
@@ -77,6 +80,7 @@ def test_monitor_fits_the_terminal(router: str, cols: int, rows: int) -> None:
         assert row is not None, f"board {name} not on the screen at {cols}x{rows}:\n{screen}"
         assert f"{50.0 + b:.1f}" in row and "ok" in row, row
     assert "router: connected" in screen, screen
+    assert "goal pick-1 slowed 0.42 rad" in screen, screen
     for proc in ("gateway", "controller", "robot"):
         assert any(proc in line and "alive" in line for line in lines), screen
     assert "vac+qp+fuzzy+vlim" in screen and "1.250" in screen  # the controller's figures
