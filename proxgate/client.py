@@ -54,7 +54,9 @@ class Outcome:
     reason: str
     elapsed_s: float | None
     remaining_rad: float | None
-    history: tuple[str, ...] = field(default=())   # every status it went through
+    # the statuses it was seen in, in order (task/status is published without blocking the
+    # control loop: on a congested link a short-lived one may be missing)
+    history: tuple[str, ...] = field(default=())
 
     @property
     def ok(self) -> bool:
@@ -92,7 +94,7 @@ class Goal:
                 raise NoAnswer(f"goal {self.goal_id!r}: no outcome within {timeout} s")
             await asyncio.sleep(poll_s)
 
-    def cancel(self, timeout: float = 2.0) -> dict[str, Any]:
+    def cancel(self, timeout: float = 5.0) -> dict[str, Any]:
         return self.client.cancel(self.goal_id, timeout=timeout)
 
 
@@ -196,16 +198,26 @@ class Client:
                  timeout: float) -> dict[str, Any]:
         seq = next(self._seq)
         msg = {"v": topics.SCHEMA_VERSION, "seq": seq, "t_pub": time.time(), **body}
+        gid = body.get("goal_id") if request == "goal" else None
         pub.put(topics.dumps(msg))
+
+        def answered() -> bool:
+            # the controller publishes without blocking its loop: an ack lost on a congested
+            # link is made up for by the goal's own task/status (10 Hz)
+            return (request, seq) in self._acks or (gid is not None and gid in self._goals)
+
         with self._lock:
-            if not self._lock.wait_for(lambda: (request, seq) in self._acks, timeout):
+            if not self._lock.wait_for(answered, timeout):
                 raise NoAnswer(f"{request}: no task/ack within {timeout} s (is the "
                                "controller running, and this session allowed to send?)")
-            return self._acks.pop((request, seq))
+            if (request, seq) in self._acks:
+                return self._acks.pop((request, seq))
+            return {"request": request, "goal_id": gid, "accepted": True, "reason": "",
+                    "request_seq": seq}
 
     def send_goal(self, waypoints: Sequence[Sequence[float]], *, speed: float | None = None,
                   dwell: float | None = None, on_busy: str = "reject",
-                  goal_id: str | None = None, timeout: float = 2.0) -> Goal:
+                  goal_id: str | None = None, timeout: float = 5.0) -> Goal:
         """Send a joint-space goal; returns it once accepted, else ``GoalRejected``.
 
         ``on_busy``: ``reject`` (default), ``preempt`` (abort what runs) or ``queue``."""
@@ -236,7 +248,7 @@ class Client:
                                        on_busy=on_busy)
         return await goal.wait_async(timeout)
 
-    def cancel(self, goal_id: str | None = None, timeout: float = 2.0) -> dict[str, Any]:
+    def cancel(self, goal_id: str | None = None, timeout: float = 5.0) -> dict[str, Any]:
         """Cancel one goal, or (None) every goal and the stream; returns the ack."""
         return self._request(self._pub_cancel, "cancel", {"goal_id": goal_id}, timeout)
 

@@ -189,14 +189,22 @@ def test_remaining_distance_is_the_joint_path_length() -> None:
 class Cell:
     """LockstepStack plus a TaskRunner, ticked as the controller process does."""
 
-    def __init__(self, obstacles: tuple = (), **traj: Any) -> None:
+    def __init__(self, obstacles: tuple = (), scenario: str | None = None,
+                 **traj: Any) -> None:
+        from common.config import merge
         from controller.tasks import TaskRunner
         from proxgate.sim.lockstep import LockstepStack
-        from robot_iface.world import Scenario
+        from robot_iface.world import Scenario, load_scenario
 
-        self.cfg = load(None, {"trajectory": {"source": "goals", "waypoints": [Q0, Q0],
-                                              **traj}})
-        self.stack = LockstepStack(self.cfg, Scenario("tasks", "", obstacles=obstacles))
+        if scenario is not None:
+            sc = load_scenario(scenario)
+            self.cfg = load(None, merge(sc.config, {"trajectory": {"source": "goals",
+                                                                   **traj}}))
+        else:
+            sc = Scenario("tasks", "", obstacles=obstacles)
+            self.cfg = load(None, {"trajectory": {"source": "goals", "waypoints": [Q0, Q0],
+                                                  **traj}})
+        self.stack = LockstepStack(self.cfg, sc)
         self.runner = TaskRunner.from_config(self.stack.controller, self.cfg)
         self.statuses: list[dict[str, Any]] = []
         self.min_clear_mm = math.inf
@@ -339,3 +347,54 @@ def test_reference_payloads_checked() -> None:
     s.tick(0.11)
     assert s.stale and s.target.tolist() == [0.0] * 6
     assert topics.SCHEMA_VERSION == 1
+
+
+LIFT = [-0.5, -1.6, 1.9, -1.871, -1.571, 0.0]
+OVER = [0.9, -1.6, 1.9, -1.871, -1.571, 0.0]
+
+
+def _carry_past_the_box(streamed: bool) -> tuple[float, int, set[str], float]:
+    """static-metal's carry from LIFT to OVER past the metal box, as a planned goal or as
+    a streamed base-pan velocity at about the same TCP speed; (minimum ground-truth
+    clearance [mm] during the carry, contacts, constraints seen active, final pan)."""
+    cell = Cell(scenario="static-metal")
+    try:
+        cell.ready()
+        assert cell.send(goal("lift", LIFT))["accepted"]
+        cell.until(lambda: cell.outcome("lift") is not None, 20.0)
+        assert cell.outcome("lift")["status"] == "succeeded"
+        cell.min_clear_mm, cell.contacts = math.inf, 0
+        active: set[str] = set()
+        st = cell.stack
+        if streamed:
+            end = st.t + 12.0
+            while st.arm.joint_positions()[0] < OVER[0] - 0.02 and st.t < end:
+                # the TCP is ~0.85 m from the base axis here: 0.35 rad/s ~ 0.3 m/s
+                cell.runner.on_reference({"v": 1, "seq": 0, "t_pub": st.t,
+                                          "qd": [0.35, 0, 0, 0, 0, 0]}, st.t)
+                cell.tick()
+                active |= {a.split(":")[0] for a in st.last_status.get("qp_active", [])}
+            cell.tick(60)   # the stream stops: controlled stop
+        else:
+            assert cell.send(goal("carry", OVER, max_tcp_speed_m_s=0.3))["accepted"]
+            end = st.t + 12.0
+            while cell.outcome("carry") is None and st.t < end:
+                cell.tick()
+                active |= {a.split(":")[0] for a in st.last_status.get("qp_active", [])}
+            assert cell.outcome("carry")["status"] == "succeeded"
+        return cell.min_clear_mm, cell.contacts, active, float(st.arm.joint_positions()[0])
+    finally:
+        cell.close()
+
+
+def test_lockstep_streamed_reference_is_constrained_as_a_planned_motion() -> None:
+    plan_mm, plan_contacts, plan_active, _ = _carry_past_the_box(streamed=False)
+    stream_mm, stream_contacts, stream_active, pan = _carry_past_the_box(streamed=True)
+    assert plan_contacts == 0 and stream_contacts == 0
+    assert pan > OVER[0] - 0.05              # the stream got past the box
+    # the same constraints acted on both (eq. 19 obstacle rows, eqs. 16-17 speed limits)
+    assert {"obstacle", "vlim_tcp"} <= plan_active
+    assert plan_active <= stream_active | {"joint"} and "obstacle" in stream_active
+    # and kept the arm as far from the box: within 25 mm (the real-time vs lock-step
+    # agreement bound of tests/test_sim_agreement.py)
+    assert abs(stream_mm - plan_mm) <= 25.0, (stream_mm, plan_mm)

@@ -744,7 +744,10 @@ def run_stack(stack: Stack, duration_s: float, touch_force_n: float = TOUCH_FORC
         ticks.feed(cap)
         log = ticks.log
         st = ticks.status
+        # trajectory.source goals: an application drives the arm (docs/client.md); the
+        # run lasts its duration
         if completion is None and log.t and st is not None and st.get("done") \
+                and stack.cfg.trajectory.source != "goals" \
                 and log.target_distance_m[-1] < GOAL_TOLERANCE_M:
             completion = log.t[-1]
             deadline = min(deadline, t0 + completion + SETTLE_AFTER_DONE_S)
