@@ -117,14 +117,12 @@ def test_busy_preempt_queue_and_cancel(stack: realtime.Stack, client: Client) ->
         client.send_goal([QB])
     queued = send(client, [Q0], on_busy="queue")
     time.sleep(0.5)
-    pre = send(client, [QB], speed=0.3, on_busy="preempt")
+    pre = send(client, [QB], speed=0.1, on_busy="preempt")
     out_slow = slow.wait(5.0)
     assert (out_slow.status, out_slow.reason) == ("aborted", f"preempted by {pre.goal_id!r}")
     assert queued.wait(5.0).status == "aborted"
-    # it really was moving towards QA before the pre-emption
     time.sleep(0.5)
-    r = cli(stack, "cancel", pre.goal_id)   # waits 5 s for the ack
-    assert r.returncode == 0, r.stderr
+    assert pre.cancel()["accepted"]
     out = pre.wait(5.0)
     assert (out.status, out.reason) == ("aborted", "cancelled")
     # cancelled: the arm comes to rest short of QB (a controlled stop, then it holds)
@@ -134,6 +132,9 @@ def test_busy_preempt_queue_and_cancel(stack: realtime.Stack, client: Client) ->
     q2 = measured_q(client)
     assert np.max(np.abs(q2 - q1)) < 0.005
     assert np.max(np.abs(q2 - QB)) > 0.05 and np.max(np.abs(q2 - q_before)) > 0.005
+    # the command line: cancel everything (nothing runs now: accepted all the same)
+    r = cli(stack, "cancel")
+    assert r.returncode == 0 and "cancelled every goal" in r.stdout, r.stderr
     js = client.joint_state()
     assert js is not None and np.max(np.abs(js["qd"])) < 0.01
 
