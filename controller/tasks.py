@@ -280,8 +280,8 @@ class TaskManager:
         p, self._plan = self._plan, None
         return p
 
-    def update(self, t: float, q: Sequence[float] | None,
-               core: dict[str, Any]) -> list[dict[str, Any]]:
+    def update(self, t: float, q: Sequence[float] | None, core: dict[str, Any],
+               steady: bool = True) -> list[dict[str, Any]]:
         """After the core's tick at ``t``: its status payload ``core`` and the measured
         ``q``. Returns the ``task/status`` payloads to publish (changes, and the current
         goal every ``STATUS_PERIOD_S``)."""
@@ -292,7 +292,7 @@ class TaskManager:
             self._track(g, np.asarray(q, float), core, t, dt)
         out, self._out = self._out, []
         cur = self.active or (self.finished[-1] if self.finished else None)
-        if cur is not None and not out and t - self._t_status >= STATUS_PERIOD_S:
+        if steady and cur is not None and not out and t - self._t_status >= STATUS_PERIOD_S:
             out.append(self._payload(cur, t))
         if out:
             self._t_status = t
@@ -548,7 +548,8 @@ class TaskRunner:
 
     def before_step(self, t: float) -> None:
         plan = self.mgr.take_plan()
-        if plan is not None:
+        # a goal that ended just before a stream began leaves a "hold": the stream wins
+        if plan is not None and not (self.streaming and plan.goal_id is None):
             self.core.set_reference(list(plan.waypoints), plan.speed_m_s, plan.dwell_s)
         self.stream.tick(t)
 
@@ -557,7 +558,9 @@ class TaskRunner:
         if status.get("mode") == "run":
             self._t_run = t
         q = self.core.q_meas
-        out = self.mgr.update(t, None if q is None else q.tolist(), status)
+        # while streaming, the stream's status is the steady one (not the last goal's)
+        out = self.mgr.update(t, None if q is None else q.tolist(), status,
+                              steady=not self.streaming)
         if self.streaming:
             out += self._stream_payloads(t, status)
         for m in out:  # one sequence on task/status for goals and the stream

@@ -181,6 +181,10 @@ class Client:
         """The latest ``task/status`` (the current or the last goal, or the stream)."""
         return self.latest("task/status")
 
+    def stream_status(self) -> dict[str, Any] | None:
+        """The latest ``task/status`` of the streamed reference (``goal_id`` ``stream``)."""
+        return self._goal_status("stream")
+
     def wait_ready(self, timeout: float = 30.0) -> dict[str, Any]:
         """Until the controller runs (``controller/status`` mode ``run``); its status."""
         with self._lock:

@@ -146,12 +146,13 @@ def test_stream_then_stale_stream_stops(stack: realtime.Stack, client: Client) -
     while time.monotonic() < t_end:      # 50 Hz, the client's own rate
         client.stream([0.2, 0, 0, 0, 0, 0])
         time.sleep(0.02)
-    s = client.task_status()
+    s = client.stream_status()
     assert s is not None and s.get("stream") and s["status"] in ("active", "slowed"), s
+    assert client.task_status()["goal_id"] == "stream"
     moved = measured_q(client)[0] - q0[0]
     assert 0.1 < moved < 0.25, moved
     time.sleep(1.0)                      # no more references: controlled stop
-    s = client.task_status()
+    s = client.stream_status()
     assert s["status"] == "stopped" and s["reason"].startswith("reference stale"), s
     js = client.joint_state()
     assert np.max(np.abs(js["qd"])) < 0.01
