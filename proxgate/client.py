@@ -278,7 +278,10 @@ class Client:
         with self._lock:
             if not self._lock.wait_for(lambda: any(m.get("terminal") for m in
                                                    self._goals.get(gid, ())), timeout):
-                raise NoAnswer(f"goal {gid!r}: no outcome within {timeout} s")
+                h = self._goals.get(gid) or [{}]
+                raise NoAnswer(f"goal {gid!r}: no outcome within {timeout} s (last status "
+                               f"{h[-1].get('status')!r} {h[-1].get('reason', '')!r}, "
+                               f"{h[-1].get('remaining_rad')} rad to go)")
         out = self._outcome(gid)
         assert out is not None
         return out
