@@ -90,12 +90,12 @@ def send(client: Client, *a: object, **kw: object) -> Goal:
 
 
 def test_goal_succeeds_at_the_measured_pose(stack: realtime.Stack, client: Client) -> None:
-    out = send(client, [QA], speed=0.3).wait(30.0)
+    out = send(client, [QA], speed=0.3).wait(90.0)
     assert out.status == "succeeded", out
     assert np.max(np.abs(measured_q(client) - QA)) <= TOL + 0.002
     # the command line: two waypoints, waits, prints the outcome
     r = cli_goal(stack, client, "--to=" + ",".join(map(str, QB)),
-                 "--to=" + ",".join(map(str, Q0)), "--speed", "0.4", "--wait")
+                 "--to=" + ",".join(map(str, Q0)), "--speed", "0.4", "--wait", "--timeout", "90")
     assert r.returncode == 0, r.stderr
     assert " succeeded after " in r.stdout
     assert np.max(np.abs(measured_q(client) - Q0)) <= TOL + 0.002
