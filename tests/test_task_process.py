@@ -65,13 +65,14 @@ def cli(stack: realtime.Stack, *args: str, timeout: float = 60.0) -> subprocess.
                           capture_output=True, text=True, timeout=timeout, cwd=REPO_ROOT)
 
 
-def cli_goal(stack: realtime.Stack, client: Client, *args: str) -> subprocess.CompletedProcess:
+def cli_goal(stack: realtime.Stack, client: Client, *args: str,
+             timeout: float = 60.0) -> subprocess.CompletedProcess:
     """``proxgate goal``; tried again (up to 3 times) only when refused because the
     controller was stopped at that moment: on this shared machine its inputs go stale
     now and then for seconds (the rejection itself is tests/test_tasks.py's subject)."""
     for _ in range(3):
         client.wait_ready(30.0)
-        r = cli(stack, "goal", *args)
+        r = cli(stack, "goal", *args, timeout=timeout)
         if "controller not ready" not in r.stderr:
             break
     return r
@@ -95,7 +96,8 @@ def test_goal_succeeds_at_the_measured_pose(stack: realtime.Stack, client: Clien
     assert np.max(np.abs(measured_q(client) - QA)) <= TOL + 0.002
     # the command line: two waypoints, waits, prints the outcome
     r = cli_goal(stack, client, "--to=" + ",".join(map(str, QB)),
-                 "--to=" + ",".join(map(str, Q0)), "--speed", "0.4", "--wait", "--timeout", "90")
+                 "--to=" + ",".join(map(str, Q0)), "--speed", "0.4", "--wait", "--timeout", "90",
+                 timeout=150.0)
     assert r.returncode == 0, r.stderr
     assert " succeeded after " in r.stdout
     assert np.max(np.abs(measured_q(client) - Q0)) <= TOL + 0.002
