@@ -42,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--queue", action="store_true", help="run after the goals before it")
     p.add_argument("--id", default=None, help="goal id (default: a random one)")
     p.add_argument("--wait", action="store_true", help="wait for the outcome")
+    p.add_argument("--ack-timeout", metavar="S", type=float, default=5.0,
+                   help="longest wait for the controller's task/ack (default 5)")
     p.add_argument("--timeout", metavar="S", type=float, default=120.0,
                    help="longest wait for the outcome with --wait (default 120)")
 
@@ -54,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     with Client(config=cfg) as c:
         try:
             goal = c.send_goal(args.to, speed=args.speed, dwell=args.dwell, on_busy=on_busy,
-                               goal_id=args.id)
+                               goal_id=args.id, timeout=args.ack_timeout)
         except GoalRejected as e:
             print(f"proxgate goal: rejected: {e.reason}", file=sys.stderr)
             return 1

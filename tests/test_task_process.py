@@ -72,7 +72,7 @@ def cli_goal(stack: realtime.Stack, client: Client, *args: str,
     now and then for seconds (the rejection itself is tests/test_tasks.py's subject)."""
     for _ in range(3):
         client.wait_ready(30.0)
-        r = cli(stack, "goal", *args, timeout=timeout)
+        r = cli(stack, "goal", "--ack-timeout", "20", *args, timeout=timeout)
         if "controller not ready" not in r.stderr:
             break
     return r
