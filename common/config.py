@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -161,6 +162,21 @@ class RobotConfig:
     physics_hz: float = 1000.0
 
 
+ROS2_TOPICS = ("range", "joint_states", "joint_velocity_cmd", "controller_state",
+               "diagnostics", "speed_scaling")
+
+
+@dataclass(frozen=True)
+class Ros2Config:
+    """``proxgate ros2``: proxgate's topics republished in rmw_zenoh's format (docs/ros2.md)."""
+
+    enabled: bool = False
+    domain_id: int = 0  # ROS_DOMAIN_ID
+    namespace: str = "/"
+    node_name: str = "proxgate"
+    topics: tuple[str, ...] = ROS2_TOPICS
+
+
 @dataclass(frozen=True)
 class Config:
     path: str
@@ -172,6 +188,7 @@ class Config:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     robot_iface: RobotConfig = field(default_factory=RobotConfig)
+    ros2: Ros2Config = field(default_factory=Ros2Config)
 
     def board(self, board_id: int) -> BoardConfig:
         for b in self.boards:
@@ -322,7 +339,7 @@ def _parse(file: str, data: Any) -> Config:
     v = _V(file)
     top = v.mapping("", data, {
         "schema", "robot", "can", "zenoh", "sensors", "boards", "controller", "trajectory",
-        "robot_iface",
+        "robot_iface", "ros2",
     })
     if "schema" in top and top["schema"] != SCHEMA_VERSION:
         raise v.err("schema", f"schema version {SCHEMA_VERSION}", top["schema"])
@@ -402,6 +419,14 @@ def _parse(file: str, data: Any) -> Config:
         "command_timeout_ticks": lambda k, x: v.int_(k, x, 1, 100),
         "physics_hz": lambda k, x: v.num(k, x, 100.0, 10_000.0),
     })
+    ros2_kw = _dc_kwargs(v, "ros2", top.get("ros2"), Ros2Config, {
+        "enabled": v.bool_,
+        "domain_id": lambda k, x: v.int_(k, x, 0, 232),
+        "namespace": lambda k, x: _ros_namespace(v, k, x),
+        "node_name": lambda k, x: _ros_name(v, k, x),
+        "topics": lambda k, x: tuple(v.str_(f"{k}[{i}]", t, ROS2_TOPICS) for i, t in enumerate(
+            x if isinstance(x, list) else [x])),
+    })
     braw = top.get("boards")
     if braw is None:
         raise v.err("boards", "a list of boards (required)", None)
@@ -423,7 +448,28 @@ def _parse(file: str, data: Any) -> Config:
         controller=ctrl,
         trajectory=_parse_trajectory(v, "trajectory", top.get("trajectory")),
         robot_iface=RobotConfig(**r_kw),
+        ros2=Ros2Config(**ros2_kw),
     )
+
+
+_ROS_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _ros_name(v: _V, key: str, x: Any) -> str:
+    """A ROS 2 node name: letters, digits and ``_``, not starting with a digit."""
+    s = v.str_(key, x)
+    if not _ROS_TOKEN.fullmatch(s):
+        raise v.err(key, "a ROS 2 name (letters, digits, _; not starting with a digit)", x)
+    return s
+
+
+def _ros_namespace(v: _V, key: str, x: Any) -> str:
+    """``/`` or ``/a/b``: absolute, no trailing ``/``, each part a ROS 2 name."""
+    s = v.str_(key, x)
+    if s != "/" and not (s.startswith("/") and all(
+            _ROS_TOKEN.fullmatch(p) for p in s[1:].split("/"))):
+        raise v.err(key, "a ROS 2 namespace such as / or /cell1", x)
+    return s
 
 
 def load(path: str | Path | None = None, overrides: dict | None = None,

@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "record": ("proxgate.record", "record CAN frames and every proxgate topic into MCAP"),
     "replay": ("proxgate.replay", "replay a recorded CAN log through gateway and controller"),
     "calibrate": ("proxgate.calibrate", "commission a board: baseline and distance-curve fit"),
+    "ros2": ("proxgate.ros2", "republish proxgate's topics for ROS 2 (rmw_zenoh format)"),
     "can-hub": ("proxgate.canhub", "a userspace CAN bus for the processes of one host (no vcan)"),
 }
 
