@@ -71,3 +71,11 @@ robot_iface:
   port: 30003
   command_timeout_ticks: 3
   physics_hz: 1000
+
+# proxgate ros2 (docs/ros2.md): proxgate's topics for ROS 2 nodes on rmw_zenoh_cpp
+ros2:
+  enabled: false
+  domain_id: 0
+  namespace: /
+  node_name: proxgate
+  topics: [range, joint_states, joint_velocity_cmd, controller_state, diagnostics, speed_scaling]
