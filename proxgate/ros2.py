@@ -52,6 +52,7 @@ FLOAT64 = "std_msgs/msg/Float64"
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 STALE_AFTER_S = 3.0  # a source silent this long is reported STALE
 DIAGNOSTICS_PERIOD_S = 1.0
+NICE = 10  # the bridge's CPU priority below the safety processes
 
 
 # ---------------------------------------------------------------------------
@@ -517,8 +518,12 @@ def run(args: argparse.Namespace) -> int:
 
 def serve(cfg: Config, stop: Any, duration: float | None = None, notify: Any = None) -> int:
     """Bridge until ``stop`` is set (or ``duration`` seconds)."""
+    import os
+
     from common import bus
 
+    # an observer: let the gateway and controller win the CPU (benchmarks/bench_ros2_bridge.py)
+    os.nice(NICE)
     session = bus.open_client_until(cfg.zenoh, stop)
     if session is None:
         return 0
