@@ -79,6 +79,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "proxgate/<robot>/**)")
     p.add_argument("--no-liveliness", action="store_true",
                    help="do not record the processes' liveliness changes")
+    p.add_argument("--profile", choices=("proxgate", "ros2"), default="proxgate",
+                   help="proxgate: JSON messages and CAN frames (default); ros2: a rosbag2 "
+                   "bag (MCAP storage, CDR) of the ROS 2 messages of docs/ros2.md, written "
+                   "into the directory --output (required)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
                    help="chunk compression (default zstd)")
     p.add_argument("--flush-seconds", metavar="S", type=_positive_float, default=1.0,
@@ -190,12 +194,21 @@ def record(cfg: Config, args: argparse.Namespace, stop: StopFlag | threading.Eve
             "can": f"{cfg.can.interface}:{cfg.can.channel}" if args.can else "",
             "argv": json.dumps(sys.argv)}
     try:
-        rec = mcap_io.McapRecorder(
-            args.output_dir, args.name or f"proxgate-{robot}", single_file=args.output,
-            max_bytes=args.max_bytes, max_seconds=args.max_seconds,
-            compression=args.compression, metadata=meta,
-            attachments=[("config.yaml", "application/yaml", config_blob)] if config_blob
-            else [])
+        if args.profile == "ros2":
+            if not args.output or args.can:
+                print("proxgate record: --profile ros2 writes one bag directory --output DIR "
+                      "and records no CAN", file=sys.stderr)
+                return 2
+            from proxgate.ros2_bag import Ros2BagRecorder
+
+            rec = Ros2BagRecorder(cfg, args.output)
+        else:
+            rec = mcap_io.McapRecorder(
+                args.output_dir, args.name or f"proxgate-{robot}", single_file=args.output,
+                max_bytes=args.max_bytes, max_seconds=args.max_seconds,
+                compression=args.compression, metadata=meta,
+                attachments=[("config.yaml", "application/yaml", config_blob)] if config_blob
+                else [])
     except ValueError as e:
         print(f"proxgate record: {e}", file=sys.stderr)
         return 2

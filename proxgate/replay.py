@@ -565,12 +565,30 @@ def run(args: argparse.Namespace) -> int:
         return 2
 
 
+def _ros2_summary(log: Path, msgs: list[tuple[int, str, Any]]) -> int:
+    """A ``record --profile ros2`` bag holds ROS 2 messages, no CAN frames: nothing to feed
+    the gateway, so say what it holds."""
+    per: dict[str, int] = {}
+    for _, topic, _ in msgs:
+        per[topic] = per.get(topic, 0) + 1
+    span = (msgs[-1][0] - msgs[0][0]) / 1e9 if msgs else 0.0
+    print(f"proxgate replay: {log} is a ROS 2 bag (record --profile ros2): {len(msgs)} "
+          f"messages on {len(per)} topics over {span:.1f} s, no CAN frames to replay through "
+          "the gateway (record with the default profile for that)", file=sys.stderr)
+    print(json.dumps({"ros2_bag": str(log), "messages": len(msgs), "topics": per}))
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.tolerance) or args.tolerance < 0:
         raise ReplayError("--tolerance", f"expected a number >= 0, got {args.tolerance}")
     log = Path(args.log)
     if not log.exists():
         raise ReplayError(log, "no such file or directory")
+    from proxgate import ros2_bag
+
+    if ros2_bag.is_ros2_bag(log):
+        return _ros2_summary(log, ros2_bag.read_ros2_bag(log))
     if is_mcap(log):
         inputs = read_mcap(log, bus=args.bus)
     else:

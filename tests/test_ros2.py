@@ -8,6 +8,7 @@ implementation of rmw_zenoh's format (zenoh-ros2-sdk) subscribes to the running 
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import struct
@@ -294,3 +295,56 @@ def test_zenoh_ros2_sdk_receives_range_jointstate_diagnostics(procs: Any, router
             ZenohSession._instance = None
         os.environ.pop("ZENOH_CONFIG_OVERRIDE", None)
         s.close()
+
+
+def test_record_profile_ros2_bag_read_by_rosbags_and_mcap_ros2(procs: Any, router: str,
+                                                               tmp_path: Path) -> None:
+    """``record --profile ros2``: a rosbag2 bag that rosbags' reader and the MCAP project's
+    ros2 decoder (mcap-ros2-support) both read; ``replay`` recognises it."""
+    import subprocess
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    from common import bus
+    from common.config import ZenohConfig
+
+    cfg = config.load(None)
+    b = cfg.boards[1]
+    bag = tmp_path / "bag"
+    rec = procs.start("record", proxgate_argv("record", "--router", router, "--profile",
+                                              "ros2", "-o", str(bag)))
+    rec.wait_for(r"recording", timeout=30 * SLOWDOWN)
+    s = bus.open_session(ZenohConfig(router=router))
+    try:
+        time.sleep(1.0)
+        for seq in range(int(30 * SLOWDOWN)):
+            _publish_stack(s, cfg.robot, [b.id], seq)
+            time.sleep(0.05)
+    finally:
+        s.close()
+    assert rec.stop() == 0
+    with AnyReader([bag]) as r:
+        topics_seen = {c.topic: c.msgtype for c in r.connections}
+        ranges = [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages()
+                  if c.topic == f"/proximity/{b.name}"]
+    assert topics_seen[f"/proximity/{b.name}"] == "sensor_msgs/msg/Range"
+    assert topics_seen["/joint_states"] == "sensor_msgs/msg/JointState"
+    assert topics_seen["/diagnostics"] == "diagnostic_msgs/msg/DiagnosticArray"
+    assert ranges and ranges[-1].range == pytest.approx((50.0 + b.id) / 1000.0)
+    [mcap_file] = list(bag.glob("*.mcap"))
+    with open(mcap_file, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        decoded = {}
+        for schema, channel, _, m in reader.iter_decoded_messages():
+            assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
+            decoded.setdefault(channel.topic, m)
+    assert decoded[f"/proximity/{b.name}"].header.frame_id == b.name
+    assert list(decoded["/joint_states"].name)[0] == "shoulder_pan_joint"
+    out = subprocess.run(proxgate_argv("replay", str(bag)), capture_output=True, text=True,
+                         timeout=120 * SLOWDOWN)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["topics"][f"/proximity/{b.name}"] == len(ranges)
