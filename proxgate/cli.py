@@ -28,6 +28,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("proxgate.replay", "replay a recorded CAN log through gateway and controller"),
     "calibrate": ("proxgate.calibrate", "commission a board: baseline and distance-curve fit"),
     "ros2": ("proxgate.ros2", "republish proxgate's topics for ROS 2 (rmw_zenoh format)"),
+    "foxglove": ("proxgate.foxglove", "live Foxglove 3D view and plots (WebSocket on 127.0.0.1)"),
     "can-hub": ("proxgate.canhub", "a userspace CAN bus for the processes of one host (no vcan)"),
 }
 
