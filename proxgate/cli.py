@@ -29,6 +29,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "record": ("proxgate.record", "record CAN frames and every proxgate topic into MCAP"),
     "replay": ("proxgate.replay", "replay a recorded CAN log through gateway and controller"),
     "calibrate": ("proxgate.calibrate", "commission a board: baseline and distance-curve fit"),
+    "ros2": ("proxgate.ros2", "republish proxgate's topics for ROS 2 (rmw_zenoh format)"),
+    "foxglove": ("proxgate.foxglove", "live Foxglove 3D view and plots (WebSocket on 127.0.0.1)"),
     "can-hub": ("proxgate.canhub", "a userspace CAN bus for the processes of one host (no vcan)"),
     "goal": ("proxgate.goal", "send the arm a joint-space goal (and wait for its outcome)"),
     "cancel": ("proxgate.cancel", "cancel a goal, or every goal and the reference stream"),
