@@ -144,12 +144,12 @@ class _Baseline:
 
     def _finish(self, core: Any, qd: np.ndarray, dt: float, J_tcp: np.ndarray,
                 tau_rate: float, info: dict[str, Any], v_allowed: float | None) -> dict:
-        """Eq. 15 bounds were applied by the caller; eq. 18 and the Cartesian
-        acceleration limit (Table I) here, then the reference advances."""
+        """Eq. 15 bounds were applied by the caller; eq. 18 here (the TCP's Cartesian
+        acceleration limit, Table I, is the core's last stage, as for every law), then
+        the reference advances."""
         out = np.empty(6)
         K.acceleration_limit_into(core.qd_cmd, np.ascontiguousarray(qd, dtype=float),
                                   core._a_joint, dt, out)
-        K.cartesian_accel_limit(core.qd_cmd, out, J_tcp, core.a_cart * dt)
         if not math.isfinite(float(out @ out)):
             core._stop(dt)
             core.reason = "non-finite command"
