@@ -20,6 +20,7 @@ from typing import Any, TextIO
 
 import can
 
+from firmware_sim import cboard
 from firmware_sim.board import Firmware
 from firmware_sim.faults import FAULT_KINDS, Fault, parse_fault_spec
 from firmware_sim.timeline import Timeline, load_timeline, parse_world_truth
@@ -77,6 +78,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "else run until SIGTERM/SIGINT)")
     p.add_argument("--fault", metavar="BOARD:KIND:AT_S[:DURATION_S]", action="append",
                    default=[], help="inject a fault (repeatable); kinds below")
+    p.add_argument("--impl", choices=("python", "c"), default="python",
+                   help="the boards' firmware: this Python core (default) or the C firmware "
+                   "(firmware/build/proxgate-board, SocketCAN only), the sensor physics "
+                   "from Python either way")
 
 
 def parse_boards(spec: str | None, cfg: Config) -> list[int]:
@@ -323,12 +328,34 @@ def run(args: argparse.Namespace) -> int:
     if duration is not None and duration <= 0:
         raise ConfigError("--duration", "duration", "a duration > 0 s", duration)
     fw = build_firmware(cfg, board_ids, args.seed, faults, timeline)
+    impl = getattr(args, "impl", "python")
+    if impl == "c":
+        if cfg.can.interface != "socketcan":
+            raise ConfigError("--impl", "impl", "c runs on SocketCAN only (--can "
+                              "socketcan:CHANNEL)", f"{cfg.can.interface}:{cfg.can.channel}")
+        try:
+            cboard.binary()
+        except FileNotFoundError as e:
+            print(f"proxgate firmware-sim: {e}", file=sys.stderr)
+            return 1
 
     stop = StopFlag()
     if threading.current_thread() is threading.main_thread():
         stop.install()
     feed = TruthFeed() if timeline is None else None
     link = ZenohLink(cfg, feed) if (timeline is None or args.router) else None
+    if impl == "c":
+        print(f"firmware-sim: boards {board_ids} on socketcan:{cfg.can.channel} (C firmware), "
+              f"truth from {'timeline ' + timeline.path if timeline else 'zenoh'}, "
+              f"{len(faults)} faults, seed {args.seed}", file=sys.stderr, flush=True)
+        sdnotify.ready(f"{len(board_ids)} C boards on {cfg.can.channel}")
+        try:
+            return cboard.CShell(fw, faults, cfg.can.channel, duration=duration,
+                                 feed=feed).run(stop)
+        finally:
+            sdnotify.stopping()
+            if link is not None:
+                link.close()
     try:
         bus = open_bus(cfg)
     except (can.CanError, OSError, ValueError) as e:

@@ -132,7 +132,14 @@ class SensorModel:
 
     def sample(self, distance_mm: float | None, material: str,
                temperature_c: float = T_REF_C) -> tuple[int, int, int]:
-        """One conversion of both channels: ``(cap_raw, ind_raw, flags)`` with noise.
+        """One conversion of both channels: ``(cap_raw, ind_raw, flags)`` with noise, the
+        kept bits of the DATA words as a data frame carries them."""
+        cd, ld, flags = self.sample_data(distance_mm, material, temperature_c)
+        return cd >> units.CAP_SHIFT, ld >> units.IND_SHIFT, flags
+
+    def sample_data(self, distance_mm: float | None, material: str,
+                    temperature_c: float = T_REF_C) -> tuple[int, int, int]:
+        """One conversion: the two converters' whole 28-bit DATA words and the flags.
 
         The same physics as ``cap_ff`` and ``ind_uh``, inlined: this runs per frame.
         """
@@ -168,7 +175,7 @@ class SensorModel:
         elif ld < units.DATA_MIN:
             ld = 0
             flags |= codec.FLAG_BITS["ind_under_range"]
-        return cd >> units.CAP_SHIFT, ld >> units.IND_SHIFT, flags
+        return cd, ld, flags
 
     def baseline_raw(self, temperature_c: float = T_REF_C) -> tuple[int, int]:
         """Noise-free words with nothing in the field."""
