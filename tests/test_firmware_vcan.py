@@ -1,8 +1,9 @@
-"""firmware-sim on SocketCAN vcan0 (HIL): run with
+"""firmware-sim on SocketCAN vcan0 (HIL), the Python and the C firmware: run with
 ``scripts/vcan-run .venv/bin/python -m pytest -q -m vcan tests/test_firmware_vcan.py``.
 
-In the VM Python is ~17x slower, so rates are checked loosely; ids, CRCs, counters,
-heartbeats, a command's ack and a reboot are checked exactly.
+In the VM Python is ~17x slower, so rates of the shared test are checked loosely; ids,
+CRCs, counters, heartbeats, a command's ack and a reboot are checked exactly. The C
+firmware's own test holds it to 11 boards x 100 Hz, measured by a raw socket.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import can
 import pytest
+import yaml
 
 from protocol import codec
 
@@ -29,7 +31,8 @@ SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 
 
 @pytest.mark.vcan
-def test_firmware_sim_on_vcan0():
+@pytest.mark.parametrize("impl", ["python", "c"])
+def test_firmware_sim_on_vcan0(impl: str):
     t_start = time.monotonic()
     reader = can.Bus(interface="socketcan", channel="vcan0")
     # room for the whole run, so a slow reader in the VM loses nothing (FORCE: as root,
@@ -40,7 +43,7 @@ def test_firmware_sim_on_vcan0():
         reader.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16 * 1024 * 1024)
     proc = subprocess.Popen(
         [sys.executable, "-m", "proxgate.cli", "firmware-sim", "--can", "socketcan:vcan0",
-         "--timeline", str(TIMELINE), "--duration", str(DURATION_S)],
+         "--timeline", str(TIMELINE), "--duration", str(DURATION_S), "--impl", impl],
         cwd=REPO, stderr=subprocess.PIPE, text=True)
     frames: list[can.Message] = []
     n_board1 = 0
@@ -133,3 +136,57 @@ def test_firmware_sim_on_vcan0():
     assert sum(f.ind_raw for f in data[7]) / len(data[7]) > 1.02 * (
         sum(f.ind_raw for f in data[6]) / len(data[6]))
     assert "frames/s" in err
+
+
+FULL_RATE_S = 14.0  # the boards' run; measured from 2 s to 13.5 s (11.5 s)
+FULL_RATE_WINDOW = (2.0, 13.5)
+
+
+@pytest.mark.vcan
+def test_c_firmware_keeps_11_boards_at_100_hz_on_vcan0(tmp_path: Path) -> None:
+    """The C firmware (``--impl c``), all 11 boards at their nominal 100 Hz on vcan0, as a
+    raw socket with kernel timestamps sees them: every board within 2 % of 100 frames/s
+    over 11.5 s, no gap between two data frames of a board over 30 ms, every frame valid
+    with an unbroken alive counter, and the kernel dropped nothing for the observer."""
+    from test_hil_vcan import BusObserver
+
+    tl = tmp_path / "full_rate.yaml"
+    boards = {b: [{"t": 0.0, "distance_mm": None, "material": "none"},
+                  {"t": 1.0, "distance_mm": 40.0 + 10 * b, "material": "human"}]
+              for b in BOARDS}
+    tl.write_text(yaml.safe_dump({"duration_s": FULL_RATE_S, "boards": boards}))
+    obs = BusObserver("vcan0")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "proxgate.cli", "firmware-sim", "--impl", "c", "--can",
+         "socketcan:vcan0", "--timeline", str(tl)], cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        err = proc.communicate(timeout=600)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        obs.close()
+    assert proc.returncode == 0, err
+    assert obs.drops == 0, f"the observer's socket dropped {obs.drops} frames"
+    assert obs.frames, err
+    t0 = obs.frames[0].timestamp  # the boot heartbeats at the boards' t = 0
+    lo, hi = FULL_RATE_WINDOW
+    per: dict[int, list[tuple[float, int]]] = defaultdict(list)
+    for m in obs.frames:
+        f = codec.decode_message(m)  # every frame on the bus is valid: no faults here
+        if isinstance(f, codec.DataFrame) and lo <= m.timestamp - t0 <= hi:
+            per[f.board].append((m.timestamp, f.counter))
+    assert set(per) == set(BOARDS), sorted(per)
+    figures = {}
+    for b in BOARDS:
+        ts = [t for t, _ in per[b]]
+        cs = [c for _, c in per[b]]
+        rate = (len(ts) - 1) / (ts[-1] - ts[0])
+        gap = max(y - x for x, y in zip(ts, ts[1:], strict=False))
+        figures[b] = (round(rate, 2), round(gap * 1e3, 1), len(ts))
+        assert all(codec.counter_delta(x, y) == 1 for x, y in zip(cs, cs[1:], strict=False)), b
+    print(f"C firmware on vcan0, {hi - lo:.1f} s window: board: (frames/s, max gap ms, "
+          f"frames) {figures}\n{err[-1500:]}")
+    for b, (rate, gap_ms, _) in figures.items():
+        assert abs(rate - 100.0) <= 2.0, (b, figures)
+        assert gap_ms <= 30.0, (b, figures)

@@ -12,11 +12,13 @@ shared run per module keeps the VM time to a few minutes.
 
 Run where the kernel has vcan (``sudo modprobe vcan``), else in the VM:
 ``scripts/vcan-run .venv/bin/python -m pytest -q -m vcan tests/test_hil_vcan.py``.
-It fails (never skips) when vcan0 is missing.  In the VM Python is ~17x slower and the
-simulated boards cannot keep 100 frames/s (nor, at times, any schedule): there the run
-uses 10 frames/s and generous timeouts (a config written by the test; every per-period
-threshold of the gateway follows ``sensors.rate_hz``), and the checks are about
-correctness against what was really on the bus, never about rates or deadlines.
+Every test runs twice: against the Python firmware and against the C one
+(``firmware-sim --impl c``, firmware/). It fails (never skips) when vcan0 is missing.
+In the VM Python is ~17x slower and the simulated boards cannot keep 100 frames/s (nor,
+at times, any schedule): there the run uses 10 frames/s and generous timeouts (a config
+written by the test; every per-period threshold of the gateway follows
+``sensors.rate_hz``), and the checks are about correctness against what was really on
+the bus, never about rates or deadlines.
 """
 
 from __future__ import annotations
@@ -234,9 +236,10 @@ def vcan0() -> str:
     return "vcan0"
 
 
-@pytest.fixture(scope="module")
-def run(vcan0: str, module_procs: ProcessManager, zenoh_router: Router,
-        zenoh_session: Any) -> Run:
+@pytest.fixture(scope="module", params=["python", "c"])
+def run(request: pytest.FixtureRequest, vcan0: str, module_procs: ProcessManager,
+        zenoh_router: Router, zenoh_session: Any) -> Run:
+    """One run of the whole timeline per firmware implementation (``--impl``)."""
     tl = module_procs.log_dir / "timeline.yaml"
     tl.write_text(yaml.safe_dump(TIMELINE))
     cfg_data = yaml.safe_load(Path(CFG.path).read_text())
@@ -254,7 +257,7 @@ def run(vcan0: str, module_procs: ProcessManager, zenoh_router: Router,
     try:
         fw = module_procs.start("firmware-sim", proxgate_argv(
             "firmware-sim", "--config", str(cfg_path), "--can", f"socketcan:{vcan0}",
-            "--timeline", str(tl), "--seed", "7"))
+            "--timeline", str(tl), "--seed", "7", "--impl", request.param))
         # the boards power on at the simulator's t = 0 with a boot heartbeat
         end = time.monotonic() + 60 * SLOWDOWN
         while not obs.frames and time.monotonic() < end and fw.alive():
@@ -275,10 +278,10 @@ def run(vcan0: str, module_procs: ProcessManager, zenoh_router: Router,
         col.close()
     items = sorted(col.items(), key=lambda it: it[0])
     # for a post-mortem: everything this run saw (the log dir is kept when a test fails)
-    with open(module_procs.log_dir / "samples.jsonl", "w") as f:
+    with open(module_procs.log_dir / f"samples-{request.param}.jsonl", "w") as f:
         for t, k, p in items:
             f.write(json.dumps({"t": t, "key": k, "p": p}, default=repr) + "\n")
-    with open(module_procs.log_dir / "bus.log", "w") as f:
+    with open(module_procs.log_dir / f"bus-{request.param}.log", "w") as f:
         for m in obs.frames:
             f.write(f"{m.timestamp:.6f} {m.arbitration_id:03x} {bytes(m.data).hex()}\n")
     assert obs.drops == 0, f"the test's own bus reader lost {obs.drops} frames"

@@ -66,6 +66,9 @@ static int can_fd = -1;
 static uint64_t trace_now;
 static uint64_t commands, tx_errors;
 static volatile sig_atomic_t stop_requested;
+static char qbuf[4096];
+static size_t qlen;
+static uint64_t requests_dropped;
 
 static void on_signal(int sig)
 {
@@ -409,6 +412,7 @@ static int run_live(const char *channel, uint64_t duration_ns)
         }
     }
     fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
+    fcntl(STDOUT_FILENO, F_SETFL, fcntl(STDOUT_FILENO, F_GETFL) | O_NONBLOCK);
     start_boards();
     t0 = mono_ns();
     /* records that came with G */
@@ -442,8 +446,9 @@ static int run_live(const char *channel, uint64_t duration_ns)
             uint64_t w, nd;
             if (!sb->used) continue;
             nd = pg_board_next_data(&sb->core);
-            if (nd != PG_NEVER && nd != sb->requested) {
-                printf("Q %u %llu\n", b, (unsigned long long)nd);
+            if (nd != PG_NEVER && nd != sb->requested && qlen + 48u < sizeof qbuf) {
+                qlen += (size_t)snprintf(qbuf + qlen, sizeof qbuf - qlen, "Q %u %llu\n", b,
+                                         (unsigned long long)nd);
                 sb->requested = nd;
             }
             w = pg_board_next_wake(&sb->core);
@@ -451,7 +456,18 @@ static int run_live(const char *channel, uint64_t duration_ns)
             if (sb->next_edge < sb->n_edges && sb->edges[sb->next_edge].t < wake)
                 wake = sb->edges[sb->next_edge].t;
         }
-        fflush(stdout);
+        if (qlen) {
+            /* never block on a slow feeder: a request it cannot take now is dropped, and
+             * that frame uses the newest conversion there is */
+            ssize_t w = write(STDOUT_FILENO, qbuf, qlen);
+            if (w > 0 && (size_t)w < qlen) { /* finish the cut line next turn */
+                memmove(qbuf, qbuf + w, qlen - (size_t)w);
+                qlen -= (size_t)w;
+            } else {
+                requests_dropped += w < 0;
+                qlen = 0;
+            }
+        }
         if (now >= next_log) {
             stale_total = 0;
             for (b = PG_BOARD_MIN; b <= PG_BOARD_MAX; b++) stale_total += boards[b].stale;
@@ -482,9 +498,10 @@ static int run_live(const char *channel, uint64_t duration_ns)
             (unsigned long long)(now / 1000000000ull),
             (unsigned long long)(now % 1000000000ull / 100000000ull));
     print_counts(" frames sent", false);
-    fprintf(stderr, " commands=%llu tx_errors=%llu stale_samples=%llu impl=c\n",
+    fprintf(stderr, " commands=%llu tx_errors=%llu stale_samples=%llu requests_dropped=%llu"
+                    " impl=c\n",
             (unsigned long long)commands, (unsigned long long)tx_errors,
-            (unsigned long long)stale_total);
+            (unsigned long long)stale_total, (unsigned long long)requests_dropped);
     close(can_fd);
     return 0;
 }
