@@ -9,6 +9,7 @@ import random
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import can
@@ -259,3 +260,22 @@ def test_c_board_sends_what_the_python_firmware_sends(built: Path, seed: int) ->
         f"first difference at frame {first}: C {got[first] if first is not None else None} "
         f"Python {expected[first] if first is not None else None}; "
         f"{len(got)} vs {len(expected)} frames")
+
+
+def test_impl_c_refuses_a_bus_other_than_socketcan() -> None:
+    r = subprocess.run([sys.executable, "-m", "proxgate.cli",
+                        "firmware-sim", "--impl", "c", "--can", "virtual:x", "--duration", "1"],
+                       capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert "--impl" in r.stderr and "socketcan" in r.stderr.lower(), r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_proxgate_board_rejects_bad_records(built: Path) -> None:
+    for rec, why in [("B 0 100 2000 0 0 1 0 0\nG\n", "board id"),
+                     ("B 3 100 2000 0 0 1 0 0\nG\nS 4 1 2\n", "not declared"),
+                     ("B 3 5000 2000 0 0 1 0 0\nG\n", "rate"),
+                     ("X\n", "unknown record")]:
+        r = subprocess.run([str(built / "proxgate-board"), "--trace"], input=rec,
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and why in r.stderr, (rec, r.stderr)
