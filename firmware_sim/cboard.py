@@ -131,6 +131,12 @@ class CShell:
         proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                 bufsize=0)
         assert proc.stdin is not None and proc.stdout is not None
+        # the bus schedule before the physics: where the CPU is short (the VM), the C boards
+        # send on time with the newest conversion rather than wait for this process
+        try:
+            os.nice(5)
+        except OSError:
+            pass
         out_fd, in_fd = proc.stdout.fileno(), proc.stdin.fileno()
         buf = b""
         next_wd = time.monotonic() + 1.0

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import socket
 import statistics
+import struct
 import subprocess
 import sys
 import time
@@ -140,6 +141,46 @@ def test_firmware_sim_on_vcan0(impl: str):
 
 FULL_RATE_S = 14.0  # the boards' run; measured from 2 s to 13.5 s (11.5 s)
 FULL_RATE_WINDOW = (2.0, 13.5)
+_FRAME = struct.Struct("=IB3x8s")
+
+
+class DrainObserver:
+    """A raw CAN socket opened before the run and read after it: the kernel timestamps
+    each frame on arrival (SO_TIMESTAMPNS) and holds it in a forced 64 MB receive buffer,
+    so the observer takes no CPU from the boards while they run (in the VM the CPU is
+    scarce); SO_RXQ_OVFL reports any frame the kernel dropped for this socket."""
+
+    def __init__(self, channel: str):
+        s = self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 64 << 20)
+        except PermissionError:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 << 20)
+        s.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
+        s.setsockopt(socket.SOL_SOCKET, 40, 1)  # SO_RXQ_OVFL
+        s.bind((channel,))
+        s.setblocking(False)
+
+    def drain(self) -> tuple[list[can.Message], int]:
+        frames, drops = [], 0
+        while True:
+            try:
+                buf, anc, _, _ = self.sock.recvmsg(16, 256)
+            except BlockingIOError:
+                break
+            can_id, dlc, data = _FRAME.unpack(buf)
+            ts = 0.0
+            for level, typ, cdata in anc:
+                if level == socket.SOL_SOCKET and typ == 35:
+                    sec, nsec = struct.unpack("@qq", cdata[:16])
+                    ts = sec + nsec * 1e-9
+                elif level == socket.SOL_SOCKET and typ == 40:
+                    drops = struct.unpack("=I", cdata[:4])[0]
+            frames.append(can.Message(timestamp=ts, arbitration_id=can_id & 0x7FF,
+                                      is_extended_id=bool(can_id & 0x80000000),
+                                      data=data[:min(dlc, 8)]))
+        self.sock.close()
+        return frames, drops
 
 
 @pytest.mark.vcan
@@ -148,45 +189,46 @@ def test_c_firmware_keeps_11_boards_at_100_hz_on_vcan0(tmp_path: Path) -> None:
     raw socket with kernel timestamps sees them: every board within 2 % of 100 frames/s
     over 11.5 s, no gap between two data frames of a board over 30 ms, every frame valid
     with an unbroken alive counter, and the kernel dropped nothing for the observer."""
-    from test_hil_vcan import BusObserver
-
     tl = tmp_path / "full_rate.yaml"
     boards = {b: [{"t": 0.0, "distance_mm": None, "material": "none"},
                   {"t": 1.0, "distance_mm": 40.0 + 10 * b, "material": "human"}]
               for b in BOARDS}
     tl.write_text(yaml.safe_dump({"duration_s": FULL_RATE_S, "boards": boards}))
-    obs = BusObserver("vcan0")
+    obs = DrainObserver("vcan0")
     proc = subprocess.Popen(
         [sys.executable, "-m", "proxgate.cli", "firmware-sim", "--impl", "c", "--can",
          "socketcan:vcan0", "--timeline", str(tl)], cwd=REPO, stderr=subprocess.PIPE, text=True)
     try:
-        err = proc.communicate(timeout=600)[1]
+        err = proc.communicate(timeout=900)[1]
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-        obs.close()
+    frames, drops = obs.drain()
+    print(f"full rate: firmware-sim exit {proc.returncode}, {len(frames)} frames, "
+          f"{drops} dropped for the observer; it said:\n{err[-2500:]}")
     assert proc.returncode == 0, err
-    assert obs.drops == 0, f"the observer's socket dropped {obs.drops} frames"
-    assert obs.frames, err
-    t0 = obs.frames[0].timestamp  # the boot heartbeats at the boards' t = 0
+    assert drops == 0, f"the observer's socket dropped {drops} frames"
+    assert frames, err
+    t0 = frames[0].timestamp  # the boot heartbeats at the boards' t = 0
     lo, hi = FULL_RATE_WINDOW
     per: dict[int, list[tuple[float, int]]] = defaultdict(list)
-    for m in obs.frames:
+    for m in frames:
         f = codec.decode_message(m)  # every frame on the bus is valid: no faults here
         if isinstance(f, codec.DataFrame) and lo <= m.timestamp - t0 <= hi:
             per[f.board].append((m.timestamp, f.counter))
-    assert set(per) == set(BOARDS), sorted(per)
     figures = {}
-    for b in BOARDS:
+    for b in sorted(per):
         ts = [t for t, _ in per[b]]
         cs = [c for _, c in per[b]]
-        rate = (len(ts) - 1) / (ts[-1] - ts[0])
-        gap = max(y - x for x, y in zip(ts, ts[1:], strict=False))
-        figures[b] = (round(rate, 2), round(gap * 1e3, 1), len(ts))
-        assert all(codec.counter_delta(x, y) == 1 for x, y in zip(cs, cs[1:], strict=False)), b
+        rate = (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 else 0.0
+        gap = max((y - x for x, y in zip(ts, ts[1:], strict=False)), default=math.inf)
+        lost = sum(1 for x, y in zip(cs, cs[1:], strict=False) if codec.counter_delta(x, y) != 1)
+        figures[b] = (round(rate, 2), round(gap * 1e3, 1), len(ts), lost)
     print(f"C firmware on vcan0, {hi - lo:.1f} s window: board: (frames/s, max gap ms, "
-          f"frames) {figures}\n{err[-1500:]}")
-    for b, (rate, gap_ms, _) in figures.items():
+          f"frames, counter breaks) {figures}")
+    assert set(per) == set(BOARDS), sorted(per)
+    for b, (rate, gap_ms, _, lost) in figures.items():
         assert abs(rate - 100.0) <= 2.0, (b, figures)
         assert gap_ms <= 30.0, (b, figures)
+        assert lost == 0, (b, figures)

@@ -38,7 +38,7 @@
 
 #define MAX_EDGES 64
 #define FIFO_LEN 4096
-#define LINE_MAX_LEN 256
+#define WAKE_TICK_NS 2000000ull
 
 typedef struct {
     uint64_t t;
@@ -427,7 +427,7 @@ static int run_live(const char *channel, uint64_t duration_ns)
     while (!stop_requested) {
         pg_can_frame_t f;
         uint64_t wake;
-        struct pollfd fds[2];
+        struct pollfd fds[1];
         struct timespec ts;
         now = mono_ns() - t0;
         if (duration_ns && now >= duration_ns) {
@@ -479,17 +479,20 @@ static int run_live(const char *channel, uint64_t duration_ns)
             next_log += 1000000000ull;
             if (next_log <= now) next_log = now + 1000000000ull;
         }
+        /* boards due within WAKE_TICK_NS share one wake-up (a frame is at most that late;
+         * each board keeps its own schedule, so its mean rate is exact) */
+        if (wake < now + WAKE_TICK_NS) wake = now + WAKE_TICK_NS;
         if (next_log < wake) wake = next_log;
         if (duration_ns && duration_ns < wake) wake = duration_ns;
         now = mono_ns() - t0;
         if (wake <= now) continue;
         ts.tv_sec = (time_t)((wake - now) / 1000000000ull);
         ts.tv_nsec = (long)((wake - now) % 1000000000ull);
+        /* a command wakes the loop; the feeder's answers are read at the next wake-up
+         * (they matter only when their frame is due) */
         fds[0].fd = can_fd;
         fds[0].events = POLLIN;
-        fds[1].fd = eof ? -1 : STDIN_FILENO;
-        fds[1].events = POLLIN;
-        (void)ppoll(fds, 2, &ts, 0);
+        (void)ppoll(fds, 1, &ts, 0);
     }
     now = mono_ns() - t0;
     stale_total = 0;
