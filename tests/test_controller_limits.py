@@ -133,8 +133,11 @@ def _check_no_overshoot(algorithm: str) -> None:
         assert worst <= 1e-9, f"a joint went {worst} rad past its position limit"
         braked.append(braking)
     run()
-    # the runs did drive joints into their limits (else the property says nothing)
-    assert sum(b > 0 for b in braked) >= len(braked) // 2, braked
+    # the runs did drive joints into their limits (else the property says nothing); the
+    # `stop` baseline stops at the first near reading, so its runs rarely reach a limit
+    # (the zero-overshoot assertion above still holds for it)
+    if algorithm != "stop":
+        assert sum(b > 0 for b in braked) >= len(braked) // 2, braked
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)  # every variant, baselines included
@@ -187,4 +190,5 @@ def test_every_command_within_the_urdf_and_acceleration_limits(
         prev = qd
         q = q + qd * DT
         assert np.all(q <= URDF_Q_UPPER + 1e-9) and np.all(q >= URDF_Q_LOWER - 1e-9), q
-    assert ran
+    # the protective-stop baselines may rightly stay stopped through readings all near
+    assert ran or algorithm in ("stop", "ssm")
