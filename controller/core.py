@@ -826,7 +826,9 @@ class ControllerCore:
             "mode": self.mode, "reason": self.reason, "algorithm": self.algorithm,
             "tick": self.tick, "t_state": self._t_meas,
             "traj_time_s": self.tau,
-            "traj_duration_s": self.traj.duration if self.traj is not None else None,
+            # null without a trajectory and for a streamed reference (it has no end)
+            "traj_duration_s": (self.traj.duration if self.traj is not None
+                                and math.isfinite(self.traj.duration) else None),
             "waypoint_next": self._wp_next, "done": self.done,
             "tank_energy_j": self.tank.energy,
             "stiffness_n_m": vac.k, "damping_ns_m": vac.d, "mass_kg": vac.m,

@@ -26,6 +26,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from protocol.codec import DATA_BASE
 from proxgate import canhub
 from proxgate.canhub import Hub, HubBus, query_stats, wait_for_hub
 
@@ -552,7 +553,7 @@ def test_an_unmodified_shell_runs_on_hub_channel(hub: Hub) -> None:
     per_id: dict[str, int] = defaultdict(int)
     for m in got:
         per_id[f"{m.arbitration_id:x}"] += 1
-    data = {int(k, 16) & 0xF: n for k, n in per_id.items() if int(k, 16) & 0x7F0 == 0x100}
+    data = {int(k, 16) & 0xF: n for k, n in per_id.items() if int(k, 16) & 0x7F0 == DATA_BASE}
     assert set(data) == set(range(1, 12))
     assert min(data.values()) > 100  # 100 Hz for 1.5 s
     assert stats["ids"] == dict(per_id)  # nothing the hub forwarded was lost

@@ -134,9 +134,10 @@ def _check_no_overshoot(algorithm: str) -> None:
         braked.append(braking)
     run()
     # the runs did drive joints into their limits (else the property says nothing); the
-    # `stop` baseline stops at the first near reading, so its runs rarely reach a limit
-    # (the zero-overshoot assertion above still holds for it)
-    if algorithm != "stop":
+    # `stop` baseline stops at the first near reading and `ssm` scales its speed to the
+    # separation (to zero within its protective distance), so their runs rarely reach a
+    # limit (the zero-overshoot assertion above still holds for them)
+    if algorithm not in ("stop", "ssm"):
         assert sum(b > 0 for b in braked) >= len(braked) // 2, braked
 
 

@@ -130,7 +130,8 @@ def test_core_reports_stuck_then_escapes_or_holds(blocked_goal):
     reference is re-planned (``escaping``); with the goal blocked it holds (a controlled
     stop, ``holding``)."""
     cfg = config.load(overrides={"trajectory": {"waypoints": [START.tolist(),
-                                                               GOAL.tolist()]}})
+                                                               GOAL.tolist()]},
+                                 "controller": {"obstacle_memory": True}})
     core = ControllerCore(cfg, KIN)
     q = START.copy()
     dt = core.period
@@ -167,7 +168,8 @@ def test_no_motion_keeps_the_constraints_controlled_stop():
     from controller.qp import QPResult
 
     cfg = config.load(overrides={"trajectory": {"waypoints": [START.tolist(),
-                                                               GOAL.tolist()]}})
+                                                               GOAL.tolist()]},
+                                 "controller": {"obstacle_memory": True}})
     core = ControllerCore(cfg, KIN)
     q = START.copy()
     dt = core.period

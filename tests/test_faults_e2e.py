@@ -32,6 +32,7 @@ import pytest
 
 from common import topics
 from common.config import load as load_config
+from protocol.codec import DATA_BASE, STATUS_BASE
 from proxgate.canhub import query_stats
 from proxgate.sim import realtime
 
@@ -473,10 +474,10 @@ def test_d_a_babbling_board_loses_no_frame_of_the_others(st) -> None:
         k = f"{aid:x}"
         return hub1["ids"].get(k, 0) - hub0["ids"].get(k, 0)
 
-    assert hub_delta(0x100 + 9) > 4 * 100 + 2 * 1500  # it flooded its data id
+    assert hub_delta(DATA_BASE + 9) > 4 * 100 + 2 * 1500  # it flooded its data id
     new_prox = msgs(st, "proximity", t_start)
     for b in st.cfg.board_ids:
-        data, status = hub_delta(0x100 + b), hub_delta(0x700 + b)
+        data, status = hub_delta(DATA_BASE + b), hub_delta(STATUS_BASE + b)
         assert sent[b] == data + status, f"board {b}: firmware sent {sent[b]}, hub got " \
             f"{data} + {status}"
         if b == 9:
@@ -491,9 +492,9 @@ def test_d_a_babbling_board_loses_no_frame_of_the_others(st) -> None:
         assert gaps == 0, f"board {b}: {gaps} frames missing in its counters"
         assert len(counters) == decoded
     assert hub1["dropped"] == hub0["dropped"]  # the hub delivered every frame
-    print(f"(d) board 9 sent {hub_delta(0x109)} data frames in 4 s; the others "
-          f"{min(hub_delta(0x100 + b) for b in st.cfg.board_ids if b != 9)}-"
-          f"{max(hub_delta(0x100 + b) for b in st.cfg.board_ids if b != 9)}, all decoded")
+    print(f"(d) board 9 sent {hub_delta(DATA_BASE + 9)} data frames in 4 s; the others "
+          f"{min(hub_delta(DATA_BASE + b) for b in st.cfg.board_ids if b != 9)}-"
+          f"{max(hub_delta(DATA_BASE + b) for b in st.cfg.board_ids if b != 9)}, all decoded")
     st.start_process("firmware-sim")  # back to normal for what runs next
     running(st, moving=False)
 

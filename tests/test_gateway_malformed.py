@@ -75,13 +75,21 @@ def test_random_frames_never_raise_and_are_all_accounted_for() -> None:
         else:
             m = random_frame(rng, t)
         dropped_before = sum(gw.dropped.values())
+        bus_before = gw.bus_state
         out = gw.on_message(m)
         if sum(gw.dropped.values()) > dropped_before:
             kind = codec.frame_kind(m.arbitration_id) if not (m.is_extended_id
                                                               or m.is_error_frame) else None
             for key, payload in out:
                 assert key.split("/")[2] == "health", (key, m)
-                assert kind is not None and payload["board"] == kind[1], (key, m)
+                if m.is_error_frame or bus_before == "bus_off":
+                    # a change of the controller's bus state (error passive, bus-off, and
+                    # the first well-formed frame after a bus-off) is every board's health
+                    # (docs/gateway.md, "CAN link: down, bus-off, error frames")
+                    assert payload["bus_state"] == gw.bus_state, (key, m)
+                    assert len(out) == len(cfg.board_ids), (key, m)
+                else:
+                    assert kind is not None and payload["board"] == kind[1], (key, m)
             rejected_with_output += bool(out)
         published += len(out)
         if i % 1000 == 0:

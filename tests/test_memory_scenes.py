@@ -117,7 +117,8 @@ def test_core_without_memory_keeps_the_paper_meaning():
 
     core = ControllerCore(config.load(), memory=False)
     assert core.memory is None and core.links is None and core.planner is None
-    core_full = ControllerCore(config.load())
-    assert core_full.memory is not None   # the full method has the additions by default
+    assert ControllerCore(config.load()).memory is None   # opt-in (docs/controller.md)
+    on = config.load(overrides={"controller": {"obstacle_memory": True}})
+    assert ControllerCore(on).memory is not None   # the full method with the additions
     for alg in ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy"):
-        assert ControllerCore(config.load(), algorithm=alg).memory is None
+        assert ControllerCore(on, algorithm=alg).memory is None   # only the full method

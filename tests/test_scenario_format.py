@@ -67,7 +67,9 @@ def test_an_obstacle_is_absent_until_it_appears():
     with SimArm(cfg) as arm:
         pos, nrm = arm.sensor_poses()
     centre = pos[END_CAP] + nrm[END_CAP] * (0.08 + 0.03)  # surface 80 mm below the board
-    sc = parse_scenario({"name": "x", "obstacles": [
+    # timing absolute: the scene's clock runs from the first tick (with the default,
+    # task, it would start at the first velocity command, which this test never sends)
+    sc = parse_scenario({"name": "x", "timing": "absolute", "obstacles": [
         {"name": "s", "material": "metal", "shape": "sphere", "radius": 0.03,
          "pos": [float(v) for v in centre], "appear_s": 0.1}]}, "x.yaml")
     with SimArm(cfg, sc) as arm:

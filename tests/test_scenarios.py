@@ -233,6 +233,7 @@ def test_a_users_file_with_a_new_obstacle_and_motion_needs_no_code(tmp_path: Pat
     f.write_text(yaml.safe_dump({
         "name": "my-cell",
         "duration_s": 3,
+        "timing": "absolute",   # motions from the first tick (no velocity is commanded)
         "config": {"trajectory": {"max_tcp_speed_m_s": 0.2}},
         "arm": {"q0": [0.0, -1.6, 1.9, -1.871, -1.571, 0.0]},
         "obstacles": [

@@ -189,7 +189,7 @@ def test_remaining_distance_is_the_joint_path_length() -> None:
 class Cell:
     """LockstepStack plus a TaskRunner, ticked as the controller process does."""
 
-    def __init__(self, obstacles: tuple = (), scenario: str | None = None,
+    def __init__(self, obstacles: tuple = (), scenario: Any = None,
                  **traj: Any) -> None:
         from common.config import merge
         from controller.tasks import TaskRunner
@@ -197,7 +197,7 @@ class Cell:
         from robot_iface.world import Scenario, load_scenario
 
         if scenario is not None:
-            sc = load_scenario(scenario)
+            sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
             self.cfg = load(None, merge(sc.config, {"trajectory": {"source": "goals",
                                                                    **traj}}))
         else:
@@ -218,6 +218,7 @@ class Cell:
             self.runner.on_robot_status({**ROBOT_OK, "watchdog": st.guard.state}, t)
             self.runner.before_step(t)
             st.step()
+            topics.dumps(st.last_status or {})   # what the process publishes: valid JSON
             self.statuses += self.runner.after_step(t, st.last_status or {})
             ds = [s["distance_mm"] for s in (st.last_truth or {"sensors": {}})["sensors"]
                   .values() if s.get("distance_mm") is not None]
@@ -251,7 +252,9 @@ def test_lockstep_goal_succeeds_where_the_arm_really_is() -> None:
     try:
         early = cell.send(goal("early"))
         assert early["reason"] == "robot not running: no robot/status"
-        cell.tick()
+        # the robot runs, the controller has not ticked yet (no joint state): not ready
+        cell.runner.on_robot_status({**ROBOT_OK, "watchdog": cell.stack.guard.state},
+                                    cell.stack.t)
         early = cell.send(goal("early"))
         assert not early["accepted"] and early["reason"].startswith("controller not ready")
         cell.ready()
@@ -356,8 +359,18 @@ OVER = [0.9, -1.6, 1.9, -1.871, -1.571, 0.0]
 def _carry_past_the_box(streamed: bool) -> tuple[float, int, set[str], float]:
     """static-metal's carry from LIFT to OVER past the metal box, as a planned goal or as
     a streamed base-pan velocity at about the same TCP speed; (minimum ground-truth
-    clearance [mm] during the carry, contacts, constraints seen active, final pan)."""
-    cell = Cell(scenario="static-metal")
+    clearance [mm] during the carry, contacts, constraints seen active, final pan).
+
+    The box stands where static-metal had it before it moved onto the TCP's path (Fig.
+    10 (1)): just outside the TCP's path, under the wrist's, so that a constrained carry
+    gets past it (on the path, the planned goal rightly ends ``stuck``)."""
+    import dataclasses
+
+    from robot_iface.world import load_scenario
+
+    sc = load_scenario("static-metal")
+    box = dataclasses.replace(sc.obstacles[0], pos=(0.700, 0.296, 0.265), rpy=(0.0, 0.0, 0.4))
+    cell = Cell(scenario=dataclasses.replace(sc, obstacles=(box,)))
     try:
         cell.ready()
         assert cell.send(goal("lift", LIFT))["accepted"]

@@ -140,6 +140,12 @@ class LockstepStack:
         if self.warmed_up:
             return self.t0
         self.warmed_up = True
+        # The stack starts in a clear cell, as the daemon is started (its boards'
+        # stored baselines verified against readings with nothing near, docs/gateway.md);
+        # the scene's obstacles are there from scenario time 0.  A scene that put one in
+        # a board's field during the start would have that board rightly fault
+        # (baseline mismatch) and the arm never move.
+        self.firmware.set_truth({int(b): (None, "none") for b in self.arm.board_ids})
         n_max = int(round(WARM_UP_MAX_S / self.dt))
         for k in range(n_max):
             t = round(k * self.dt, 9)
@@ -148,6 +154,7 @@ class LockstepStack:
                 break
             self._firmware_and_gateway(t)
         self.t0 = self.t = round(k * self.dt, 9)
+        self._set_truth(self.arm.truth(0.0))
         return self.t0
 
     def step(self) -> None:
