@@ -28,8 +28,11 @@ MATERIALS = ("human", "metal", "plastic")
 # then the peer baselines of controller/baselines.py (issue 10).
 PAPER_ALGORITHMS = ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy", "vac+qp+fuzzy+vlim")
 BASELINES = ("stop", "ssm", "neo")
-ALGORITHMS = PAPER_ALGORITHMS + ("vac-k0", "vac-k0+fuzzy") + BASELINES
-FULL_METHOD = "vac+qp+fuzzy+vlim"  # the paper's full method (and issue 11's additions)
+FULL_METHOD = "vac+qp+fuzzy+vlim"  # the paper's full method
+# The paper's full method with issue 11's additions (obstacle memory, whole-link rows,
+# stopping distance, stuck detection and escape): docs/controller.md, "Beyond the paper".
+MEMORY_METHOD = FULL_METHOD + "+mem"
+ALGORITHMS = PAPER_ALGORITHMS + (MEMORY_METHOD, "vac-k0", "vac-k0+fuzzy") + BASELINES
 
 
 class ConfigError(ValueError):

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from common import topics
-from common.config import ALGORITHMS, FULL_METHOD, Config
+from common.config import ALGORITHMS, FULL_METHOD, MEMORY_METHOD, Config
 from controller import baselines, ssd
 from controller import escape as escape_mod
 from controller import kernels as K
@@ -113,7 +113,7 @@ class ControllerCore:
         self.algorithm = alg
         self.use_qp = "+qp" in alg
         self.use_fuzzy = "+fuzzy" in alg
-        self.use_vlim = alg.endswith("+vlim")
+        self.use_vlim = "+vlim" in alg
         # The paper's plain VAC (vac, vac+fuzzy): eq. 13's gain k_d is the current
         # stiffness K(t), and no acceleration limit (eq. 18 belongs to the QP's section
         # IV-C).  vac-k0, vac-k0+fuzzy: the project's stronger reading of it (a fixed
@@ -141,9 +141,10 @@ class ControllerCore:
         self.fuzzy = FuzzyDamping() if self.use_fuzzy else None
         self.limits = qpmod.SafetyLimits.from_config(c)
         # Issue 11's additions (obstacle memory, whole-link rows, stopping distance,
-        # escape) belong to the full method, with controller.obstacle_memory (or
-        # ``memory=True``); ``memory=False`` gives the paper's alone.
-        self.use_memory = (alg == FULL_METHOD and cfg.controller.obstacle_memory) \
+        # escape): the algorithm vac+qp+fuzzy+vlim+mem, or the full method with
+        # controller.obstacle_memory (or ``memory=True``); ``memory=False`` never.
+        self.use_memory = (alg == MEMORY_METHOD or (alg == FULL_METHOD
+                                                    and cfg.controller.obstacle_memory)) \
             if memory is None else bool(memory)
         self.memory: ObstacleMemory | None = None
         self.links: LinkConstraints | None = None

@@ -120,5 +120,6 @@ def test_core_without_memory_keeps_the_paper_meaning():
     assert ControllerCore(config.load()).memory is None   # opt-in (docs/controller.md)
     on = config.load(overrides={"controller": {"obstacle_memory": True}})
     assert ControllerCore(on).memory is not None   # the full method with the additions
+    assert ControllerCore(config.load(), algorithm="vac+qp+fuzzy+vlim+mem").memory is not None
     for alg in ("vac", "vac+fuzzy", "vac+qp", "vac+qp+fuzzy"):
         assert ControllerCore(on, algorithm=alg).memory is None   # only the full method
