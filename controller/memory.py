@@ -16,6 +16,12 @@ object may move (static metal slowly, a person fast; ``GROWTH_M_S``).  It goes w
 - the arm's motion shows it gone: each of its five sample points (the cap's centre and
   four rim points) has been inside some board's field with that board reading clear of
   it by ``CLEAR_MARGIN_M``;
+- the board that saw it, still within ``SAME_ENTRY_MOVE_M`` and ``SAME_ENTRY_COS`` of the
+  pose it saw it from, reads clear of the whole cap (nothing, or something beyond the
+  cap's distance plus the uncertainty and ``CLEAR_MARGIN_M``): the same field that held
+  the object holds none now.  (The rim points lie on that field's boundary, so without
+  this rule an obstacle taken away in front of a board that stays put would be kept to
+  its timeout, and the arm off its path meanwhile.)
 - it times out (``TIMEOUT_S``), or its uncertainty passes ``MAX_UNCERTAINTY_M`` (the
   memory no longer bounds where a person may be: only the boards can say again).
 
@@ -184,6 +190,17 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
             stats[2] += 1
             continue
         if age > 0.0:  # not refreshed this tick: may the boards show it gone?
+            j = mboard[e]
+            if 0 <= j < nb and dist[j] > md[e] + unc + clear_margin:
+                # the board that saw it, still where it saw it from, reads clear of the
+                # whole cap: the field that held the object holds none now
+                dx = 0.0
+                dn = 0.0
+                for c in range(3):
+                    dx += (P[j, c] - mp[e, c]) ** 2
+                    dn += N[j, c] * mn[e, c]
+                if math.sqrt(dx) < same_move and dn > same_cos:
+                    mclear[e] = ALL_CLEARED
             for k in range(N_SAMPLES):
                 if mclear[e] & (1 << k):
                     continue

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common import config, topics
-from common.config import ALGORITHMS, PAPER_ALGORITHMS
+from common.config import ALGORITHMS, MEMORY_METHOD, PAPER_ALGORITHMS
 from controller.core import ControllerCore
 from controller.kinematics import Kinematics
 
@@ -373,7 +373,7 @@ def test_tracks_the_trajectory_to_the_end_without_obstacles(cfg: config.Config,
     lp.check_limits()
 
 
-@pytest.mark.parametrize("algorithm", PAPER_ALGORITHMS)
+@pytest.mark.parametrize("algorithm", [*PAPER_ALGORITHMS, MEMORY_METHOD])
 @pytest.mark.parametrize("board", [5, 11])
 def test_moves_the_sensor_away_from_an_obstacle(cfg_hold: config.Config, algorithm: str,
                                                 board: int) -> None:
