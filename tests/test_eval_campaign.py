@@ -64,6 +64,10 @@ def test_summary_groups_and_counts():
              [_enc("human", "approaching", "touch", 0.1),
               _enc("metal", "static", "clear", None)], band="0.75-1.0"),
         _rec("b", "clear", 5.5, 5.0, 90.0, 0.0, [_enc("human", "touching", "clear", None)]),
+        {**_rec("b", "clear", 7.0, 5.0, 12.0, 0.0, [_enc("metal", "static", "clear", None)]),
+         "controlled_stops": 2, "stuck_events": 1, "escapes": 1},
+        {**_rec("b", "clear", 7.0, 5.0, 19.9, 0.0, [_enc("metal", "static", "clear", None)]),
+         "controlled_stops": 1, "stuck_events": 1, "escapes": 0},
     ]
     s = stats.summarise(recs, ["a", "b"])
     a = s["per_algorithm"]["a"]
@@ -76,7 +80,12 @@ def test_summary_groups_and_counts():
     assert a["by_seen"]["seen >= 0.2 s before"]["n"] == 1
     assert a["by_seen"]["seen late"]["n"] == 1
     assert a["contacts"] == 2 and a["contacts_seen_in_time"] == 1
-    assert s["per_algorithm"]["b"]["overall"]["clear"]["k"] == 1
+    b = s["per_algorithm"]["b"]["overall"]
+    assert b["clear"]["k"] == 3
+    # issue 11's measures: clear under 20 mm (12.0 and 19.9, not 90), stops, stuck, escaped
+    assert (b["clear_under_20mm"], b["with_controlled_stop"], b["stuck"], b["escaped"]) \
+        == (2, 2, 2, 1)
+    assert (a["overall"]["clear_under_20mm"], a["overall"]["stuck"]) == (0, 0)
     md = stats.format_markdown(s)
     assert "| `a` | 3 | 33% [6, 79]" in md  # Wilson 1/3: 0.0615, 0.7923
 

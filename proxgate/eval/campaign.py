@@ -58,13 +58,18 @@ class Observer:
     obs: list[_Obs] = field(default_factory=list)
     first_detection: float | None = None
     planned_completion: float | None = None
+    stuck_events: int | None = None    # issue 11's stuck monitor (+mem only), last value
+    escapes: int | None = None
     _bodies: list[int] = field(default_factory=list)
 
     def on_tick(self, t: float, stack: Any) -> None:
         import pybullet as pb
 
+        st = stack.last_status or {}
+        if st.get("stuck_events") is not None:
+            self.stuck_events = int(st["stuck_events"])
+            self.escapes = int(st.get("escapes") or 0)
         if self.planned_completion is None:
-            st = stack.last_status or {}
             if st.get("traj_duration_s") is not None:  # the task as first planned
                 self.planned_completion = t - stack.dt + float(st["traj_duration_s"])
         arm = stack.arm
@@ -197,6 +202,8 @@ def _run(task: dict[str, Any]) -> dict[str, Any]:
         "min_clearance_mm": min(gaps) if gaps else None,
         "peak_force_n": round(r.peak_contact_force_n, 2),
         "first_detection_t_s": obs.first_detection,
+        "controlled_stops": len(r.stop_reasons),
+        "stuck_events": obs.stuck_events, "escapes": obs.escapes,
         "obstacles": encs, "result": res,
     }
 

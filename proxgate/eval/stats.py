@@ -15,6 +15,7 @@ from typing import Any
 
 OUTCOMES = ("clear", "touch", "collision")
 SEEN_IN_TIME_S = 0.2
+CLOSE_MM = 20.0  # a clear run this near an obstacle (true clearance) is counted (issue 11)
 Z95 = 1.959963984540054  # two-sided 95% normal quantile
 
 
@@ -75,6 +76,14 @@ def run_block(runs: list[dict[str, Any]]) -> dict[str, Any]:
     forces = [r["peak_force_n"] for r in runs if r["outcome"] != "clear"]
     return {
         **rates(r["outcome"] for r in runs),
+        # issue 11's measures: clear runs that came within 20 mm (true clearance), runs
+        # with a controlled stop, runs found stuck and runs that escaped (+mem only)
+        "clear_under_20mm": sum(1 for r in runs if r["outcome"] == "clear"
+                                and r.get("min_clearance_mm") is not None
+                                and r["min_clearance_mm"] < CLOSE_MM),
+        "with_controlled_stop": sum(1 for r in runs if (r.get("controlled_stops") or 0) > 0),
+        "stuck": sum(1 for r in runs if (r.get("stuck_events") or 0) > 0),
+        "escaped": sum(1 for r in runs if (r.get("escapes") or 0) > 0),
         "completion_ratio": {"median": _r(percentile(ratios, 50)),
                              "p90": _r(percentile(ratios, 90)),
                              "not_completed": sum(1 for r in runs
@@ -170,6 +179,14 @@ def format_markdown(summary: dict[str, Any]) -> str:
             f"{_pct(o['clear'])} | {cr['median']} / {cr['p90']} | {cr['not_completed']} | "
             f"{cl['p5']} / {cl['p50']} | {pf['median']} / {pf['max']} | "
             f"{pa[a]['contacts_seen_in_time']} / {pa[a]['contacts']} |")
+    lines += ["", "Issue 11's measures: clear runs under 20 mm true clearance, runs with a "
+              "controlled stop, runs found stuck / that escaped (runs)", "",
+              "| algorithm | clear < 20 mm | controlled stop | stuck | escaped |",
+              "|---|---|---|---|---|"]
+    for a in algs:
+        o = pa[a]["overall"]
+        lines.append(f"| `{a}` | {o['clear_under_20mm']} | {o['with_controlled_stop']} | "
+                     f"{o['stuck']} | {o['escaped']} |")
     for split, title in (("by_material", "material"), ("by_motion", "motion"),
                          ("by_speed_band", "speed band [m/s]"),
                          ("by_seen", "contact seen in time")):
