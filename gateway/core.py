@@ -572,6 +572,9 @@ class Gateway:
                  t: float) -> Output:
         h = bd.health
         out: Output = []
+        # before the health message: the one this frame turns ok names this frame as the
+        # last one received, not the one before it (before a link loss, say)
+        bd.t_last_rx = t_rx
         if errs is None and h.state == "ok":
             if h.t_last_data is None or t > h.t_last_data:
                 h.t_last_data = t
@@ -579,7 +582,6 @@ class Gateway:
             h.on_data(t, errs)
             if h.evaluate(t):
                 out.append(self._health_msg(bd, t))
-        bd.t_last_rx = t_rx
         seq = bd.prox_seq
         bd.prox_seq = seq + 1
         out.append((bd.k_prox, {

@@ -88,10 +88,17 @@ def test_link_down_makes_every_board_lost_at_once_and_only_fresh_frames_bring_th
     # nothing from before the loss counts: not ok until a fresh data frame
     assert all(gw.health_state(b) != "ok" for b in BOARDS)
     assert all(p["state"] != "ok" for k, p in gw.poll(1.52) if "/health/" in k)
+    first_ok: dict[int, dict] = {}
     for m in msgs(src.frames(1.52, 2.5)):
-        gw.on_message(m)
+        for k, p in gw.on_message(m) + gw.poll(m.timestamp):
+            if "/health/" in k and p["state"] == "ok":
+                first_ok.setdefault(p["board"], p)
     gw.poll(2.5)
     assert all(gw.health_state(b) == "ok" for b in BOARDS)
+    # the health that says ok again names a frame received after the link's return
+    assert set(first_ok) == set(BOARDS)
+    assert all(p["t_last_frame"] is not None and p["t_last_frame"] >= 1.52
+               for p in first_ok.values()), first_ok
     # and the heartbeat consumer restarted at the link's return: no heartbeat, lost
     for m in msgs(src.frames(2.5, 4.5)):
         if m.arbitration_id < codec.STATUS_BASE:
