@@ -133,14 +133,16 @@ def expected(d: float | None, mat: str) -> tuple[float | None, str] | None:
     """What the gateway must report for a truth, or None where either answer is right.
 
     Metal is told apart only close up (inductive range); farther away it is reported as
-    the safe class, human, read with the human curve: nearer than it is.
+    the safe class, human. Its distance is read with the human curve either way (the most
+    conservative one: a metal verdict cannot rule out a hand holding metal; docs/gateway.md,
+    "Which curve"): nearer than it is, by the constant ``METAL_AS_HUMAN_MM``.
     """
     if d is None:
         return None, "none"
     if mat == H:
         return d, H
     if d <= 45.0:
-        return d, M
+        return max(0.0, d - METAL_AS_HUMAN_MM), M
     if d >= 70.0:
         return max(0.0, d - METAL_AS_HUMAN_MM), H
     return None
