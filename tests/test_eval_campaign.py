@@ -171,6 +171,27 @@ def test_one_scene_end_to_end(tmp_path):
                                            .splitlines()) == 2
 
 
+def test_a_scene_that_cannot_be_generated_is_counted_and_the_campaign_goes_on(tmp_path,
+                                                                          monkeypatch):
+    """The generator gives up on an index (no valid draw in MAX_DRAWS tries; seed 7301
+    index 13 does): that scene is left out and named in the summary, the others run."""
+    real = campaign.scenegen.generate
+
+    def generate(seed, index, cfg=None):
+        if index == 1:
+            raise RuntimeError(f"gen-{seed}-0001: no valid obstacles in 40 draws")
+        return real(seed, index, cfg)
+
+    monkeypatch.setattr(campaign.scenegen, "generate", generate)
+    c = campaign.Campaign(scenes=2, algorithms=["stop"], seed=5, out=tmp_path,
+                          free_runs=False)
+    seen = []
+    summary = campaign.run_campaign(c, _Serial(), lambda st, k, n: seen.append((st, k, n)))
+    assert summary["scenes_not_generated"] == [
+        {"index": 1, "error": "gen-5-0001: no valid obstacles in 40 draws"}]
+    assert summary["scenes"] == 1 and ("scenes", 2, 2) in seen and ("runs", 1, 1) in seen
+
+
 def test_eval_cli_names_a_bad_algorithm():
     from proxgate.cli import main
 

@@ -163,7 +163,10 @@ def _scene(task: dict[str, Any]) -> dict[str, Any]:
     from robot_iface.quiet_import import import_quietly
 
     import_quietly("pybullet")
-    data = scenegen.generate(task["seed"], task["index"])
+    try:
+        data = scenegen.generate(task["seed"], task["index"])
+    except RuntimeError as e:  # no valid draw for this index: counted, the campaign goes on
+        return {"kind": "scene", "index": task["index"], "error": str(e)}
     return {"kind": "scene", "index": task["index"], "data": data}
 
 
@@ -344,6 +347,7 @@ def run_campaign(c: Campaign, pool: Any, progress: Callable[[str, int, int], Non
     inflight: dict[Any, dict[str, Any]] = {}
     width = max(1, int(getattr(pool, "workers", 1)))
     k_scenes = 0
+    not_generated: list[dict[str, Any]] = []
 
     def scene_loaded(data: dict[str, Any]) -> None:
         nonlocal k_runs, k_scenes
@@ -373,7 +377,13 @@ def run_campaign(c: Campaign, pool: Any, progress: Callable[[str, int, int], Non
             for fut in pool.wait_any(set(inflight)):
                 inflight.pop(fut)
                 res = fut.result()
-                if res["kind"] == "scene":
+                if res["kind"] == "scene" and "error" in res:
+                    not_generated.append({"index": res["index"], "error": res["error"]})
+                    k_scenes += 1
+                    n_runs -= len(c.algorithms) * (2 if c.free_runs else 1)
+                    progress("scenes", k_scenes, c.scenes)
+                    progress("runs", k_runs, n_runs)
+                elif res["kind"] == "scene":
                     data = res["data"]
                     (sdir / f"{data['name']}.yaml").write_text(
                         yaml.safe_dump(data, sort_keys=False))
@@ -392,6 +402,9 @@ def run_campaign(c: Campaign, pool: Any, progress: Callable[[str, int, int], Non
     summary = stats.summarise(joined, c.algorithms)
     summary["seed"] = c.seed
     summary["cpus"] = os.cpu_count()
+    # scene indices the generator found no valid draw for (scenes.MAX_DRAWS tries): left
+    # out, so the campaign has that many scenes fewer than asked
+    summary["scenes_not_generated"] = sorted(not_generated, key=lambda x: x["index"])
     summary["errors"] = [{k: r[k] for k in ("scene", "algorithm", "free", "error")}
                          for r in errors(records)]
     (c.out / "summary.json").write_text(json.dumps(summary, indent=1))
