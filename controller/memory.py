@@ -17,11 +17,13 @@ object may move (static metal slowly, a person fast; ``GROWTH_M_S``).  It goes w
   four rim points) has been inside some board's field with that board reading clear of
   it by ``CLEAR_MARGIN_M``;
 - the board that saw it, still within ``SAME_ENTRY_MOVE_M`` and ``SAME_ENTRY_COS`` of the
-  pose it saw it from, reads clear of the whole cap (nothing, or something beyond the
-  cap's distance plus the uncertainty and ``CLEAR_MARGIN_M``): the same field that held
-  the object holds none now.  (The rim points lie on that field's boundary, so without
-  this rule an obstacle taken away in front of a board that stays put would be kept to
-  its timeout, and the arm off its path meanwhile.)
+  pose it saw it from and with every sample point of the cap still inside its field
+  (within ``EDGE_TOL_RAD`` of the edge) and range, reads clear of the whole cap (nothing,
+  or something beyond each point's distance plus the uncertainty and ``CLEAR_MARGIN_M``):
+  the same field that held the object holds none now.  A board whose own motion carried
+  the cap out of its field clears nothing this way.  (The rim points lie on that field's
+  boundary, so without this rule an obstacle taken away in front of a board that stays
+  put would be kept to its timeout, and the arm off its path meanwhile.)
 - it times out (``TIMEOUT_S``), or its uncertainty passes ``MAX_UNCERTAINTY_M`` (the
   memory no longer bounds where a person may be: only the boards can say again).
 
@@ -48,6 +50,11 @@ GROWTH_M_S = np.array([0.2, 0.2, 0.003, 0.02])
 TIMEOUT_S = np.array([1.0, 2.0, 30.0, 30.0])
 MAX_UNCERTAINTY_M = 0.12
 CLEAR_MARGIN_M = 0.02
+# The clearing by the board that saw an obstacle (module docstring) counts a cap's rim,
+# which lies on that field's edge, as inside it within this much; any motion of the board
+# that carries a rim point farther out keeps the entry.
+EDGE_TOL_RAD = math.radians(1.0)
+_COS_EDGE = math.cos(CONE_HALF_ANGLE_RAD + EDGE_TOL_RAD)
 # What a reading shows is one point of an object, on the cap; the object goes on beyond
 # the field, where no board looks.  Every gap is taken this much smaller: the radius of a
 # hand or forearm (robot_iface.world's human_arm: 40 and 45 mm), a pole, a box's edge.
@@ -193,13 +200,27 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
             j = mboard[e]
             if 0 <= j < nb and dist[j] > md[e] + unc + clear_margin:
                 # the board that saw it, still where it saw it from, reads clear of the
-                # whole cap: the field that held the object holds none now
+                # whole cap: the field that held the object holds none now.  "Still
+                # where": every sample point of the cap inside its field now (the rim
+                # within EDGE_TOL_RAD of the cone's edge) and within range, so that a
+                # board whose own motion carried the cap out of its field clears nothing
                 dx = 0.0
                 dn = 0.0
                 for c in range(3):
                     dx += (P[j, c] - mp[e, c]) ** 2
                     dn += N[j, c] * mn[e, c]
-                if math.sqrt(dx) < same_move and dn > same_cos:
+                inside = math.sqrt(dx) < same_move and dn > same_cos
+                k = 0
+                while inside and k < N_SAMPLES:
+                    _sample_point(mp[e], mn[e], md[e], k, cos_h, sin_h, s)
+                    w0, w1, w2 = s[0] - P[j, 0], s[1] - P[j, 1], s[2] - P[j, 2]
+                    rho = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+                    reach = rho + unc + clear_margin
+                    inside = (rho > 1e-6 and reach < range_m and dist[j] > reach
+                              and w0 * N[j, 0] + w1 * N[j, 1] + w2 * N[j, 2]
+                              >= _COS_EDGE * rho)
+                    k += 1
+                if inside:
                     mclear[e] = ALL_CLEARED
             for k in range(N_SAMPLES):
                 if mclear[e] & (1 << k):

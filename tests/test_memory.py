@@ -102,16 +102,19 @@ def test_memory_keeps_an_obstacle_after_it_leaves_the_field_and_clears_when_seen
     assert mem.status()["memory_cleared"] == 1
 
 
-@pytest.mark.parametrize("moved_m, reading, cleared", [
-    (0.0, math.inf, True),     # the same board, where it was, reads nothing: gone
-    (0.01, 0.19, True),        # 10 mm back, it reads something beyond the cap: gone
-    (0.0, 0.11, False),        # it reads something within the cap's margin: kept
-    (0.05, math.inf, False),   # it moved 50 mm sideways: its field is not the same one
+@pytest.mark.parametrize("move, reading, cleared", [
+    ("none", math.inf, True),         # the same board, where it was, reads nothing: gone
+    ("back 10 mm", 0.19, True),       # from 10 mm back it reads something beyond: gone
+    ("none", 0.121, False),           # something just within the cap's margin: kept
+    ("side 5 mm", math.inf, False),   # its own motion carried the rim out of its field
+    ("turn 5 deg", math.inf, False),  # likewise, turned
+    ("side 50 mm", math.inf, False),  # not the same field at all
 ])
-def test_the_board_that_saw_it_clears_it_from_where_it_saw_it(moved_m, reading, cleared):
+def test_the_board_that_saw_it_clears_it_from_where_it_saw_it(move, reading, cleared):
     """docs/controller.md, "Obstacle memory": an obstacle taken away in front of a board
     that stays put is cleared by that board's clear reading (the cap's rim lies on its
-    field's boundary, which the sample-point rule alone never counts as covered)."""
+    field's boundary, which the sample-point rule alone never counts as covered); a board
+    that moved so that the cap is no longer all in its field clears nothing that way."""
     mem = ObstacleMemory(11)
     P, N = _board(0, np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0]))
     d = np.full(11, np.inf)
@@ -120,15 +123,21 @@ def test_the_board_that_saw_it_clears_it_from_where_it_saw_it(moved_m, reading, 
     mem.update(0.0, P, N, d, mat, np.zeros(11))
     side = np.cross(N[9], [0.0, 0.0, 1.0])
     side /= np.linalg.norm(side)
-    P2 = P.copy()
-    P2[9] = P[9] + (side if moved_m == 0.05 else -N[9]) * moved_m
+    P2, N2 = P.copy(), N.copy()
+    if move == "back 10 mm":
+        P2[9] = P[9] - 0.01 * N[9]
+    elif move.startswith("side"):
+        P2[9] = P[9] + side * (0.005 if move == "side 5 mm" else 0.05)
+    elif move == "turn 5 deg":
+        a = math.radians(5.0)
+        N2[9] = math.cos(a) * N[9] + math.sin(a) * side
     d2 = np.full(11, np.inf)
     d2[9] = reading
-    n_left = mem.update(0.5, P2, N, d2, mat, np.zeros(11))
-    if reading < 0.2 and not cleared:
-        assert n_left >= 1 and mem.status()["memory_cleared"] == 0
-    else:
-        assert (mem.status()["memory_cleared"] >= 1) == cleared, mem.status()
+    n_left = mem.update(0.5, P2, N2, d2, mat, np.zeros(11))
+    # a reading within the detection limit is stored as an entry of its own: count the
+    # old one, cleared or not
+    assert (mem.status()["memory_cleared"] >= 1) == cleared, (move, mem.status())
+    assert n_left >= (0 if cleared else 1)
 
 
 def test_a_board_that_reads_the_obstacle_closer_does_not_clear_it():
