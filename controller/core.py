@@ -146,6 +146,8 @@ class ControllerCore:
         self.use_memory = (alg == MEMORY_METHOD or (alg == FULL_METHOD
                                                     and cfg.controller.obstacle_memory)) \
             if memory is None else bool(memory)
+        if alg == MEMORY_METHOD and not self.use_memory:
+            raise ValueError(f"memory=False contradicts algorithm {alg!r}")
         self.memory: ObstacleMemory | None = None
         self.links: LinkConstraints | None = None
         self.stuck: StuckMonitor | None = None

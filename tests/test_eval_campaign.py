@@ -179,7 +179,8 @@ def test_a_scene_that_cannot_be_generated_is_counted_and_the_campaign_goes_on(tm
 
     def generate(seed, index, cfg=None):
         if index == 1:
-            raise RuntimeError(f"gen-{seed}-0001: no valid obstacles in 40 draws")
+            raise campaign.scenegen.SceneGenerationError(
+                f"gen-{seed}-0001: no valid obstacles in 40 draws")
         return real(seed, index, cfg)
 
     monkeypatch.setattr(campaign.scenegen, "generate", generate)

@@ -86,8 +86,9 @@ def test_random_frames_never_raise_and_are_all_accounted_for() -> None:
                     # a change of the controller's bus state (error passive, bus-off, and
                     # the first well-formed frame after a bus-off) is every board's health
                     # (docs/gateway.md, "CAN link: down, bus-off, error frames")
+                    assert gw.bus_state != bus_before, (key, m)
                     assert payload["bus_state"] == gw.bus_state, (key, m)
-                    assert len(out) == len(cfg.board_ids), (key, m)
+                    assert sorted(p["board"] for _, p in out) == sorted(cfg.board_ids)
                 else:
                     assert kind is not None and payload["board"] == kind[1], (key, m)
             rejected_with_output += bool(out)

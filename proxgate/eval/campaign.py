@@ -165,7 +165,7 @@ def _scene(task: dict[str, Any]) -> dict[str, Any]:
     import_quietly("pybullet")
     try:
         data = scenegen.generate(task["seed"], task["index"])
-    except RuntimeError as e:  # no valid draw for this index: counted, the campaign goes on
+    except scenegen.SceneGenerationError as e:  # no valid draw: counted, the campaign goes on
         return {"kind": "scene", "index": task["index"], "error": str(e)}
     return {"kind": "scene", "index": task["index"], "data": data}
 

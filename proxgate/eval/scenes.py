@@ -35,6 +35,12 @@ from robot_iface.world import OpenLoopPath, parse_scenario, quat_from_rpy
 
 REAL_TEST_M = 0.100
 START_CLEAR_M = 0.200
+
+
+class SceneGenerationError(RuntimeError):
+    """No valid scene for this (seed, index) within the generator's draws."""
+
+
 MAX_DRAWS = 40
 SPEED_RANGE = (0.3, 1.0)
 SPEED_BANDS = ((0.3, 0.5, "0.3-0.5"), (0.5, 0.75, "0.5-0.75"), (0.75, 1.0001, "0.75-1.0"))
@@ -121,7 +127,7 @@ def _task(rng: np.random.Generator, kin: _Kin, q_lo: np.ndarray, q_hi: np.ndarra
                 break
         if ok:
             return [[round(x, 4) for x in q] for q in wps]
-    raise RuntimeError("no reachable pick-and-place task drawn in 200 tries")
+    raise SceneGenerationError("no reachable pick-and-place task drawn in 200 tries")
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -316,7 +322,7 @@ def generate(seed: int, index: int, cfg: cfgmod.Config | None = None) -> dict[st
             for k in bad:
                 obstacles[k] = _obstacle(rng, f"o{k}", path, kin, moving)
         else:
-            raise RuntimeError(f"{name}: no valid obstacles in {MAX_DRAWS} draws")
+            raise SceneGenerationError(f"{name}: no valid obstacles in {MAX_DRAWS} draws")
     per = [{"name": o["name"], "material": o["material"], "shape": o["shape"],
             "motion": _motion_tag(o), **o["_tags"],
             "open_loop_min_gap_mm": round(1000.0 * max(check[o["name"]]["min_gap_m"], 0.0), 1),
