@@ -125,20 +125,22 @@ def _overshoot(algorithm: str, sc: dict[str, Any], ticks: int) -> tuple[float, i
 def _check_no_overshoot(algorithm: str) -> None:
     braked: list[int] = []   # per draw: 1 if it reached a limit (braking or near)
 
-    # derandomize: the same six draws on every run, so that the test-power check below
-    # judges the law, not the luck of the draw (random draws failed it now and then)
-    @settings(max_examples=6, deadline=None, database=None, derandomize=True,
-              suppress_health_check=[HealthCheck.too_slow])
-    @given(sc=scenario())
-    def run(sc: dict[str, Any]) -> None:
+    def check(sc: dict[str, Any]) -> None:
         worst, braking = _overshoot(algorithm, sc, 150)
         assert worst <= 1e-9, f"a joint went {worst} rad past its position limit"
         # test power: the core braked for a limit, or a joint came within 0.02 rad of one
         # (neo brakes with its own joint-limit dampers, which the core does not report)
         braked.append(int(braking > 0 or worst >= -0.02))
-    run()
-    # the runs did drive joints into their limits (else the property says nothing); the
-    # `stop` baseline stops at the first near reading, `ssm` scales its speed to the
+
+    # six random draws (new ones every run) for the property, then six fixed ones
+    # (derandomize) whose test-power check judges the law, not the luck of the draw
+    common = {"max_examples": 6, "deadline": None, "database": None,
+              "suppress_health_check": [HealthCheck.too_slow]}
+    settings(**common)(given(sc=scenario())(check))()
+    braked.clear()
+    settings(**common, derandomize=True)(given(sc=scenario())(check))()
+    # the fixed draws did drive joints into their limits (else the property says nothing);
+    # the `stop` baseline stops at the first near reading, `ssm` scales its speed to the
     # separation (to zero within its protective distance) and `neo`'s obstacle dampers
     # hold it back from these draws' targets (1 of the 6 reaches a limit), so their runs
     # rarely reach one (the zero-overshoot assertion above still holds for them)

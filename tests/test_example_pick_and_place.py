@@ -34,8 +34,9 @@ def test_pick_and_place_cycle_against_the_realtime_sim(procs: ProcessManager, ro
     assert r.returncode == 0, r.stdout + r.stderr
     lines = r.stdout.splitlines()
     moves = ("lift", "carry over", "place", "back", "pick")
-    assert [re.match(r"cycle 1 (.+?): succeeded in [0-9.]+ s", ln).group(1)
-            for ln in lines] == list(moves), r.stdout
+    got = [re.match(r"cycle 1 (.+?): succeeded in [0-9.]+ s", ln) for ln in lines]
+    assert [m.group(1) if m else ln for m, ln in zip(got, lines, strict=True)] \
+        == list(moves), r.stdout
     # the box between the poses is in the wrist's way on the carry: the controller
     # held back (eq. 19 / eqs. 16-17 active) and still got there
     carry = next(ln for ln in lines if ln.startswith("cycle 1 carry over"))
