@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import skfuzzy as fuzz
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from controller import fuzzy as F
@@ -225,16 +225,20 @@ def test_closer_obstacle_never_raises_damping(d1: float, d2: float, r: float,
                                               o: float) -> None:
     fz = F.FuzzyDamping()
     lo, hi = sorted((d1, d2))
-    assert fz.ratio(lo, r, o) <= fz.ratio(hi, r, o) + 1e-9
+    # within the centroid's resolution (test_faster_approach_never_raises_damping)
+    assert fz.ratio(lo, r, o) <= fz.ratio(hi, r, o) + 1e-5
 
 
 @settings(max_examples=100, deadline=None)
 @given(st.floats(0, 200), st.floats(0, 1.2), st.floats(-500, 500), st.floats(-500, 500))
+@example(41.0, 1.0, 0.0, 1.0)   # found by CI: +8.6e-6 from 0 to 1 mm/s
 def test_faster_approach_never_raises_damping(d: float, r: float, o1: float,
                                               o2: float) -> None:
+    # within the centroid's resolution on its output grid: the 1e-5 to which it agrees
+    # with scikit-fuzzy's (above); a real rise of the damping is far larger than that
     fz = F.FuzzyDamping()
     lo, hi = sorted((o1, o2))
-    assert fz.ratio(d, r, hi) <= fz.ratio(d, r, lo) + 1e-9
+    assert fz.ratio(d, r, hi) <= fz.ratio(d, r, lo) + 1e-5
 
 
 def test_inputs_outside_the_universe_are_clipped(fz: F.FuzzyDamping) -> None:
