@@ -234,8 +234,13 @@ def assert_within_acceleration(msgs: list[dict], decelerating: bool = False) -> 
 
 
 def check_controlled_stop(cell: Cell, t_fault: float, reason_part: str,
-                          hold_s: float = 0.4) -> None:
-    """From t_fault: stopping (decelerating within the limit), then stopped, zero, held."""
+                          hold_s: float = 0.4, also: tuple[str, ...] = ()) -> None:
+    """From t_fault: stopping (decelerating within the limit), then stopped, zero, held.
+
+    ``also``: faults injected at the same time.  Which one the controller sees first
+    depends on delivery (a backlog of joint states delivered late counts from arrival,
+    a board's proximity from its frame's reception), so the first halt may name any of
+    them; while held, the reason names all of them."""
     try:
         wait_until(lambda: (c := cell.last_cmd()) is not None and c["mode"] == "stopped",
                    3.0, "mode stopped")
@@ -256,7 +261,8 @@ def check_controlled_stop(cell: Cell, t_fault: float, reason_part: str,
     assert t_halt - msgs[0]["t_pub"] < 1.0
     halted = msgs[first_halt:]
     assert all(m["mode"] in ("stopping", "stopped") for m in halted)
-    assert reason_part in halted[0]["reason"], halted[0]["reason"]
+    assert any(r in halted[0]["reason"] for r in (reason_part, *also)), halted[0]["reason"]
+    assert all(r in halted[-1]["reason"] for r in (reason_part, *also)), halted[-1]["reason"]
     i_stopped = next(i for i, m in enumerate(halted) if m["mode"] == "stopped")
     speed = max(map(abs, msgs[first_halt - 1]["qd"]))
     assert speed > 0.25  # it was moving, too fast to stop within one tick
@@ -332,7 +338,7 @@ class TestFailSafe:
         t_fault = time.monotonic()
         cell.joint_on = False
         cell.prox_on.discard(2)
-        check_controlled_stop(cell, t_fault, "joint state")
+        check_controlled_stop(cell, t_fault, "joint state", also=("board 2 proximity stale",))
         cell.joint_on = True  # joint state back, board 2 still silent
         time.sleep(0.4)
         last = cell.last_cmd()
