@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
+import sys
 import threading
 from typing import Any
 
@@ -64,3 +66,26 @@ class StopFlag:
 
     def wait(self, timeout: float | None = None) -> bool:
         return self._ev.wait(timeout)
+
+
+# Set by a supervisor (``proxgate sim --realtime``'s stack) in its children's environment:
+# the supervisor's pid, so that a child it can no longer stop stops by itself.
+PARENT_ENV = "PROXGATE_DIE_WITH_PARENT"
+
+
+def die_with_parent() -> None:
+    """When ``PROXGATE_DIE_WITH_PARENT`` names this process's parent: have the kernel send
+    SIGTERM when the parent dies (Linux ``PR_SET_PDEATHSIG``), so that a supervisor that
+    is killed (SIGKILL, a crash) leaves no process behind that could go on commanding the
+    arm.  Parent already gone: exit at once."""
+    want = os.environ.pop(PARENT_ENV, None)  # not for our own children
+    if not want or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0) != 0:
+        return  # not available: the supervisor's own close stops us
+    if str(os.getppid()) != want:  # it died before the call: nobody is left to stop us
+        os.kill(os.getpid(), signal.SIGTERM)

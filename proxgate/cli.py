@@ -12,6 +12,7 @@ import importlib
 import sys
 
 from common.config import ConfigError
+from common.process import die_with_parent
 from proxgate import __version__
 
 # name -> (module, one-line help)
@@ -62,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         chosen = None
     parser = build_parser(chosen)
     args = parser.parse_args(argv)
+    die_with_parent()
     try:
         return int(args._run(args) or 0)
     except ConfigError as e:

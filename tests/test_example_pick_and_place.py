@@ -3,6 +3,7 @@ pick-and-place cycle of goals, each of which must succeed on the simulated arm."
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import yaml
 from conftest import ProcessManager, proxgate_argv
+from test_supervision import wait_gone
 
 from common.config import REPO_ROOT
 
@@ -25,7 +27,7 @@ def test_pick_and_place_cycle_against_the_realtime_sim(procs: ProcessManager, ro
     sc["config"]["sensors"] = {"stale_periods": 10}
     sc["config"]["trajectory"]["stuck_timeout_s"] = 20.0
     (tmp_path / "scene.yaml").write_text(yaml.safe_dump(sc))
-    procs.start("sim", proxgate_argv(
+    sim = procs.start("sim", proxgate_argv(
         "sim", "--realtime", "--router", router, "--scenario", str(tmp_path / "scene.yaml"),
         "--duration", "600"))
     r = subprocess.run([sys.executable, str(REPO_ROOT / "examples" / "pick_and_place.py"),
@@ -41,3 +43,23 @@ def test_pick_and_place_cycle_against_the_realtime_sim(procs: ProcessManager, ro
     # held back (eq. 19 / eqs. 16-17 active) and still got there
     carry = next(ln for ln in lines if ln.startswith("cycle 1 carry over"))
     assert "slowed" in carry, carry
+    # SIGTERM to the sim (as systemd or a test stops it) stops every process of its stack
+    children = children_of(sim.pid)
+    assert len(children) >= 5, children   # can-hub, robot, firmware-sim, gateway, controller
+    sim.stop(timeout=60)
+    left = [c for c in children if not wait_gone(c, 15.0)]
+    assert not left, f"processes left running after the sim stopped: {left}"
+
+
+def children_of(pid: int) -> list[int]:
+    """Pids whose parent is ``pid``, from the kernel's process table."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(d))
+            except (FileNotFoundError, ProcessLookupError):
+                pass
+    return out

@@ -88,6 +88,18 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ConfigError("--touch-force", "touch_force", "a force >= 0 N", args.touch_force)
 
 
+def _close_stack_on_sigterm() -> None:
+    """SIGTERM ends a real-time run as Ctrl-C does: the stack's ``close`` stops every
+    process (controller first) instead of the default action leaving them running."""
+    import signal
+
+    def on_term(*_: object) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # let the close finish
+        raise SystemExit(128 + signal.SIGTERM)
+
+    signal.signal(signal.SIGTERM, on_term)
+
+
 def run_one(args: argparse.Namespace, scenario_ref: str, algorithm: str | None,
             speed: float | None, plot_dir: str | None = None) -> RunResult:
     from robot_iface.world import load_scenario, scenario_config
@@ -99,6 +111,8 @@ def run_one(args: argparse.Namespace, scenario_ref: str, algorithm: str | None,
     from proxgate.sim.lockstep import run_lockstep
     if args.realtime:
         from proxgate.sim.realtime import run_realtime
+
+        _close_stack_on_sigterm()
 
         result, log = run_realtime(cfg, scenario, seed=args.seed, duration_s=args.duration,
                                    gui=args.gui, touch_force_n=args.touch_force,

@@ -45,6 +45,7 @@ import yaml
 from common import config as cfgmod
 from common import topics
 from common.config import Config
+from common.process import PARENT_ENV
 from proxgate.sim.metrics import TOUCH_FORCE_N, RunLog, RunResult, summarise
 
 #: Processes in start order (stopped in the reverse order).
@@ -349,7 +350,9 @@ class Stack:
         self.history: list[Proc] = []
         self.session: Any = None
         self.capture: Capture | None = None
-        self.env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1",
+                    # killed without closing the stack: the processes stop by themselves
+                    PARENT_ENV: str(os.getpid())}
         if self.hub_dir is not None:
             self.env["PROXGATE_CANHUB_DIR"] = str(self.hub_dir)
 
