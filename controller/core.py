@@ -429,6 +429,10 @@ class ControllerCore:
         kin.update(q)
         return np.vstack([kin.tcp_position()[None, :], kin.sensor_positions()])
 
+    def _tcp_twist_jacobian(self, q: np.ndarray, local: bool) -> np.ndarray:
+        self.kin.update(q)
+        return self.kin.tcp_twist_jacobian(local)
+
     @property
     def q_meas(self) -> np.ndarray | None:
         """The latest measured joint positions (None before the first joint state)."""

@@ -190,5 +190,15 @@ class Kinematics:
         return np.array(pin.getFrameJacobian(self.model, self.data, fid,
                                              pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3])
 
+    def tcp_twist_jacobian(self, local: bool = False) -> np.ndarray:
+        """pinocchio's 6-D Jacobian (6, 6) of the TCP frame at the last q: rows (v, omega)
+        of the frame's origin, in world axes (``LOCAL_WORLD_ALIGNED``) or, ``local``, in
+        the TCP frame's own axes (``LOCAL``).  For a streamed twist reference."""
+        self._check()
+        fid = self.model.getFrameId(self.tcp_frame)
+        pin.updateFramePlacement(self.model, self.data, fid)
+        rf = pin.ReferenceFrame.LOCAL if local else pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        return np.array(pin.getFrameJacobian(self.model, self.data, fid, rf))
+
     def sensor_frame_name(self, board_id: int) -> str:
         return f"{SENSOR_FRAME_PREFIX}{board_id}"

@@ -380,22 +380,46 @@ class TaskManager:
         return msg
 
 
-class StreamedReference:
-    """A joint-velocity reference streamed by an external program (``task/reference``),
-    integrated into the admittance's equilibrium ``x0(t)`` (eq. 2): the core samples it
-    as it samples a planned ``JointTrajectory``, so the same admittance, tank, fuzzy
-    damping and QP act on it.
+def damped_pinv_apply(J: np.ndarray, x: np.ndarray, eps: float, lam_max: float) -> np.ndarray:
+    """J^+ x by damped least squares, damped only below the singular value ``eps``
+    (StreamedReference)."""
+    U, sv, Vt = np.linalg.svd(J)
+    s_min = float(sv[-1])
+    lam2 = (1.0 - (s_min / eps) ** 2) * lam_max ** 2 if s_min < eps else 0.0
+    return Vt.T @ ((sv / (sv * sv + lam2)) * (U.T @ x))
 
-    The streamed velocity is followed within ``a_max`` per joint (eq. 18's limit) and
-    ``qd_max``; a joint's reference stops at its limit.  No message for ``timeout_s``
-    (``trajectory.reference_timeout_s``): the target becomes zero and the reference
-    decelerates to rest at ``a_max`` (a controlled stop), until messages come again.
+
+class StreamedReference:
+    """A reference streamed by an external program (``task/reference``): a joint velocity
+    ``qd`` or a TCP twist ``twist`` (as MoveIt Servo's users stream either), integrated
+    into the admittance's equilibrium ``x0(t)`` (eq. 2): the core samples it as it
+    samples a planned ``JointTrajectory``, so the same admittance, tank, fuzzy damping
+    and QP act on it.
+
+    A twist (v [m/s], omega [rad/s] of the TCP frame's origin, in world axes or, with
+    ``frame: tool``, the TCP's own) becomes a joint velocity at the reference's pose by
+    damped least squares with the damping only near a singularity (Nakamura and
+    Hanafusa 1986; Chiaverini 1997): qd = sum_i s_i / (s_i^2 + l^2) v_i u_i^T twist over
+    the singular values s_i of the 6-D Jacobian, l^2 = (1 - (s_min / eps)^2) l_max^2
+    below s_min = ``TWIST_EPS``, else 0.  Exact away from singularities; near one the
+    TCP follows the twist only approximately and no joint exceeds
+    |twist| / (2 l_max).
+    The velocity is followed within ``a_max`` per joint (eq. 18's limit) and ``qd_max``
+    (scaled into it, direction kept); a joint's reference stops at its limit.  No
+    message for ``timeout_s`` (``trajectory.reference_timeout_s``): the target becomes
+    zero and the reference decelerates to rest at ``a_max`` (a controlled stop), until
+    messages come again.
     """
+
+    FRAMES = ("world", "tool")
+    TWIST_EPS = 0.05     # smallest singular value below which damping sets in
+    TWIST_LAMBDA = 0.1   # the damping at a singularity (l_max)
 
     def __init__(self, points_fn: Any, q_lower: Sequence[float], q_upper: Sequence[float],
                  qd_max: Sequence[float], a_max: float, timeout_s: float,
-                 stream_id: str = "stream") -> None:
+                 stream_id: str = "stream", twist_jacobian_fn: Any = None) -> None:
         self._points_fn = points_fn
+        self._twist_jacobian_fn = twist_jacobian_fn
         self.q_lower = np.asarray(q_lower, float)
         self.q_upper = np.asarray(q_upper, float)
         self.qd_max = np.asarray(qd_max, float)
@@ -405,7 +429,9 @@ class StreamedReference:
         self.duration = math.inf
         self.arrivals = (0.0, math.inf)
         self.target = np.zeros(6)
-        self.qd_in = np.zeros(6)       # latest streamed velocity
+        self.qd_in = np.zeros(6)       # latest streamed joint velocity
+        self.twist_in: np.ndarray | None = None  # or latest streamed twist
+        self.twist_local = False
         self.t_msg: float | None = None
         self.stale = True
         self.q = np.zeros(6)
@@ -419,20 +445,52 @@ class StreamedReference:
         try:
             if not isinstance(msg, dict) or msg.get("v") != topics.SCHEMA_VERSION:
                 raise topics.PayloadError("not a version 1 payload")
-            qd = np.asarray(topics.finite_vector(msg, "qd", 6))
+            if ("qd" in msg) == ("twist" in msg):
+                raise topics.PayloadError("expected exactly one of qd and twist")
+            twist = None
+            if "twist" in msg:
+                if self._twist_jacobian_fn is None:
+                    raise topics.PayloadError("twist: not supported here")
+                twist = np.asarray(topics.finite_vector(msg, "twist", 6))
+                frame = msg.get("frame", "world")
+                if frame not in self.FRAMES:
+                    raise topics.PayloadError(f"frame: expected one of {self.FRAMES}, "
+                                              f"got {frame!r}")
+            else:
+                if "frame" in msg:
+                    raise topics.PayloadError("frame: only with twist")
+                qd = np.asarray(topics.finite_vector(msg, "qd", 6))
         except topics.PayloadError as e:
             return str(e)
-        # Over the joint speed limit: scaled into it, direction kept.
-        s = float(np.max(np.abs(qd) / self.qd_max))
-        self.qd_in = qd / s if s > 1.0 else qd
+        if twist is None:
+            self.twist_in = None
+            self.qd_in = self._scaled(qd)
+        else:
+            self.twist_in, self.twist_local = twist, frame == "tool"
         self.t_msg = float(t)
         self.received += 1
         return ""
 
+    def _scaled(self, qd: np.ndarray) -> np.ndarray:
+        """Over the joint speed limit: scaled into it, direction kept."""
+        s = float(np.max(np.abs(qd) / self.qd_max))
+        return qd / s if s > 1.0 else qd
+
+    def joint_velocity_for_twist(self, q: np.ndarray) -> np.ndarray:
+        """The latest twist as a joint velocity at ``q`` (damped least squares)."""
+        J = np.asarray(self._twist_jacobian_fn(np.asarray(q, float).copy(), self.twist_local))
+        return self._scaled(damped_pinv_apply(J, self.twist_in, self.TWIST_EPS,
+                                              self.TWIST_LAMBDA))
+
     def tick(self, t: float) -> None:
         """Before the core's tick at ``t``: the target velocity (zero when stale)."""
         self.stale = self.t_msg is None or t - self.t_msg > self.timeout_s
-        self.target = np.zeros(6) if self.stale else self.qd_in
+        if self.stale:
+            self.target = np.zeros(6)
+        elif self.twist_in is None:
+            self.target = self.qd_in
+        else:
+            self.target = self.joint_velocity_for_twist(self.q)
 
     def age(self, t: float) -> float | None:
         return None if self.t_msg is None else t - self.t_msg
@@ -476,7 +534,9 @@ class TaskRunner:
         self.core = core
         self.mgr = TaskManager(limits)
         self.stream = StreamedReference(core._points, core.q_lower, core.q_upper,
-                                        core.qd_max, core.a_joint, reference_timeout_s)
+                                        core.qd_max, core.a_joint, reference_timeout_s,
+                                        twist_jacobian_fn=getattr(core, "_tcp_twist_jacobian",
+                                                                  None))
         self.streaming = False
         self.stream_dropped = 0
         self._stream_status: tuple[str, str] | None = None

@@ -1,10 +1,10 @@
 """``proxgate.client``: drive a proxgate robot from a Python program (docs/client.md).
 
 Connects to the robot's zenoh router, sends goals (``task/goal``) and waits for their
-outcome on ``task/status``, streams a joint-velocity reference (``task/reference``),
-cancels (``task/cancel``), re-arms (``robot/rearm``), and keeps the latest proximity,
-health, joint state, robot status and controller status.  Every payload is the public
-interface of docs/topics.md; this module only packs and waits.
+outcome on ``task/status``, streams a joint-velocity or TCP-twist reference
+(``task/reference``), cancels (``task/cancel``), re-arms (``robot/rearm``), and keeps the
+latest proximity, health, joint state, robot status and controller status.  Every payload
+is the public interface of docs/topics.md; this module only packs and waits.
 
     from proxgate.client import Client
 
@@ -294,6 +294,15 @@ class Client:
         self._pub_ref.put(topics.dumps({
             "v": topics.SCHEMA_VERSION, "seq": next(self._ref_seq), "t_pub": time.time(),
             "qd": [float(x) for x in qd]}))
+
+    def stream_twist(self, twist: Sequence[float], frame: str = "world") -> None:
+        """One TCP-twist reference of a stream (``task/reference``): ``(vx, vy, vz)`` [m/s]
+        of the TCP frame's origin and ``(wx, wy, wz)`` [rad/s], in world axes or, with
+        ``frame="tool"``, the TCP's own; send them at your own rate, faster than
+        ``trajectory.reference_timeout_s`` (0.1 s)."""
+        self._pub_ref.put(topics.dumps({
+            "v": topics.SCHEMA_VERSION, "seq": next(self._ref_seq), "t_pub": time.time(),
+            "twist": [float(x) for x in twist], "frame": frame}))
 
     def rearm(self) -> None:
         """Ask the robot to re-arm (``robot/rearm``; UR backends): after a protective

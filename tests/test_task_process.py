@@ -160,6 +160,38 @@ def test_stream_then_stale_stream_stops(stack: realtime.Stack, client: Client) -
     assert client.cancel()["accepted"]
 
 
+def test_twist_stream_moves_the_tcp_then_stale_stream_stops(stack: realtime.Stack,
+                                                             client: Client) -> None:
+    # 1 s of 5 cm/s up in world axes; the oracle is tool0's placement from pinocchio's
+    # forward kinematics of the URDF at the measured joints (pybullet).
+    import pinocchio as pin
+
+    from common.robot_model import ur10_urdf_path
+
+    model = pin.buildModelFromUrdf(str(ur10_urdf_path()))
+    data, fid = model.createData(), model.getFrameId("tool0")
+
+    def tcp() -> np.ndarray:
+        pin.framesForwardKinematics(model, data, measured_q(client))
+        return data.oMf[fid].translation.copy()
+
+    client.wait_ready(30.0)
+    p0 = tcp()
+    t_end = time.monotonic() + 1.0
+    while time.monotonic() < t_end:      # 50 Hz, the client's own rate
+        client.stream_twist([0.0, 0.0, 0.05, 0.0, 0.0, 0.0])
+        time.sleep(0.02)
+    s = client.stream_status()
+    assert s is not None and s.get("stream") and s["status"] in ("active", "slowed"), s
+    time.sleep(1.0)                      # no more references: controlled stop
+    d = tcp() - p0
+    assert 0.03 < d[2] < 0.07 and np.hypot(d[0], d[1]) < 0.01, d
+    s = client.stream_status()
+    assert s["status"] == "stopped" and s["reason"].startswith("reference stale"), s
+    assert np.max(np.abs(client.joint_state()["qd"])) < 0.01
+    assert client.cancel()["accepted"]
+
+
 def test_robot_not_running_rejects_goals(stack: realtime.Stack, client: Client) -> None:
     stack.stop_process("robot")
     time.sleep(1.0)

@@ -352,13 +352,116 @@ def test_reference_payloads_checked() -> None:
     assert topics.SCHEMA_VERSION == 1
 
 
+def _twist_stream() -> tuple[Any, Any]:
+    """A StreamedReference wired to the controller core's TCP Jacobian, as TaskRunner does
+    it, and the UR10's tool0 placement from pinocchio on the URDF itself (the oracle)."""
+    import pinocchio as pin
+
+    from common.robot_model import ur10_urdf_path
+    from controller.core import ControllerCore
+    from controller.tasks import StreamedReference
+
+    cfg = load(None, {"trajectory": {"waypoints": [Q0, Q0]}})
+    core = ControllerCore(cfg)
+    s = StreamedReference(core._points, core.q_lower, core.q_upper, core.qd_max,
+                          core.a_joint, 0.1, twist_jacobian_fn=core._tcp_twist_jacobian)
+    model = pin.buildModelFromUrdf(str(ur10_urdf_path()))
+    data = model.createData()
+    fid = model.getFrameId("tool0")
+
+    def tool0(q: np.ndarray) -> Any:
+        pin.framesForwardKinematics(model, data, np.asarray(q, float))
+        return data.oMf[fid].copy()
+    return s, tool0
+
+
+def _run_stream(s: Any, msg: dict, q0: list[float], seconds: float) -> np.ndarray:
+    s.reset(np.array(q0))
+    t = 0.0
+    for _ in range(round(seconds / 0.008)):
+        assert s.on_message(msg, t) == ""
+        t += 0.008
+        s.tick(t)
+        s.sample(t)
+    return s.q.copy()
+
+
+@pytest.mark.parametrize("twist", [
+    [0.0, 0.0, 0.05, 0.0, 0.0, 0.0],        # 5 cm/s up
+    [0.04, -0.03, 0.0, 0.0, 0.0, 0.0],      # across, in the plane
+    [0.0, 0.0, 0.0, 0.0, 0.0, 0.2],         # turn about the world z, TCP origin fixed
+])
+def test_world_twist_moves_the_tcp_as_asked(twist: list[float]) -> None:
+    # The oracle is rigid-body kinematics: tool0's displacement, from pinocchio's forward
+    # kinematics of the URDF, after 1 s of a constant twist at a pose far from singular.
+    import pinocchio as pin
+
+    s, tool0 = _twist_stream()
+    q = _run_stream(s, {"v": 1, "twist": twist}, Q0, 1.0)
+    a, b = tool0(np.array(Q0)), tool0(q)
+    v, w = np.array(twist[:3]), np.array(twist[3:])
+    # 1 s at the twist, less the ramp-up within eq. 18's 8 rad/s^2 (a few ms)
+    assert np.linalg.norm(b.translation - a.translation - v) < 0.02 * max(
+        np.linalg.norm(v), 0.05) + 0.5e-3
+    rot = pin.log3(b.rotation @ a.rotation.T)      # world-axes rotation taken
+    assert np.linalg.norm(rot - w) < 0.02 * max(np.linalg.norm(w), 0.1) + 1e-3
+
+
+def test_tool_twist_is_in_the_tcp_axes() -> None:
+    import pinocchio as pin
+
+    s, tool0 = _twist_stream()
+    # 3 cm/s along the tool's own z (the approach axis), and 0.2 rad/s about it
+    q = _run_stream(s, {"v": 1, "twist": [0, 0, 0.03, 0, 0, 0.2], "frame": "tool"}, Q0, 1.0)
+    a, b = tool0(np.array(Q0)), tool0(q)
+    z0 = a.rotation[:, 2]
+    moved = b.translation - a.translation
+    assert abs(moved @ z0 - 0.03) < 1e-3 and np.linalg.norm(moved - (moved @ z0) * z0) < 1e-3
+    rot = pin.log3(a.rotation.T @ b.rotation)      # tool-axes rotation taken
+    assert np.linalg.norm(rot - [0, 0, 0.2]) < 4e-3
+
+
+def test_twist_at_a_wrist_singularity_stays_bounded() -> None:
+    # wrist 2 at 0: wrist 1's and wrist 3's axes align, the 6-D Jacobian loses rank.  A
+    # damped least-squares step s / (s^2 + l^2) is at most 1 / (2 l) (l = 0.1): no joint
+    # is asked more than |twist| / 0.2, however the twist points.
+    from controller.tasks import damped_pinv_apply
+
+    s, _ = _twist_stream()
+    q_sing = np.array([0.0, -1.9, 1.9, -1.571, 0.0, 0.0])
+    J = s._twist_jacobian_fn(q_sing, False)
+    assert np.linalg.svd(J, compute_uv=False)[-1] < 1e-9
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        tw = rng.normal(size=6)
+        qd = damped_pinv_apply(J, tw, s.TWIST_EPS, s.TWIST_LAMBDA)
+        assert np.all(np.isfinite(qd)) and np.linalg.norm(qd) <= np.linalg.norm(tw) / 0.2 + 1e-9
+    # far from a singularity it is the exact inverse: J qd = twist
+    J0 = s._twist_jacobian_fn(np.array(Q0), False)
+    tw = rng.normal(size=6)
+    assert np.allclose(J0 @ damped_pinv_apply(J0, tw, s.TWIST_EPS, s.TWIST_LAMBDA), tw)
+
+
+def test_twist_payloads_checked() -> None:
+    s, _ = _twist_stream()
+    assert "exactly one of qd and twist" in s.on_message(
+        {"v": 1, "qd": [0.0] * 6, "twist": [0.0] * 6}, 0.0)
+    assert "exactly one" in s.on_message({"v": 1}, 0.0)
+    assert "twist" in s.on_message({"v": 1, "twist": [0.0, float("nan"), 0, 0, 0, 0]}, 0.0)
+    assert "frame" in s.on_message({"v": 1, "twist": [0.0] * 6, "frame": "base"}, 0.0)
+    assert "frame: only with twist" in s.on_message({"v": 1, "qd": [0.0] * 6,
+                                                     "frame": "tool"}, 0.0)
+    assert s.received == 0
+
+
 LIFT = [-0.5, -1.6, 1.9, -1.871, -1.571, 0.0]
 OVER = [0.9, -1.6, 1.9, -1.871, -1.571, 0.0]
 
 
-def _carry_past_the_box(streamed: bool) -> tuple[float, int, set[str], float]:
-    """static-metal's carry from LIFT to OVER past the metal box, as a planned goal or as
-    a streamed base-pan velocity at about the same TCP speed; (minimum ground-truth
+def _carry_past_the_box(streamed: str) -> tuple[float, int, set[str], float]:
+    """static-metal's carry from LIFT to OVER past the metal box, as a planned goal
+    (``streamed`` "") or as a streamed base pan at about the same TCP speed: a joint
+    velocity ("qd") or the TCP twist of that pan ("twist"); (minimum ground-truth
     clearance [mm] during the carry, contacts, constraints seen active, final pan).
 
     The box stands where static-metal had it before it moved onto the TCP's path (Fig.
@@ -380,11 +483,22 @@ def _carry_past_the_box(streamed: bool) -> tuple[float, int, set[str], float]:
         active: set[str] = set()
         st = cell.stack
         if streamed:
+            # the twist's application knows the path it asks for: the TCP's arc about the
+            # base axis from where the stream starts (the reference starts at the arm's
+            # pose and follows the twist, whatever the constraints do to the arm)
+            t0 = st.t
+            r0 = st.arm.tcp_position() - st.arm.link_position("shoulder_link")
             end = st.t + 12.0
             while st.arm.joint_positions()[0] < OVER[0] - 0.02 and st.t < end:
                 # the TCP is ~0.85 m from the base axis here: 0.35 rad/s ~ 0.3 m/s
-                cell.runner.on_reference({"v": 1, "seq": 0, "t_pub": st.t,
-                                          "qd": [0.35, 0, 0, 0, 0, 0]}, st.t)
+                if streamed == "qd":
+                    ref: dict[str, Any] = {"qd": [0.35, 0, 0, 0, 0, 0]}
+                else:   # the pan's twist: omega = 0.35 z, v = omega x (p(t) - the base axis)
+                    c, sn = math.cos(0.35 * (st.t - t0)), math.sin(0.35 * (st.t - t0))
+                    r = (c * r0[0] - sn * r0[1], sn * r0[0] + c * r0[1])
+                    ref = {"twist": [-0.35 * r[1], 0.35 * r[0], 0.0, 0.0, 0.0, 0.35]}
+                assert cell.runner.on_reference({"v": 1, "seq": 0, "t_pub": st.t, **ref},
+                                                st.t) == ""
                 cell.tick()
                 active |= {a.split(":")[0] for a in st.last_status.get("qp_active", [])}
             cell.tick(60)   # the stream stops: controlled stop
@@ -400,9 +514,10 @@ def _carry_past_the_box(streamed: bool) -> tuple[float, int, set[str], float]:
         cell.close()
 
 
-def test_lockstep_streamed_reference_is_constrained_as_a_planned_motion() -> None:
-    plan_mm, plan_contacts, plan_active, _ = _carry_past_the_box(streamed=False)
-    stream_mm, stream_contacts, stream_active, pan = _carry_past_the_box(streamed=True)
+@pytest.mark.parametrize("streamed", ["qd", "twist"])
+def test_lockstep_streamed_reference_is_constrained_as_a_planned_motion(streamed: str) -> None:
+    plan_mm, plan_contacts, plan_active, _ = _carry_past_the_box(streamed="")
+    stream_mm, stream_contacts, stream_active, pan = _carry_past_the_box(streamed=streamed)
     assert plan_contacts == 0 and stream_contacts == 0
     assert pan > OVER[0] - 0.05              # the stream got past the box
     # the constraints acted on both: eqs. 16-17's speed limit near the box (the planned
