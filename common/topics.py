@@ -67,6 +67,11 @@ def contacts(robot: str) -> str:
     return key(robot, "world", "contacts")
 
 
+def world_obstacles(robot: str) -> str:
+    """The simulated world's obstacles (shape, pose), for viewers (pybullet backend)."""
+    return key(robot, "world", "obstacles")
+
+
 def task_goal(robot: str) -> str:
     """Goal requests to the controller (docs/topics.md, task interface)."""
     return key(robot, "task", "goal")

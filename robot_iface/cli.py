@@ -4,7 +4,8 @@ pybullet backend: the real-time shell around :class:`robot_iface.pybullet_arm.Si
 Every 1/``controller.rate_hz`` s (absolute deadlines on the monotonic clock) it applies
 the command guard's output, steps the physics one tick, and publishes ``state/joints``;
 ``world/truth`` at ``sensors.rate_hz``, ``world/contacts`` on every tick with a contact,
-``robot/status`` at 10 Hz and at once when the watchdog state changes.  Commands from
+``robot/status`` at 10 Hz and at once when the watchdog state changes, ``world/obstacles``
+(for viewers) at 10 Hz.  Commands from
 ``cmd/joint_velocity`` are stamped on arrival and go through the
 :class:`~robot_iface.command_guard.CommandGuard` (bad ones counted and dropped; no valid
 command for ``robot_iface.command_timeout_ticks`` ticks: the arm decelerates and stops).
@@ -132,6 +133,7 @@ def run_pybullet(cfg: Config, scenario: Any, gui: bool = False,
             pub_state = session.declare_publisher(topics.joint_state(robot))
             pub_truth = session.declare_publisher(topics.world_truth(robot))
             pub_contacts = session.declare_publisher(topics.contacts(robot))
+            pub_obstacles = session.declare_publisher(topics.world_obstacles(robot))
             pub_status = session.declare_publisher(topics.robot_status(robot))
             sub = session.declare_subscriber(topics.joint_velocity_cmd(robot), on_cmd)
 
@@ -164,7 +166,7 @@ def run_pybullet(cfg: Config, scenario: Any, gui: bool = False,
             mono0 = time.monotonic()
             wall_end = None if duration_s is None else mono0 + duration_s
             next_truth = 0.0
-            next_status = mono0
+            next_status = next_obstacles = mono0
             next_wd = mono0
             last_wd_state = guard.state
             k = 0
@@ -212,6 +214,9 @@ def run_pybullet(cfg: Config, scenario: Any, gui: bool = False,
                 if now_m >= next_status or guard.state != last_wd_state:
                     last_wd_state = guard.state
                     status(t_meas)
+                if now_m >= next_obstacles:
+                    next_obstacles = max(next_obstacles + 1.0 / STATUS_HZ, now_m)
+                    pub_obstacles.put(topics.dumps(arm.obstacles_payload(t_meas)))
                     next_status = max(next_status + 1.0 / STATUS_HZ, now_m)
                 if wd_period is not None and now_m >= next_wd:
                     sdnotify.watchdog()

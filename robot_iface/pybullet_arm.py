@@ -557,6 +557,36 @@ class SimArm:
         return {"v": 1, "seq": self._next_seq("contacts"), "t_pub": t, "t_sim": self.time,
                 "contacts": [ct.as_dict() for ct in self._last_contacts]}
 
+    def obstacles_payload(self, t: float) -> dict[str, Any]:
+        """``world/obstacles`` payload: every obstacle's shape and pose now (docs/topics.md);
+        one not yet in the scene (before its ``appear_s``) is left out."""
+        out = []
+        poses = self.obstacle_poses()
+        for o in self.obstacles:
+            pos, orn = poses[o.name]
+            if float(pos[2]) <= PARKED[2] + 1.0:
+                continue
+            d: dict[str, Any] = {"name": o.name, "material": o.material, "motion": o.motion,
+                                 "shape": o.shape,
+                                 "position": [round(float(x), 5) for x in pos],
+                                 "orientation": [round(float(x), 6) for x in orn]}
+            if o.shape == "box":
+                d["size_m"] = [float(x) for x in o.size]
+            elif o.shape == "sphere":
+                d["radius_m"] = float(o.radius)
+            elif o.shape in ("cylinder", "capsule"):
+                d["radius_m"], d["length_m"] = float(o.radius), float(o.length)
+            else:  # human_arm: the capsules of _shape, in the body's frame
+                (hr, hl), (fr, fl) = o.hand, o.forearm
+                d["parts"] = [
+                    {"shape": "capsule", "radius_m": hr, "length_m": hl,
+                     "offset_m": [0.0, 0.0, 0.0]},
+                    {"shape": "capsule", "radius_m": fr, "length_m": fl,
+                     "offset_m": [0.0, 0.0, -(hl + fl) / 2.0]}]
+            out.append(d)
+        return {"v": 1, "seq": self._next_seq("obstacles"), "t_pub": t, "t_sim": self.time,
+                "obstacles": out}
+
     def obstacle_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Name -> (position, quaternion xyzw) of every obstacle now."""
         out = {}

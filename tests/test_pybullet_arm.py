@@ -394,3 +394,47 @@ def test_clearance_is_the_geometric_gap_to_the_nearest_link():
             assert distance - 0.02 <= d <= distance + 1e-4
             gaps.append(d)
     assert gaps[1] - gaps[0] == pytest.approx(0.05, abs=1e-3)
+
+
+def test_world_obstacles_payload_is_what_pybullet_collides_with():
+    # The oracle: pybullet's own collision shapes and base poses of the obstacle bodies
+    # (getCollisionShapeData: box full extents; cylinder and capsule (length, radius);
+    # sphere radius; a compound's parts with their local frames).
+    sc = scenario(
+        {"name": "block", "material": "metal", "shape": "box", "size": [0.3, 0.1, 0.2],
+         "pos": [0.5, 0.5, 0.5], "rpy": [0.0, 0.0, 0.3]},
+        {"name": "hand", "material": "human", "shape": "human_arm", "pos": [0.6, -0.4, 0.5]},
+        {"name": "cyl", "material": "plastic", "shape": "cylinder", "radius": 0.04,
+         "length": 0.3, "pos": [0.2, -0.6, 0.5]},
+        {"name": "ball", "material": "metal", "shape": "sphere", "radius": 0.05,
+         "pos": [0.9, 0.0, 0.2]},
+        {"name": "late", "material": "metal", "shape": "sphere", "radius": 0.05,
+         "pos": [0.2, 0.6, 0.5], "appear_s": 5.0})
+    with SimArm(CFG, sc) as arm:
+        msg = arm.obstacles_payload(0.0)
+        got = {o["name"]: o for o in msg["obstacles"]}
+        assert set(got) == {"block", "hand", "cyl", "ball"}   # "late" is not there yet
+        for body in arm.obstacle_ids:
+            name = arm.name_of[body]
+            if name == "late":
+                continue
+            o = got[name]
+            pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=arm.client)
+            assert np.allclose(o["position"], pos, atol=1e-5)
+            assert np.allclose(o["orientation"], orn, atol=1e-6)
+            shapes = pb.getCollisionShapeData(body, -1, physicsClientId=arm.client)
+            parts = o.get("parts") or [{**o, "offset_m": [0.0, 0.0, 0.0]}]
+            assert len(parts) == len(shapes)
+            for part, sh in zip(parts, shapes, strict=True):
+                geom, dims, local = sh[2], sh[3], sh[5]
+                assert np.allclose(part["offset_m"], local, atol=1e-9)
+                if geom == pb.GEOM_BOX:
+                    assert part["shape"] == "box" and np.allclose(part["size_m"], dims)
+                elif geom == pb.GEOM_SPHERE:
+                    assert part["shape"] == "sphere"
+                    assert part["radius_m"] == pytest.approx(dims[0])
+                else:
+                    assert (part["shape"], geom) in (("cylinder", pb.GEOM_CYLINDER),
+                                                     ("capsule", pb.GEOM_CAPSULE))
+                    assert (part["length_m"], part["radius_m"]) == pytest.approx(dims[:2])
+        assert got["hand"]["material"] == "human" and got["block"]["motion"] == "static"

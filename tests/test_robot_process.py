@@ -38,7 +38,8 @@ def scenario_file(tmp_path_factory) -> Path:
 def robot(module_procs, zenoh_router, zenoh_session, scenario_file):
     cols = {name: Collector(zenoh_session, key) for name, key in (
         ("state", topics.joint_state(ROBOT)), ("truth", topics.world_truth(ROBOT)),
-        ("status", topics.robot_status(ROBOT)), ("contacts", topics.contacts(ROBOT)))}
+        ("status", topics.robot_status(ROBOT)), ("contacts", topics.contacts(ROBOT)),
+        ("obstacles", topics.world_obstacles(ROBOT)))}
     proc = module_procs.start("robot", proxgate_argv(
         "robot", "--backend", "pybullet", "--router", zenoh_router.endpoint,
         "--scenario", str(scenario_file)))
@@ -132,6 +133,16 @@ def test_2_state_every_tick_truth_and_status(robot):
     assert st["backend"] == "pybullet" and st["scenario"] == "block-test"
     assert st["watchdog"] == "waiting" and st["guard"]["accepted"] == 0
     assert st["loop"]["ticks"] > 100
+
+    # world/obstacles at 10 Hz: the scenario's block as the file placed it
+    obs = [p for t, _, p in robot["obstacles"].items() if t > t0 + 0.2]
+    orate = (len(obs) - 1) / (obs[-1]["t_pub"] - obs[0]["t_pub"])
+    assert 7 < orate < 13, orate
+    (block,) = obs[-1]["obstacles"]
+    assert (block["name"], block["shape"], block["size_m"]) == ("block", "box", [0.1, 0.1, 0.3])
+    assert np.allclose(block["position"], [0.279, 0.287, 0.70], atol=1e-6)
+    # rpy (0, 0, 0.8): a turn of 0.8 rad about z
+    assert np.allclose(block["orientation"], [0.0, 0.0, np.sin(0.4), np.cos(0.4)], atol=1e-6)
 
 
 def test_3_moves_when_commanded(robot):
