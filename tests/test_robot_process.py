@@ -198,13 +198,16 @@ def test_5_malformed_commands_are_counted_and_do_not_move_the_arm(robot):
     q0 = _latest(robot["state"])["q"]
     def fresh() -> float:
         return _latest(robot["state"])["t_meas"]
+    first_state = robot["state"].payloads()[0]["t_meas"]
 
     bad = [
         lambda: b"\x00\x01 not json",
         lambda: (b'{"v": 1, "seq": 100000, "t_pub": 0, "qd": [NaN, 0, 0, 0, 0, 0], '
                  b'"mode": "run", "t_state": ' + repr(fresh()).encode() + b"}"),
         lambda: s.cmd([0.5, 0, 0], fresh()),                               # shape
-        lambda: s.cmd([0.5, 0, 0, 0, 0, 0], s.last_t_state, seq=s.last_seq),  # repeated
+        # a repeat of an early, accepted command (seq 0, its old state): not the newest
+        # sent one, which the guard may itself have rejected on a loaded machine
+        lambda: s.cmd([0.5, 0, 0, 0, 0, 0], first_state, seq=0),          # repeated
         lambda: s.cmd([0.5, 0, 0, 0, 0, 0], fresh() - 1.0),   # answers an old state
         lambda: s.cmd([50.0, 0, 0, 0, 0, 0], fresh()),        # far over the limit
         lambda: {**s.cmd([0.5, 0, 0, 0, 0, 0], fresh()), "v": 7},  # unknown version
