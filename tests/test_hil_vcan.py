@@ -240,11 +240,7 @@ def vcan0() -> str:
     return "vcan0"
 
 
-# The C firmware's run of this timeline did not finish within the VM's budget in the
-# session that added it (TCG, a loaded host); it is covered on vcan0 by
-# tests/test_firmware_vcan.py and against the Python firmware byte for byte natively
-# (tests/test_firmware_c.py). Issue 14 keeps the C run of this suite open.
-@pytest.fixture(scope="module", params=["python"])
+@pytest.fixture(scope="module", params=["python", "c"])
 def run(request: pytest.FixtureRequest, vcan0: str, module_procs: ProcessManager,
         zenoh_router: Router, zenoh_session: Any) -> Run:
     """One run of the whole timeline per firmware implementation (``--impl``)."""
