@@ -93,6 +93,11 @@ class Contact:
     normal: tuple[float, float, float]  # from the obstacle towards the arm
     penetration_m: float = 0.0  # depth of the compliant contact
     body_region: str | None = None  # human obstacles: the ISO/TS 15066 region
+    # who closes the gap: the arm's contact point's velocity towards the obstacle, and
+    # the obstacle's towards the arm, along the normal [m/s] (> 0: closing), at the
+    # tick's first physics step in contact
+    arm_closing_m_s: float = 0.0
+    obstacle_closing_m_s: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return {"link": self.link, "obstacle": self.obstacle, "material": self.material,
@@ -100,7 +105,9 @@ class Contact:
                 "position": [round(x, 5) for x in self.position],
                 "normal": [round(x, 5) for x in self.normal],
                 "penetration_mm": round(1000.0 * self.penetration_m, 3),
-                "body_region": self.body_region}
+                "body_region": self.body_region,
+                "arm_closing_m_s": round(self.arm_closing_m_s, 4),
+                "obstacle_closing_m_s": round(self.obstacle_closing_m_s, 4)}
 
 
 class SimArm:
@@ -286,6 +293,7 @@ class SimArm:
         self._last_contacts: list[Contact] = []
         self._touching: set[int] = set()
         self._depth_prev: dict[tuple[int, int], float] = {}
+        self._obs_prev: dict[int, np.ndarray] = {}
         self.contact_log: list[tuple[float, Contact]] = []
         for body, tr in list(self._tracks.items()):
             self._tracks[body] = ApproachTrack(tr.o)
@@ -401,8 +409,13 @@ class SimArm:
         touching: set[int] = set()
         depth_now: dict[tuple[int, int], float] = {}
         for body in self.obstacle_ids:
+            # the obstacle's velocity over this step (scripted bodies are moved by pose)
+            p_obs = np.array(pb.getBasePositionAndOrientation(body, physicsClientId=c)[0])
+            prev = self._obs_prev.get(body)
+            self._obs_prev[body] = p_obs
             if self._clearance[body][0] >= CONTACT_WATCH_M:
                 continue
+            v_obs = np.zeros(3) if prev is None else (p_obs - prev) / h
             deepest: dict[int, tuple[float, Any, Any]] = {}
             for p in pb.getClosestPoints(body, self.robot, distance=0.0, physicsClientId=c):
                 depth = -float(p[8])
@@ -422,13 +435,30 @@ class SimArm:
                 if f > 0.0:
                     pb.applyExternalForce(self.robot, link, [f * x for x in normal], pos,
                                           pb.WORLD_FRAME, physicsClientId=c)
+                if key not in best:
+                    # who closes the gap: at the tick's first step in contact (at the
+                    # contact's onset, before its force slows the arm)
+                    closing = (float(np.dot(self._point_velocity(link, pos), n_arm)),
+                               -float(np.dot(v_obs, n_arm)))
+                else:
+                    closing = (best[key].arm_closing_m_s, best[key].obstacle_closing_m_s)
                 if key not in best or f > best[key].normal_force_n:
                     o = self.obstacles[self.obstacle_ids.index(body)]
                     best[key] = Contact(self.link_names.get(link, str(link)),
                                         self.name_of[body], self.material_of[body], f,
-                                        tuple(pos), normal, depth, o.region)
+                                        tuple(pos), normal, depth, o.region, *closing)
         self._touching = touching
         self._depth_prev = depth_now
+
+    def _point_velocity(self, link: int, point: Any) -> np.ndarray:
+        """World velocity [m/s] of a point fixed to an arm link (pybullet's link state:
+        the velocity of the link's centre of mass and its angular velocity)."""
+        if link < 0:  # the base: fixed to the world
+            return np.zeros(3)
+        st = pb.getLinkState(self.robot, link, computeLinkVelocity=1,
+                             physicsClientId=self.client)
+        v, w = np.array(st[6]), np.array(st[7])
+        return v + np.cross(w, np.asarray(point, float) - np.array(st[0]))
 
     def _update_clearance(self) -> None:
         """Each obstacle's true clearance to the arm (geometry), up to the cutoff."""

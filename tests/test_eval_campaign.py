@@ -49,19 +49,20 @@ def _rec(alg, outcome, t, t_free, clr, force, encs, band="0.3-0.5"):
             "obstacles": encs}
 
 
-def _enc(material, motion, outcome, lead):
+def _enc(material, motion, outcome, lead, by_arm=None):
     return {"material": material, "motion": motion, "outcome": outcome,
             "min_clearance_mm": 0.0 if outcome != "clear" else 50.0,
-            "peak_force_n": 0.0 if outcome == "clear" else 100.0, "lead_time_s": lead}
+            "peak_force_n": 0.0 if outcome == "clear" else 100.0, "lead_time_s": lead,
+            "closed_by_arm": by_arm}
 
 
 def test_summary_groups_and_counts():
     recs = [
         _rec("a", "collision", None, 5.0, 0.0, 120.0,
-             [_enc("human", "touching", "collision", 0.5)]),
+             [_enc("human", "touching", "collision", 0.5, by_arm=True)]),
         _rec("a", "clear", 6.0, 5.0, 80.0, 0.0, [_enc("metal", "static", "clear", None)]),
         _rec("a", "touch", 10.0, 5.0, 0.0, 12.0,
-             [_enc("human", "approaching", "touch", 0.1),
+             [_enc("human", "approaching", "touch", 0.1, by_arm=True),
               _enc("metal", "static", "clear", None)], band="0.75-1.0"),
         _rec("b", "clear", 5.5, 5.0, 90.0, 0.0, [_enc("human", "touching", "clear", None)]),
         {**_rec("b", "clear", 7.0, 5.0, 12.0, 0.0, [_enc("metal", "static", "clear", None)]),
@@ -80,6 +81,8 @@ def test_summary_groups_and_counts():
     assert a["by_seen"]["seen >= 0.2 s before"]["n"] == 1
     assert a["by_seen"]["seen late"]["n"] == 1
     assert a["contacts"] == 2 and a["contacts_seen_in_time"] == 1
+    # both contacts closed by the arm; one of them seen in time: issue 11's invariant
+    assert (a["contacts_closed_by_arm"], a["arm_drove_into_seen"]) == (2, 1)
     b = s["per_algorithm"]["b"]["overall"]
     assert b["clear"]["k"] == 3
     # issue 11's measures: clear under 20 mm (12.0 and 19.9, not 90), stops, stuck, escaped

@@ -148,7 +148,8 @@ def test_contacts_are_recorded_with_force_link_obstacle_and_material():
         assert p["v"] == 1 and p["t_pub"] == 3.0 and p["contacts"]
         assert set(p["contacts"][0]) == {"link", "obstacle", "material", "normal_force_n",
                                          "position", "normal", "penetration_mm",
-                                         "body_region"}
+                                         "body_region", "arm_closing_m_s",
+                                         "obstacle_closing_m_s"}
         # the contact point lies on the block's face
         pos = np.array(p["contacts"][0]["position"])
         assert 0.2 <= pos[1] <= 0.32
@@ -438,3 +439,49 @@ def test_world_obstacles_payload_is_what_pybullet_collides_with():
                                                      ("capsule", pb.GEOM_CAPSULE))
                     assert (part["length_m"], part["radius_m"]) == pytest.approx(dims[:2])
         assert got["hand"]["material"] == "human" and got["block"]["motion"] == "static"
+
+
+def test_who_closes_the_gap_the_arm_driving_into_a_static_block():
+    # The oracle: a pure base rotation's rigid-body velocity, w z x (p - the base axis),
+    # with w the measured pan rate (pybullet's joint state) on the tick the contact began.
+    sc = scenario({"name": "block", "material": "metal", "shape": "box",
+                   "size": [0.3, 0.1, 0.3], "pos": [0.15, 0.26, 0.70]})
+    with SimArm(CFG, sc) as arm:
+        arm.apply_velocity([0.5, 0, 0, 0, 0, 0])
+        first, w = None, 0.0
+        for _ in range(60):
+            w = float(arm.joint_velocities()[0])   # before the tick that may touch
+            arm.step_tick()
+            if arm.contacts():
+                first = arm.contacts()[0]
+                break
+        assert first is not None, "the arm never touched the block"
+        axis = arm.link_position("shoulder_link")
+        r = np.array(first.position) - axis
+        v = np.cross([0.0, 0.0, w], r)
+        expect = float(np.dot(v, -np.array(first.normal)))  # normal: block -> arm
+        assert expect > 0.1
+        assert first.arm_closing_m_s == pytest.approx(expect, rel=0.1)
+        assert abs(first.obstacle_closing_m_s) < 1e-9
+
+
+def test_who_closes_the_gap_a_scripted_block_moving_into_the_arm_at_rest():
+    # the block slides at 0.2 m/s along -y into the still arm: the obstacle closes the gap
+    sc = parse_scenario({"name": "push", "timing": "absolute", "obstacles": [
+        {"name": "block", "material": "metal", "shape": "box", "size": [0.3, 0.1, 0.3],
+         "motion": "waypoints", "waypoints": [{"t": 0.0, "pos": [0.15, 0.40, 0.70]},
+                                              {"t": 2.0, "pos": [0.15, 0.00, 0.70]}]}]},
+        "<push>")
+    with SimArm(CFG, sc) as arm:
+        arm.apply_velocity([0.0] * 6)
+        first = None
+        for _ in range(250):
+            arm.step_tick()
+            if arm.contacts():
+                first = arm.contacts()[0]
+                break
+        assert first is not None, "the block never reached the arm"
+        expect = float(np.dot([0.0, -0.2, 0.0], first.normal))  # normal: block -> arm
+        assert expect > 0.1
+        assert first.obstacle_closing_m_s == pytest.approx(expect, rel=0.05)
+        assert abs(first.arm_closing_m_s) < 0.01

@@ -98,6 +98,23 @@ def test_contacts_are_judged_by_iso_ts_15066_limits_of_their_body_region() -> No
     assert outcome_of(30.5, True, 30.0) == "collision" and outcome_of(0.0, False) == "clear"
 
 
+@pytest.mark.parametrize(("arm", "obstacle", "by"), [
+    (0.25, 0.0, "arm"),        # the arm drives into a static obstacle
+    (0.005, 0.3, "obstacle"),  # a hand comes into an arm standing still
+    (0.1, 0.3, "obstacle"),    # both close, the obstacle more
+    (0.3, 0.1, "arm"),
+    (0.008, 0.0, "obstacle"),  # below 10 mm/s the arm did not drive into it
+])
+def test_who_closed_the_gap_is_the_larger_closing_speed_at_the_onset(
+        arm: float, obstacle: float, by: str) -> None:
+    log = _log([0, 50.0, 80.0, 0], "metal", None)
+    log.contacts[1][0].update(arm_closing_m_s=arm, obstacle_closing_m_s=obstacle)
+    log.contacts[2][0].update(arm_closing_m_s=0.0, obstacle_closing_m_s=0.0)  # not onset
+    (c,) = _summary(log).as_json()["contacts"]
+    assert (c["arm_closing_m_s"], c["obstacle_closing_m_s"]) == (arm, obstacle)
+    assert c["closed_by"] == by
+
+
 def test_result_has_true_clearance_first_detection_and_lead_time() -> None:
     r = _summary(_log([0, 0, 0, 50.0, 0], seen={"ob": (0.1, 6)}))
     js = r.as_json()

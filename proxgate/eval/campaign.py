@@ -141,6 +141,9 @@ def _encounter(o: _Obs, res: dict[str, Any], touch_force_n: float) -> dict[str, 
         "peak_force_n": round(o.peak_force, 2),
         "first_contact_t_s": o.first_contact, "first_seen_t_s": o.first_seen,
         "lead_time_s": None if lead is None else round(lead, 3),
+        # did the arm's own motion close the gap in any of its contacts (docs/evaluation.md)
+        "closed_by_arm": any(c.get("closed_by") == "arm" for c in theirs) if theirs
+        else None,
     }
 
 

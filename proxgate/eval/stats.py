@@ -149,6 +149,10 @@ def summarise(records: list[dict[str, Any]], algorithms: Sequence[str] | None = 
             "by_seen": _group(encs, seen_class, encounter_block),
             "contacts_seen_in_time": sum(1 for e in contacts
                                          if seen_class(e) == "seen >= 0.2 s before"),
+            # issue 11's invariant: the arm drove into an obstacle it had seen in time
+            "arm_drove_into_seen": sum(1 for e in contacts if e.get("closed_by_arm")
+                                       and seen_class(e) == "seen >= 0.2 s before"),
+            "contacts_closed_by_arm": sum(1 for e in contacts if e.get("closed_by_arm")),
             "contacts": len(contacts),
         }
     return out
@@ -181,12 +185,14 @@ def format_markdown(summary: dict[str, Any]) -> str:
             f"{pa[a]['contacts_seen_in_time']} / {pa[a]['contacts']} |")
     lines += ["", "Issue 11's measures: clear runs under 20 mm true clearance, runs with a "
               "controlled stop, runs found stuck / that escaped (runs)", "",
-              "| algorithm | clear < 20 mm | controlled stop | stuck | escaped |",
-              "|---|---|---|---|---|"]
+              "| algorithm | clear < 20 mm | controlled stop | stuck | escaped | contacts "
+              "the arm's motion closed / of them seen >= 0.2 s before |",
+              "|---|---|---|---|---|---|"]
     for a in algs:
         o = pa[a]["overall"]
         lines.append(f"| `{a}` | {o['clear_under_20mm']} | {o['with_controlled_stop']} | "
-                     f"{o['stuck']} | {o['escaped']} |")
+                     f"{o['stuck']} | {o['escaped']} | {pa[a]['contacts_closed_by_arm']} / "
+                     f"{pa[a]['arm_drove_into_seen']} |")
     for split, title in (("by_material", "material"), ("by_motion", "motion"),
                          ("by_speed_band", "speed band [m/s]"),
                          ("by_seen", "contact seen in time")):

@@ -29,6 +29,9 @@ TOUCH_FORCE_N = INANIMATE_TOUCH_N
 RESULT_VERSION = 2
 # A contact seen at least this long before it happened counts as "seen in time".
 SEEN_IN_TIME_S = 0.2
+# Below this closing speed at a contact's onset the arm did not drive into the obstacle
+# (a stopped arm's servo jitter); docs/scenarios.md, "Result".
+CLOSING_EPS_M_S = 0.01
 
 
 @dataclass
@@ -71,6 +74,17 @@ class ContactEvent:
     tcp_speed_m_s: float
     first_seen_t: float | None
     first_seen_board: int | None
+    # at the contact's onset, along its normal (> 0: closing) [m/s]: the arm's contact
+    # point towards the obstacle, the obstacle towards the arm
+    arm_closing_m_s: float = 0.0
+    obstacle_closing_m_s: float = 0.0
+
+    @property
+    def closed_by(self) -> str:
+        """``arm`` when the arm's own motion closed the gap more than the obstacle's (the
+        arm drove into it), else ``obstacle`` (it came into the arm)."""
+        return "arm" if self.arm_closing_m_s > max(self.obstacle_closing_m_s,
+                                                   CLOSING_EPS_M_S) else "obstacle"
 
     @property
     def lead_time_s(self) -> float | None:
@@ -94,6 +108,9 @@ class ContactEvent:
             "first_seen_board": self.first_seen_board,
             "lead_time_s": "never seen" if lead is None else _r(lead, 3),
             "seen_in_time": lead is not None and lead >= SEEN_IN_TIME_S,
+            "arm_closing_m_s": _r(self.arm_closing_m_s, 4),
+            "obstacle_closing_m_s": _r(self.obstacle_closing_m_s, 4),
+            "closed_by": self.closed_by,
         }
 
 
@@ -229,6 +246,8 @@ def contact_events(log: RunLog, touch_force_n: float = TOUCH_FORCE_N) -> list[Co
             outcome, limit, phase = outcome_of(peak, True, touch_force_n), touch_force_n, \
                 "inanimate"
         seen = log.first_seen.get(ev["obstacle"])
+        onset = max((c for c in log.contacts[ev["k0"]] if str(c.get("obstacle"))
+                     == ev["obstacle"]), key=lambda c: float(c.get("normal_force_n", 0.0)))
         out.append(ContactEvent(
             obstacle=ev["obstacle"], material=mat, body_region=ev["region"],
             links=tuple(ev["links"]), t_start=log.t[ev["k0"]], t_end=log.t[ev["k1"]],
@@ -236,7 +255,9 @@ def contact_events(log: RunLog, touch_force_n: float = TOUCH_FORCE_N) -> list[Co
             peak_quasi_static_n=ev["qs"], outcome=outcome, limit_n=limit, phase=phase,
             tcp_speed_m_s=log.tcp_speed_m_s[ev["k0"]],
             first_seen_t=None if seen is None else seen[0],
-            first_seen_board=None if seen is None else seen[1]))
+            first_seen_board=None if seen is None else seen[1],
+            arm_closing_m_s=float(onset.get("arm_closing_m_s", 0.0)),
+            obstacle_closing_m_s=float(onset.get("obstacle_closing_m_s", 0.0))))
     return out
 
 
