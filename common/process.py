@@ -77,7 +77,12 @@ def die_with_parent() -> None:
     """When ``PROXGATE_DIE_WITH_PARENT`` names this process's parent: have the kernel send
     SIGTERM when the parent dies (Linux ``PR_SET_PDEATHSIG``), so that a supervisor that
     is killed (SIGKILL, a crash) leaves no process behind that could go on commanding the
-    arm.  Parent already gone: exit at once."""
+    arm.  Parent already gone: exit at once.
+
+    The kernel sends the signal when the *thread* that started the child ends, so a
+    supervisor starts its children from a thread that lives as long as they do (the
+    real-time stack: its caller's thread, the main thread of ``proxgate sim`` and of the
+    tests)."""
     want = os.environ.pop(PARENT_ENV, None)  # not for our own children
     if not want or not sys.platform.startswith("linux"):
         return
@@ -85,7 +90,10 @@ def die_with_parent() -> None:
 
     pr_set_pdeathsig = 1
     libc = ctypes.CDLL(None, use_errno=True)
-    if libc.prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0) != 0:
-        return  # not available: the supervisor's own close stops us
+    args = [ctypes.c_ulong(x) for x in (signal.SIGTERM, 0, 0, 0)]
+    if libc.prctl(ctypes.c_int(pr_set_pdeathsig), *args) != 0:
+        print(f"proxgate: PR_SET_PDEATHSIG refused (errno {ctypes.get_errno()}): this "
+              "process will outlive a killed supervisor", file=sys.stderr)
+        return  # the supervisor's own close still stops us
     if str(os.getppid()) != want:  # it died before the call: nobody is left to stop us
         os.kill(os.getpid(), signal.SIGTERM)

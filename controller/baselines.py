@@ -224,10 +224,11 @@ class SpeedSeparation(_Baseline):
     def run(self, core: Any, dt: float) -> dict[str, Any]:
         self.t += dt
         q = core._q
+        # the reference first: a streamed one's sample moves the shared kinematics
+        ref = core.traj.sample(core.tau)
         core.kin.update(q)
         _, r_all, J_all = core.kin.arrays()
         N = r_all[1:, :, 2]
-        ref = core.traj.sample(core.tau)
         s, v_allowed, worst = 1.0, None, ""
         at_rest_ok = True
         for i in np.flatnonzero(core._dist < self.d_lim).tolist():
@@ -268,9 +269,10 @@ class NeoDampers(_Baseline):
         self.t += dt
         q = core._q
         kin = core.kin
+        # the reference first: a streamed one's sample moves the shared kinematics
+        ref = core.traj.sample(core.tau)
         kin.update(q)
         p_all, r_all, J_all = kin.arrays()
-        ref = core.traj.sample(core.tau)
         # NEO's task with slack (J qd + delta = v, cost |delta|^2) is this weighted least
         # squares; a posture row in place of its manipulability term (docs/controller.md).
         J = np.vstack([J_all[0], np.eye(6)])

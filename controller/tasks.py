@@ -401,9 +401,10 @@ class StreamedReference:
     damped least squares with the damping only near a singularity (Nakamura and
     Hanafusa 1986; Chiaverini 1997): qd = sum_i s_i / (s_i^2 + l^2) v_i u_i^T twist over
     the singular values s_i of the 6-D Jacobian, l^2 = (1 - (s_min / eps)^2) l_max^2
-    below s_min = ``TWIST_EPS``, else 0.  Exact away from singularities; near one the
-    TCP follows the twist only approximately and no joint exceeds
-    |twist| / (2 l_max).
+    below s_min = ``TWIST_EPS``, else 0.  Exact away from singularities (the UR10's
+    smallest singular value is 0.3-0.4 over its usual poses); near one the TCP follows
+    the twist only approximately, and the joint velocity is at most |twist| / eps (l_max
+    = eps: the gain s / (s^2 + l^2) peaks at 1 / eps, at s = eps).
     The velocity is followed within ``a_max`` per joint (eq. 18's limit) and ``qd_max``
     (scaled into it, direction kept); a joint's reference stops at its limit.  No
     message for ``timeout_s`` (``trajectory.reference_timeout_s``): the target becomes
@@ -412,8 +413,10 @@ class StreamedReference:
     """
 
     FRAMES = ("world", "tool")
-    TWIST_EPS = 0.05     # smallest singular value below which damping sets in
-    TWIST_LAMBDA = 0.1   # the damping at a singularity (l_max)
+    # smallest singular value below which damping sets in, and the damping at a
+    # singularity (l_max); with l_max >= eps the gain s / (s^2 + l^2) is at most 1 / eps
+    TWIST_EPS = 0.2
+    TWIST_LAMBDA = 0.2
 
     def __init__(self, points_fn: Any, q_lower: Sequence[float], q_upper: Sequence[float],
                  qd_max: Sequence[float], a_max: float, timeout_s: float,
@@ -499,6 +502,8 @@ class StreamedReference:
         """Start from rest at the arm's pose (the core re-plans after every stop)."""
         self.q = np.asarray(q, float).copy()
         self.qd = np.zeros(6)
+        if self.twist_in is not None and not self.stale:  # the twist at the new pose
+            self.target = self.joint_velocity_for_twist(self.q)
         self._tau = 0.0
         self._pts = np.asarray(self._points_fn(self.q.copy()), float)
 

@@ -304,7 +304,7 @@ def run(args: argparse.Namespace) -> int:
                 ch_tf.log(scene.transforms(q, t))
                 try:
                     ch_scene.log(scene.update(q, prox, t, obst))
-                except (KeyError, TypeError, ValueError, IndexError):
+                except (KeyError, TypeError, ValueError, IndexError, AttributeError):
                     # a malformed world/obstacles: drawn without it
                     ch_scene.log(scene.update(q, prox, t))
             time.sleep(1.0 / args.rate)

@@ -214,10 +214,10 @@ def run_pybullet(cfg: Config, scenario: Any, gui: bool = False,
                 if now_m >= next_status or guard.state != last_wd_state:
                     last_wd_state = guard.state
                     status(t_meas)
+                    next_status = max(next_status + 1.0 / STATUS_HZ, now_m)
                 if now_m >= next_obstacles:
                     next_obstacles = max(next_obstacles + 1.0 / STATUS_HZ, now_m)
                     pub_obstacles.put(topics.dumps(arm.obstacles_payload(t_meas)))
-                    next_status = max(next_status + 1.0 / STATUS_HZ, now_m)
                 if wd_period is not None and now_m >= next_wd:
                     sdnotify.watchdog()
                     next_wd = now_m + wd_period

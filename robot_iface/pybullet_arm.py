@@ -21,6 +21,7 @@ the centre of mass; the URDF link frame is ``getLinkState[4:6]``, used here.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import tempfile
@@ -79,6 +80,24 @@ def resolved_urdf_text(urdf: Path, visuals: bool = True) -> str:
         if not Path(fn).is_file():
             raise FileNotFoundError(f"{urdf}: mesh {fn} not found")
     return out
+
+
+def _angular_velocity(q0: Sequence[float], q1: Sequence[float], h: float) -> np.ndarray:
+    """World angular velocity [rad/s] that turns unit quaternion ``q0`` into ``q1`` (x, y,
+    z, w) in ``h`` s: the rotation q1 q0^-1 as a rotation vector, over h."""
+    x0, y0, z0, w0 = q0
+    x1, y1, z1, w1 = q1
+    # q1 * conj(q0)
+    w = w1 * w0 + x1 * x0 + y1 * y0 + z1 * z0
+    v = np.array([-w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0,
+                  -w1 * y0 + y1 * w0 - z1 * x0 + x1 * z0,
+                  -w1 * z0 + z1 * w0 - x1 * y0 + y1 * x0])
+    if w < 0.0:
+        w, v = -w, -v
+    n = float(np.linalg.norm(v))
+    if n < 1e-15:
+        return np.zeros(3)
+    return v / n * (2.0 * math.atan2(n, w) / h)
 
 
 @dataclass(frozen=True)
@@ -293,7 +312,7 @@ class SimArm:
         self._last_contacts: list[Contact] = []
         self._touching: set[int] = set()
         self._depth_prev: dict[tuple[int, int], float] = {}
-        self._obs_prev: dict[int, np.ndarray] = {}
+        self._obs_prev: dict[int, tuple[np.ndarray, Any]] = {}
         self.contact_log: list[tuple[float, Contact]] = []
         for body, tr in list(self._tracks.items()):
             self._tracks[body] = ApproachTrack(tr.o)
@@ -409,13 +428,17 @@ class SimArm:
         touching: set[int] = set()
         depth_now: dict[tuple[int, int], float] = {}
         for body in self.obstacle_ids:
-            # the obstacle's velocity over this step (scripted bodies are moved by pose)
-            p_obs = np.array(pb.getBasePositionAndOrientation(body, physicsClientId=c)[0])
+            # the obstacle's motion over this step (scripted bodies are moved by pose)
+            p_obs, q_obs = pb.getBasePositionAndOrientation(body, physicsClientId=c)
+            p_obs = np.array(p_obs)
             prev = self._obs_prev.get(body)
-            self._obs_prev[body] = p_obs
+            self._obs_prev[body] = (p_obs, q_obs)
             if self._clearance[body][0] >= CONTACT_WATCH_M:
                 continue
-            v_obs = np.zeros(3) if prev is None else (p_obs - prev) / h
+            if prev is None or prev[0][2] <= PARKED[2] + 1.0:  # just placed or appeared
+                v_obs, w_obs = np.zeros(3), np.zeros(3)
+            else:
+                v_obs, w_obs = (p_obs - prev[0]) / h, _angular_velocity(prev[1], q_obs, h)
             deepest: dict[int, tuple[float, Any, Any]] = {}
             for p in pb.getClosestPoints(body, self.robot, distance=0.0, physicsClientId=c):
                 depth = -float(p[8])
@@ -438,8 +461,9 @@ class SimArm:
                 if key not in best:
                     # who closes the gap: at the tick's first step in contact (at the
                     # contact's onset, before its force slows the arm)
+                    v_pt = v_obs + np.cross(w_obs, np.asarray(pos, float) - p_obs)
                     closing = (float(np.dot(self._point_velocity(link, pos), n_arm)),
-                               -float(np.dot(v_obs, n_arm)))
+                               -float(np.dot(v_pt, n_arm)))
                 else:
                     closing = (best[key].arm_closing_m_s, best[key].obstacle_closing_m_s)
                 if key not in best or f > best[key].normal_force_n:

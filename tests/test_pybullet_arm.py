@@ -485,3 +485,20 @@ def test_who_closes_the_gap_a_scripted_block_moving_into_the_arm_at_rest():
         assert expect > 0.1
         assert first.obstacle_closing_m_s == pytest.approx(expect, rel=0.05)
         assert abs(first.arm_closing_m_s) < 0.01
+
+
+def test_an_obstacles_angular_velocity_from_two_poses():
+    # The oracle: pybullet's own quaternion algebra, turning q0 by w h about a world axis
+    # (its quaternions are single precision: 1e-7 over h = 10 ms is 1e-5 rad/s).
+    from robot_iface.pybullet_arm import _angular_velocity
+
+    rng = np.random.default_rng(11)
+    h = 0.01
+    for _ in range(20):
+        q0 = pb.getQuaternionFromEuler(rng.uniform(-np.pi, np.pi, 3).tolist())
+        w = rng.normal(size=3) * 2.0
+        dq = pb.getQuaternionFromAxisAngle((w / np.linalg.norm(w)).tolist(),
+                                           float(np.linalg.norm(w)) * h)
+        _, q1 = pb.multiplyTransforms([0, 0, 0], dq, [0, 0, 0], q0)
+        assert np.allclose(_angular_velocity(q0, q1, h), w, rtol=0.0, atol=1e-3)
+    assert np.allclose(_angular_velocity(q0, q0, h), 0.0)

@@ -421,21 +421,27 @@ def test_tool_twist_is_in_the_tcp_axes() -> None:
     assert np.linalg.norm(rot - [0, 0, 0.2]) < 4e-3
 
 
-def test_twist_at_a_wrist_singularity_stays_bounded() -> None:
-    # wrist 2 at 0: wrist 1's and wrist 3's axes align, the 6-D Jacobian loses rank.  A
-    # damped least-squares step s / (s^2 + l^2) is at most 1 / (2 l) (l = 0.1): no joint
-    # is asked more than |twist| / 0.2, however the twist points.
+def test_twist_near_and_at_a_wrist_singularity_stays_bounded() -> None:
+    # wrist 2 at 0: wrist 1's and wrist 3's axes align, the 6-D Jacobian loses rank; near
+    # it (wrist 2 at 0.02-0.3 rad) its smallest singular value passes through the damping
+    # band.  With eps = l_max = 0.2 the gain s / (s^2 + l^2) is at most 1 / 0.2: no joint
+    # velocity above 5 |twist|, however the twist points (checked along the weakest
+    # direction too, where the gain is largest).
     from controller.tasks import damped_pinv_apply
 
     s, _ = _twist_stream()
-    q_sing = np.array([0.0, -1.9, 1.9, -1.571, 0.0, 0.0])
-    J = s._twist_jacobian_fn(q_sing, False)
-    assert np.linalg.svd(J, compute_uv=False)[-1] < 1e-9
+    assert s.TWIST_EPS == s.TWIST_LAMBDA == 0.2
     rng = np.random.default_rng(3)
-    for _ in range(50):
-        tw = rng.normal(size=6)
-        qd = damped_pinv_apply(J, tw, s.TWIST_EPS, s.TWIST_LAMBDA)
-        assert np.all(np.isfinite(qd)) and np.linalg.norm(qd) <= np.linalg.norm(tw) / 0.2 + 1e-9
+    band = []
+    for q5 in (0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3):
+        J = s._twist_jacobian_fn(np.array([0.0, -1.9, 1.9, -1.571, q5, 0.0]), False)
+        U, sv, _ = np.linalg.svd(J)
+        band.append(sv[-1])
+        for tw in [U[:, -1], *rng.normal(size=(20, 6))]:
+            qd = damped_pinv_apply(J, tw, s.TWIST_EPS, s.TWIST_LAMBDA)
+            assert np.all(np.isfinite(qd))
+            assert np.linalg.norm(qd) <= np.linalg.norm(tw) / 0.2 + 1e-9, (q5, sv[-1])
+    assert band[0] < 1e-9 and any(0.05 < b < 0.2 for b in band)  # through the band
     # far from a singularity it is the exact inverse: J qd = twist
     J0 = s._twist_jacobian_fn(np.array(Q0), False)
     tw = rng.normal(size=6)

@@ -350,9 +350,7 @@ class Stack:
         self.history: list[Proc] = []
         self.session: Any = None
         self.capture: Capture | None = None
-        self.env = {**os.environ, "PYTHONUNBUFFERED": "1",
-                    # killed without closing the stack: the processes stop by themselves
-                    PARENT_ENV: str(os.getpid())}
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         if self.hub_dir is not None:
             self.env["PROXGATE_CANHUB_DIR"] = str(self.hub_dir)
 
@@ -395,8 +393,10 @@ class Stack:
         if self.nice is not None:
             argv = ["nice", "-n", str(self.nice), *argv]
         with open(log_path, "wb") as f:
+            # killed without closing the stack: the processes stop by themselves
+            env = {**self.env, PARENT_ENV: str(os.getpid())}
             popen = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, env=self.env,
+                                     stdin=subprocess.DEVNULL, env=env,
                                      cwd=str(cfgmod.REPO_ROOT), start_new_session=True)
         p = Proc(name, argv, log_path, popen, expected_exit=expect_exit)
         self.procs[name] = p
