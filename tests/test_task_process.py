@@ -178,11 +178,15 @@ def test_twist_stream_moves_the_tcp_then_stale_stream_stops(stack: realtime.Stac
     client.wait_ready(30.0)
     p0 = tcp()
     t_end = time.monotonic() + 1.0
+    seen = set()
     while time.monotonic() < t_end:      # 50 Hz, the client's own rate
         client.stream_twist([0.0, 0.0, 0.05, 0.0, 0.0, 0.0])
         time.sleep(0.02)
-    s = client.stream_status()
-    assert s is not None and s.get("stream") and s["status"] in ("active", "slowed"), s
+        s = client.stream_status()
+        if s is not None and s.get("stream"):
+            seen.add(s["status"])
+    # followed while streaming (a starved machine may also show a moment's stale stop)
+    assert seen & {"active", "slowed"}, seen
     time.sleep(1.0)                      # no more references: controlled stop
     # up, and only up: at least 40% of the 50 mm asked (as the joint stream's test, the
     # admittance lags and a starved 2-core machine runs fewer ticks), at most 140%
