@@ -79,14 +79,19 @@ def cli_goal(stack: realtime.Stack, client: Client, *args: str,
 
 
 def send(client: Client, *a: object, **kw: object) -> Goal:
-    """``client.send_goal``, tried again when the controller was not ready (as cli_goal)."""
+    """``client.send_goal``, tried again when the controller was not ready or a starved
+    machine delayed robot/status past its 0.5 s (as cli_goal); transient, not what the
+    tests here are about (test_robot_not_running_rejects_goals and test_tasks.py are)."""
     for i in range(3):
         client.wait_ready(30.0)
         try:
             return client.send_goal(*a, timeout=10.0, **kw)
         except GoalRejected as e:
-            if "controller not ready" not in e.reason or i == 2:
+            transient = "controller not ready" in e.reason or \
+                "robot/status stale" in e.reason
+            if not transient or i == 2:
                 raise
+            time.sleep(0.2)
     raise AssertionError("unreachable")
 
 
@@ -141,6 +146,7 @@ def test_busy_preempt_queue_and_cancel(stack: realtime.Stack, client: Client) ->
 
 
 def test_stream_then_stale_stream_stops(stack: realtime.Stack, client: Client) -> None:
+    assert client.cancel()["accepted"]   # nothing left over: a stream waits for no goal
     client.wait_ready(30.0)
     q0 = measured_q(client)
     t_end = time.monotonic() + 1.0
@@ -175,6 +181,7 @@ def test_twist_stream_moves_the_tcp_then_stale_stream_stops(stack: realtime.Stac
         pin.framesForwardKinematics(model, data, measured_q(client))
         return data.oMf[fid].translation.copy()
 
+    assert client.cancel()["accepted"]
     client.wait_ready(30.0)
     p0 = tcp()
     t_end = time.monotonic() + 1.0
