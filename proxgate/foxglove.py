@@ -99,9 +99,9 @@ class Scene:
         share = str(self.kin.urdf_path.parents[4])
         geoms = pin.buildGeomFromUrdf(model, str(self.kin.urdf_path),
                                       pin.GeometryType.COLLISION, package_dirs=[share])
-        # (link frame name, its frame id, geometry placement in the link frame, mesh
-        # bytes or None, box full extents or None)
-        self.geoms: list[tuple[str, int, Any, bytes | None, tuple | None]] = []
+        # (link frame name, geometry placement in the link frame, mesh bytes or None,
+        # box full extents or None)
+        self.geoms: list[tuple[str, Any, bytes | None, tuple | None]] = []
         for g in geoms.geometryObjects:
             frame = model.frames[g.parentFrame]
             rel = frame.placement.inverse() * g.placement  # joint -> link frame
@@ -112,7 +112,7 @@ class Scene:
             elif mesh is None:
                 continue
             data = open(mesh, "rb").read() if mesh else None
-            self.geoms.append((frame.name, model.getFrameId(frame.name), rel, data, box))
+            self.geoms.append((frame.name, rel, data, box))
         self.links = sorted({g[0] for g in self.geoms})
 
     def models(self, t: float) -> Any:
@@ -125,7 +125,7 @@ class Scene:
         ents = []
         for link in self.links:
             models, cubes = [], []
-            for name, _fid, rel, data, box in self.geoms:
+            for name, rel, data, box in self.geoms:
                 if name != link:
                     continue
                 pose = _pose(m, rel.translation, pin.Quaternion(rel.rotation).coeffs())
