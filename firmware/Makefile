@@ -33,8 +33,9 @@ $(B)/proxgate.o: gen/proxgate.c gen/proxgate.h | $(B)
 $(B)/libpgcore.a: $(CORE_OBJ)
 	ar rcs $@ $^
 
-$(B)/proxgate-board: linux/proxgate_board.c linux/pg_socketcan.c $(B)/libpgcore.a $(HDR)
-	$(CC) $(WARN) $(CFLAGS) $(INC) linux/proxgate_board.c linux/pg_socketcan.c $(B)/libpgcore.a -o $@
+LINUX_SRC := linux/proxgate_board.c linux/pg_socketcan.c linux/pg_canhub.c
+$(B)/proxgate-board: $(LINUX_SRC) $(B)/libpgcore.a $(HDR)
+	$(CC) $(WARN) $(CFLAGS) $(INC) $(LINUX_SRC) $(B)/libpgcore.a -o $@
 
 $(B)/vectors.h: ../protocol/test_vectors.json tools/vectors_to_c.py | $(B)
 	$(PYTHON) tools/vectors_to_c.py $< $@

@@ -1,5 +1,5 @@
-"""``proxgate firmware-sim --impl c``: the boards' C firmware (``firmware/``) on SocketCAN,
-its sensor front ends fed by this module (docs/firmware_sim.md, "The C firmware").
+"""``proxgate firmware-sim --impl c``: the boards' C firmware (``firmware/``) on SocketCAN
+or a can-hub, its sensor front ends fed by this module (docs/firmware_sim.md, "The C firmware").
 
 The physics stays defined once, in Python: the same ``Board`` objects as the Python
 firmware are built (seeded sensor model, crystal error, data slot phase, truth source,
@@ -113,19 +113,35 @@ def start_records(fw: Firmware, faults: Iterable[Fault]) -> list[str]:
     return recs
 
 
+def bus_argv(interface: str, channel: str) -> list[str]:
+    """proxgate-board's bus options for a config's ``can.interface`` and ``can.channel``:
+    SocketCAN by interface name, a can-hub by its socket's path (canhub.socket_path, so
+    that the C program finds the hub where every python-can client does)."""
+    if interface == "socketcan":
+        return ["--can", channel]
+    if interface == "hub":
+        from proxgate import canhub
+
+        return ["--hub", str(canhub.socket_path(channel))]
+    raise ValueError(f"the C firmware runs on socketcan or hub, not {interface}")
+
+
 class CShell:
-    """Runs proxgate-board on a SocketCAN channel and answers its conversion requests."""
+    """Runs proxgate-board on a SocketCAN channel or a can-hub and answers its conversion
+    requests."""
 
     def __init__(self, fw: Firmware, faults: list[Fault], channel: str, *,
-                 duration: float | None = None, feed: Any = None, log: TextIO | None = None):
+                 duration: float | None = None, feed: Any = None, log: TextIO | None = None,
+                 interface: str = "socketcan"):
         self.fw, self.faults, self.channel, self.duration = fw, faults, channel, duration
+        self.interface = interface
         self.feed = feed
         self.log = log if log is not None else sys.stderr
         self.requests = 0
         self._feed_version = 0
 
     def run(self, stop: Any) -> int:
-        argv = [str(binary()), "--can", self.channel]
+        argv = [str(binary()), *bus_argv(self.interface, self.channel)]
         if self.duration is not None:
             argv += ["--duration", repr(float(self.duration))]
         proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,

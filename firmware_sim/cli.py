@@ -80,7 +80,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    default=[], help="inject a fault (repeatable); kinds below")
     p.add_argument("--impl", choices=("python", "c"), default="python",
                    help="the boards' firmware: this Python core (default) or the C firmware "
-                   "(firmware/build/proxgate-board, SocketCAN only), the sensor physics "
+                   "(firmware/build/proxgate-board, on SocketCAN or a can-hub), the sensor physics "
                    "from Python either way")
 
 
@@ -330,9 +330,10 @@ def run(args: argparse.Namespace) -> int:
     fw = build_firmware(cfg, board_ids, args.seed, faults, timeline)
     impl = getattr(args, "impl", "python")
     if impl == "c":
-        if cfg.can.interface != "socketcan":
-            raise ConfigError("--impl", "impl", "c runs on SocketCAN only (--can "
-                              "socketcan:CHANNEL)", f"{cfg.can.interface}:{cfg.can.channel}")
+        if cfg.can.interface not in ("socketcan", "hub"):
+            raise ConfigError("--impl", "impl", "c runs on SocketCAN or a can-hub (--can "
+                              "socketcan:CHANNEL or hub:NAME)",
+                              f"{cfg.can.interface}:{cfg.can.channel}")
         try:
             cboard.binary()
         except FileNotFoundError as e:
@@ -345,13 +346,14 @@ def run(args: argparse.Namespace) -> int:
     feed = TruthFeed() if timeline is None else None
     link = ZenohLink(cfg, feed) if (timeline is None or args.router) else None
     if impl == "c":
-        print(f"firmware-sim: boards {board_ids} on socketcan:{cfg.can.channel} (C firmware), "
+        print(f"firmware-sim: boards {board_ids} on {cfg.can.interface}:{cfg.can.channel} "
+              f"(C firmware), "
               f"truth from {'timeline ' + timeline.path if timeline else 'zenoh'}, "
               f"{len(faults)} faults, seed {args.seed}", file=sys.stderr, flush=True)
         sdnotify.ready(f"{len(board_ids)} C boards on {cfg.can.channel}")
         try:
             return cboard.CShell(fw, faults, cfg.can.channel, duration=duration,
-                                 feed=feed).run(stop)
+                                 feed=feed, interface=cfg.can.interface).run(stop)
         finally:
             sdnotify.stopping()
             if link is not None:

@@ -10,6 +10,8 @@ import re
 import shutil
 import subprocess
 import sys
+import time
+from collections import defaultdict
 from pathlib import Path
 
 import can
@@ -262,13 +264,88 @@ def test_c_board_sends_what_the_python_firmware_sends(built: Path, seed: int) ->
         f"{len(got)} vs {len(expected)} frames")
 
 
-def test_impl_c_refuses_a_bus_other_than_socketcan() -> None:
+def test_impl_c_refuses_a_bus_other_than_socketcan_or_a_hub() -> None:
     r = subprocess.run([sys.executable, "-m", "proxgate.cli",
                         "firmware-sim", "--impl", "c", "--can", "virtual:x", "--duration", "1"],
                        capture_output=True, text=True, cwd=REPO, timeout=120)
     assert r.returncode == 2, r.stderr
     assert "--impl" in r.stderr and "socketcan" in r.stderr.lower(), r.stderr
+    assert "hub:" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_c_firmware_on_a_can_hub_sends_answers_and_survives_a_hub_restart(
+        built: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``firmware-sim --impl c --can hub:t`` (linux/pg_canhub.c): every board's data frames
+    at 100 Hz reach a python-can HubBus, valid by the Python codec (CRC, counter steps); a
+    command sent on the hub is acknowledged; the hub killed and restarted, the C boards
+    register again by themselves and their frames come back."""
+    from proxgate.canhub import Hub
+
+    monkeypatch.setenv(canhub_env(), str(tmp_path / "hubs"))
+    hub = Hub("t").start()
+    listener = can.Bus(interface="hub", channel="t", name="listener")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "proxgate.cli", "firmware-sim", "--impl", "c", "--can", "hub:t",
+         "--timeline", str(REPO / "configs" / "timelines" / "example.yaml"),
+         "--duration", "6"], stderr=subprocess.PIPE, text=True, cwd=REPO)
+    before: list[can.Message] = []
+    after: list[can.Message] = []
+    ack = None
+    try:
+        t_first = None
+        while True:  # 1.5 s of frames from the first one, a command in the middle
+            m = listener.recv(0.5)
+            assert m is not None or proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            if m is None:
+                continue
+            t_first = t_first or m.timestamp
+            if m.arbitration_id == codec.ACK_BASE + 1:
+                ack = codec.decode(m.arbitration_id, m.data)
+            before.append(m)
+            if len(before) == 200:
+                arb, data = codec.encode_command(1, "set_rate", 50, 77)
+                listener.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+            if m.timestamp - t_first >= 1.5:
+                break
+        hub.stop()  # says BYE to every client
+        time.sleep(0.3)
+        hub = Hub("t").start()
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and len(after) < 300:
+            m = listener.recv(0.2)
+            if m is not None and m.arbitration_id & 0x7F0 == codec.DATA_BASE:
+                after.append(m)
+        assert proc.wait(timeout=30) == 0
+        err = proc.stderr.read() if proc.stderr else ""
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        listener.shutdown()
+        hub.stop()
+    data: dict[int, list[can.Message]] = defaultdict(list)
+    for m in before:
+        if m.arbitration_id & 0x7F0 == codec.DATA_BASE:
+            data[m.arbitration_id & 0xF].append(m)
+    assert set(data) == set(range(1, 12)), err
+    for b, ms in data.items():
+        # board 1 runs at 50 Hz from the command on: count the others at their 100 Hz
+        span = ms[-1].timestamp - ms[0].timestamp
+        if b != 1:
+            assert (len(ms) - 1) / span == pytest.approx(100.0, rel=0.05), (b, err)
+        counters = [codec.decode(m.arbitration_id, m.data).counter for m in ms]
+        assert all((y - x) % codec.COUNTER_MODULO == 1 for x, y in
+                   zip(counters, counters[1:], strict=False))
+    assert ack is not None and ack.token == 77 and ack.result == "ok", (ack, err)
+    assert {m.arbitration_id & 0xF for m in after} == set(range(1, 12)), err
+    assert "registered again with the can-hub" in err, err
+
+
+def canhub_env() -> str:
+    from proxgate import canhub
+
+    return canhub.ENV_DIR
 
 
 def test_proxgate_board_rejects_bad_records(built: Path) -> None:

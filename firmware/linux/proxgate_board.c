@@ -2,6 +2,7 @@
  * boards of a bus (docs/firmware_sim.md, "The C firmware").
  *
  *   proxgate-board --can vcan0 [--duration S]     live: SocketCAN, CLOCK_MONOTONIC
+ *   proxgate-board --hub PATH [--duration S]      live: the can-hub listening at PATH
  *   proxgate-board --trace                        virtual time and bus, for the tests
  *
  * The boards, their faults and their sensor front ends' conversions come as text records
@@ -34,6 +35,7 @@
 #include <unistd.h>
 
 #include "pg_board.h"
+#include "pg_canhub.h"
 #include "pg_socketcan.h"
 
 #define MAX_EDGES 64
@@ -63,6 +65,9 @@ typedef struct sim_board {
 static sim_board_t boards[PG_BOARD_MAX + 1];
 static bool trace_mode;
 static int can_fd = -1;
+/* the live bus: SocketCAN (pg_socketcan.h) or a can-hub (pg_canhub.h) */
+static int (*bus_send)(int, const pg_can_frame_t *) = pg_socketcan_send;
+static int (*bus_recv)(int, pg_can_frame_t *) = pg_socketcan_recv;
 static uint64_t trace_now;
 static uint64_t commands, tx_errors;
 static volatile sig_atomic_t stop_requested;
@@ -101,7 +106,7 @@ static int can_send(void *ctx, const pg_can_frame_t *f)
             printf("%02x", f->data[i]);
         }
         printf("\n");
-    } else if (pg_socketcan_send(can_fd, f) < 0) {
+    } else if (bus_send(can_fd, f) < 0) {
         tx_errors++;
         return -1;
     }
@@ -387,7 +392,7 @@ static int run_trace(void)
     return 0;
 }
 
-static int run_live(const char *channel, uint64_t duration_ns)
+static int run_live(const char *channel, const char *hub, uint64_t duration_ns)
 {
     int go = 0, r = 0, eof = 0;
     uint64_t t0, now, next_log = 1000000000ull, stale_total;
@@ -398,11 +403,22 @@ static int run_live(const char *channel, uint64_t duration_ns)
     sigaction(SIGTERM, &sa, 0);
     sigaction(SIGINT, &sa, 0);
     signal(SIGPIPE, SIG_IGN);
-    can_fd = pg_socketcan_open(channel);
-    if (can_fd < 0) {
-        fprintf(stderr, "proxgate-board: cannot open CAN socketcan:%s: %s\n", channel,
-                strerror(errno));
-        return 1;
+    if (hub != 0) {
+        bus_send = pg_canhub_send;
+        bus_recv = pg_canhub_recv;
+        can_fd = pg_canhub_open(hub, 5000);
+        if (can_fd < 0) {
+            fprintf(stderr, "proxgate-board: cannot join the can-hub at %s: %s (start one "
+                            "with `proxgate can-hub --channel NAME`)\n", hub, strerror(errno));
+            return 1;
+        }
+    } else {
+        can_fd = pg_socketcan_open(channel);
+        if (can_fd < 0) {
+            fprintf(stderr, "proxgate-board: cannot open CAN socketcan:%s: %s\n", channel,
+                    strerror(errno));
+            return 1;
+        }
     }
     while (!go) { /* blocking until G */
         r = read_records(false, &go);
@@ -436,7 +452,7 @@ static int run_live(const char *channel, uint64_t duration_ns)
         if (!eof && read_records(true, &go) < 0) {
             eof = 1; /* the feeder is gone: keep the last conversions until told to stop */
         }
-        while (pg_socketcan_recv(can_fd, &f) == 1) {
+        while (bus_recv(can_fd, &f) == 1) {
             receive(&f, now);
         }
         step_all(now);
@@ -505,19 +521,23 @@ static int run_live(const char *channel, uint64_t duration_ns)
                     " impl=c\n",
             (unsigned long long)commands, (unsigned long long)tx_errors,
             (unsigned long long)stale_total, (unsigned long long)requests_dropped);
-    close(can_fd);
+    if (hub != 0) {
+        pg_canhub_close(can_fd);
+    } else {
+        close(can_fd);
+    }
     return 0;
 }
 
 static void usage(void)
 {
-    fprintf(stderr, "usage: proxgate-board --can CHANNEL [--duration S] | --trace\n"
+    fprintf(stderr, "usage: proxgate-board --can CHANNEL | --hub PATH [--duration S] | --trace\n"
                     "(records on stdin: see the head of firmware/linux/proxgate_board.c)\n");
 }
 
 int main(int argc, char **argv)
 {
-    const char *channel = 0;
+    const char *channel = 0, *hub = 0;
     uint64_t duration_ns = 0;
     int i;
     for (i = 1; i < argc; i++) {
@@ -525,6 +545,8 @@ int main(int argc, char **argv)
             trace_mode = true;
         } else if (strcmp(argv[i], "--can") == 0 && i + 1 < argc) {
             channel = argv[++i];
+        } else if (strcmp(argv[i], "--hub") == 0 && i + 1 < argc) {
+            hub = argv[++i];
         } else if (strcmp(argv[i], "--duration") == 0 && i + 1 < argc) {
             char *end;
             double d = strtod(argv[++i], &end);
@@ -542,9 +564,9 @@ int main(int argc, char **argv)
     if (trace_mode) {
         return run_trace();
     }
-    if (channel == 0) {
+    if ((channel == 0) == (hub == 0)) {
         usage();
         return 2;
     }
-    return run_live(channel, duration_ns);
+    return run_live(channel, hub, duration_ns);
 }
