@@ -39,6 +39,8 @@ CASES: list[tuple[list[str], list[str]]] = [
     (["sim", "--duration", "-3"], ["--duration", "-3"]),
     (["sim", "--realtime", "--can", "bogus:x"], ["--can", "bogus:x"]),
     (["sim", "--realtime", "--router", "tcp/127.0.0.1:1"], ["--router", "proxgate router"]),
+    (["sim", "--firmware", "c"], ["--firmware", "--realtime"]),
+    (["sim", "--rt-priority"], ["--rt-priority", "--realtime"]),
     (["monitor", "--router", "bogus"], ["--router", "bogus"]),
     (["monitor", "--interval", "0"], ["--interval"]),
     (["record", "--can", "bogus:x"], ["--can", "bogus:x"]),

@@ -35,9 +35,11 @@ def rt():
     runs: list[realtime.RealtimeRun] = []
 
     def keep(cfg, scenario, seed=0, duration_s=None, gui=False, touch_force_n=30.0,
-             router=None):
+             router=None, firmware="python", rt_priority=False):
         run = realtime.realtime_run(cfg, scenario, seed=seed, duration_s=duration_s, gui=gui,
-                                    touch_force_n=touch_force_n, nice=NICE, router=router)
+                                    touch_force_n=touch_force_n, nice=NICE, router=router,
+                                    firmware_args=["--impl", firmware],
+                                    rt_priority=rt_priority)
         runs.append(run)
         return run.result, run.log
 

@@ -64,6 +64,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="run on the wall clock, each component its own process (router, "
                    "can-hub or vcan0, robot, firmware-sim, gateway, controller)")
+    p.add_argument("--rt-priority", action="store_true",
+                   help="with --realtime: SCHED_FIFO for the loop threads of robot, gateway "
+                   "and controller at the robot PC's priorities (85, 80, 75; "
+                   "scripts/install-robot-pc --realtime); needs root or RLIMIT_RTPRIO, else "
+                   "each process says so and runs under the normal scheduler")
+    p.add_argument("--firmware", choices=("python", "c"), default="python",
+                   help="with --realtime: the boards' firmware of the firmware-sim process, "
+                   "the Python core (default) or the C firmware (firmware/, `firmware-sim "
+                   "--impl c`); a lock-step run always steps the Python core")
 
 
 # dotted config key -> the option that overrides it, so that errors name the option
@@ -84,6 +93,13 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError("--duration", "duration", "a positive number of seconds",
                           args.duration)
+    if getattr(args, "rt_priority", False) and not args.realtime:
+        raise ConfigError("--rt-priority", "rt_priority", "--realtime beside it (a lock-step "
+                          "run has no loop threads)", True)
+    if getattr(args, "firmware", "python") != "python" and not args.realtime:
+        raise ConfigError("--firmware", "firmware", "python without --realtime (lock-step "
+                          "steps the Python core in-process; add --realtime for the C "
+                          "firmware)", args.firmware)
     if not (math.isfinite(args.touch_force) and args.touch_force >= 0):
         raise ConfigError("--touch-force", "touch_force", "a force >= 0 N", args.touch_force)
 
@@ -116,7 +132,9 @@ def run_one(args: argparse.Namespace, scenario_ref: str, algorithm: str | None,
 
         result, log = run_realtime(cfg, scenario, seed=args.seed, duration_s=args.duration,
                                    gui=args.gui, touch_force_n=args.touch_force,
-                                   router=getattr(args, "router", None))
+                                   router=getattr(args, "router", None),
+                                   firmware=getattr(args, "firmware", "python"),
+                                   rt_priority=getattr(args, "rt_priority", False))
     else:
         result, log = run_lockstep(cfg, scenario, seed=args.seed,
                                    duration_s=args.duration, gui=args.gui,

@@ -43,6 +43,7 @@ from typing import Any
 import yaml
 
 from common import config as cfgmod
+from common import realtime as rtmod
 from common import topics
 from common.config import Config
 from common.process import PARENT_ENV
@@ -50,6 +51,9 @@ from proxgate.sim.metrics import TOUCH_FORCE_N, RunLog, RunResult, summarise
 
 #: Processes in start order (stopped in the reverse order).
 ORDER = ("router", "can-hub", "robot", "firmware-sim", "gateway", "controller")
+# SCHED_FIFO of each process's loop thread, as scripts/install-robot-pc --realtime sets
+# them on the robot PC (the robot highest: it holds the arm's watchdog)
+RT_PRIORITIES = {"robot": 85, "gateway": 80, "controller": 75}
 STOP_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 60.0
 SETTLE_AFTER_DONE_S = 0.5  # as run_lockstep: the run goes on this long after completion
@@ -266,15 +270,19 @@ class Stack:
     ``nice``: run every process at this niceness (negative ones only as root);
     ``router``: the endpoint of a zenoh router that is already running (``--router``): the
     stack uses it and starts none, so that tools connected to it (``proxgate monitor``)
-    see the run; default: a router of the stack's own on a free port.
+    see the run; default: a router of the stack's own on a free port;
+    ``rt_priority``: give the loop threads of robot, gateway and controller SCHED_FIFO at
+    the robot PC's priorities (``RT_PRIORITIES``, scripts/install-robot-pc --realtime), where
+    this process may (root or RLIMIT_RTPRIO); elsewhere each process says it could not.
     """
 
     def __init__(self, cfg: Config, scenario: Any | None, *, seed: int = 0,
                  gui: bool = False, firmware_args: list[str] | tuple[str, ...] = (),
                  can: str | None = None, workdir: str | Path | None = None,
                  keep: bool = False, log: Any = None, nice: int | None = None,
-                 router: str | None = None):
+                 router: str | None = None, rt_priority: bool = False):
         self.t_created = time.time()
+        self.rt_priority = rt_priority
         # a higher priority for every process (negative: needs root), as the robot PC's
         # real-time drop-ins give them; ignored where not allowed
         self.nice = nice if nice is not None and (nice >= 0 or os.geteuid() == 0) \
@@ -395,6 +403,8 @@ class Stack:
         with open(log_path, "wb") as f:
             # killed without closing the stack: the processes stop by themselves
             env = {**self.env, PARENT_ENV: str(os.getpid())}
+            if self.rt_priority and name in RT_PRIORITIES:
+                env[rtmod.ENV] = str(RT_PRIORITIES[name])
             popen = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=env,
                                      cwd=str(cfgmod.REPO_ROOT), start_new_session=True)
@@ -809,10 +819,13 @@ def realtime_run(cfg: Config, scenario: Any, seed: int = 0, duration_s: float | 
 
 def run_realtime(cfg: Config, scenario: Any, seed: int = 0, duration_s: float | None = None,
                  gui: bool = False, touch_force_n: float = TOUCH_FORCE_N,
-                 router: str | None = None) -> tuple[RunResult, RunLog]:
+                 router: str | None = None, firmware: str = "python",
+                 rt_priority: bool = False) -> tuple[RunResult, RunLog]:
     """``proxgate sim --realtime``: the whole stack as separate processes, on the wall
     clock; the same (RunResult, RunLog) as ``run_lockstep``.  ``router``: use this running
-    router instead of starting one (``--router``)."""
+    router instead of starting one (``--router``); ``firmware``: ``"python"`` or ``"c"``,
+    the firmware-sim process's ``--impl``; ``rt_priority``: see :class:`Stack`."""
     run = realtime_run(cfg, scenario, seed=seed, duration_s=duration_s, gui=gui,
-                       touch_force_n=touch_force_n, router=router)
+                       touch_force_n=touch_force_n, router=router,
+                       firmware_args=["--impl", firmware], rt_priority=rt_priority)
     return run.result, run.log
