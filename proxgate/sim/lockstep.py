@@ -24,7 +24,7 @@ minus the warm-up.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,9 +49,28 @@ WARM_UP_MAX_S = 5.0
 
 @dataclass
 class Hooks:
-    """Optional observers called once per tick (plots, tests)."""
+    """Optional observers called once per tick (plots, tests), and an injected input gap:
+    ``withhold_joint_state(t)`` true at scenario time ``t`` keeps that tick's joint state
+    from the controller (as a late message on the robot PC would)."""
 
     on_tick: Callable[[float, LockstepStack], None] | None = None
+    withhold_joint_state: Callable[[float], bool] | None = None
+
+
+def replay_stops(cfg: Config, times_s: Sequence[float]) -> Hooks:
+    """Hooks that make a lock-step run stop where a real-time run stopped: from each
+    scenario time in ``times_s`` the joint state is withheld for
+    ``joint_state_max_age_ticks`` + 1 ticks, so the input fail-safe makes its controlled
+    stop at the last of them and the arm resumes as after any stop (docs/realtime.md, "Real time
+    against lock-step").  Whatever input was stale in the real-time run, the stop is the
+    same controlled stop."""
+    dt = 1.0 / cfg.controller.rate_hz
+    # one tick more than the limit: the age must pass it, not reach it; a half-open window
+    # of n ticks' length holds n ticks of the grid (eps: the ticks' rounding)
+    window, eps = (cfg.controller.joint_state_max_age_ticks + 1) * dt, 1e-6
+    starts = sorted(float(t) for t in times_s)
+    return Hooks(withhold_joint_state=lambda t: any(
+        t0 - eps <= t < t0 + window - eps for t0 in starts))
 
 
 class LockstepStack:
@@ -78,6 +97,7 @@ class LockstepStack:
         self.last_cmd: dict[str, Any] | None = None
         self.last_status: dict[str, Any] | None = None
         self.last_truth: dict[str, Any] | None = None
+        self.withhold_joint_state: Callable[[float], bool] | None = None
         self.delivered = {"proximity": 0, "health": 0, "frames": 0, "malformed": 0}
         # which obstacle each board's field last held (the world's truth), to name what a
         # board's report is of; the first report of each obstacle: (scenario t, board)
@@ -163,7 +183,8 @@ class LockstepStack:
             self.warm_up()
         t = self.t
         js = self.arm.joint_state(t)
-        self.controller.on_joint_state(topics.loads(topics.dumps(js)), t)
+        if self.withhold_joint_state is None or not self.withhold_joint_state(self.scenario_t):
+            self.controller.on_joint_state(topics.loads(topics.dumps(js)), t)
         cmd, status = self.controller.step(t)
         self.last_cmd, self.last_status = cmd, status
         self.guard.accept(topics.dumps(cmd), t)
@@ -196,6 +217,8 @@ def run_lockstep(cfg: Config, scenario: Scenario, algorithm: str | None = None,
     """Run one scenario to its end, or to the trajectory's completion plus the scenario's
     ``after_completion_s``."""
     stack = LockstepStack(cfg, scenario, algorithm, seed, gui)
+    if hooks is not None:
+        stack.withhold_joint_state = hooks.withhold_joint_state
     duration = duration_s if duration_s is not None else scenario.duration_s
     goal = np.array(cfg.trajectory.waypoints[-1], dtype=float)
     log = RunLog(obstacles=[o.name for o in scenario.obstacles])
