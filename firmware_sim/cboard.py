@@ -138,6 +138,7 @@ class CShell:
         self.feed = feed
         self.log = log if log is not None else sys.stderr
         self.requests = 0
+        self.skipped = 0  # requests not answered: a newer one of the board came with them
         self._feed_version = 0
 
     def run(self, stop: Any) -> int:
@@ -175,14 +176,22 @@ class CShell:
                 buf += chunk
                 *lines, buf = buf.split(b"\n")
                 self._sync_truth()
-                answer: list[str] = []
+                # the newest request per board only: a board sends with the newest
+                # conversion it has, so where this process fell behind (the VM) answering
+                # the older ones would only feed it old truth, later and later
+                newest: dict[int, int] = {}
                 for ln in lines:
                     parts = ln.split()
                     if len(parts) == 3 and parts[0] == b"Q":
-                        board = self.fw.boards.get(int(parts[1]))
-                        if board is not None:
+                        bid, t_ns = int(parts[1]), int(parts[2])
+                        if bid in self.fw.boards:
                             self.requests += 1
-                            answer += conversion(board, int(parts[2]) * 1e-9)
+                            if bid in newest:
+                                self.skipped += 1
+                            newest[bid] = max(t_ns, newest.get(bid, t_ns))
+                answer: list[str] = []
+                for bid, t_ns in newest.items():
+                    answer += conversion(self.fw.boards[bid], t_ns * 1e-9)
                 if answer:
                     try:
                         os.write(in_fd, ("\n".join(answer) + "\n").encode())
