@@ -63,6 +63,10 @@ CLEARANCE_CUTOFF_M = 0.5
 # of the next tick: more than the arm (3.2 rad/s at most on a 1.3 m reach) and a scripted
 # obstacle (1 m/s) can close in one 8 ms tick.
 CONTACT_WATCH_M = 0.05
+# A board farther than its range plus this from an obstacle's nominal shape cannot see
+# it (the margin covers Bullet's collision margins), so its rays are not cast: what they
+# would return (no hit) is known.
+SENSE_CULL_MARGIN_M = 0.05
 
 
 def resolved_urdf_text(urdf: Path, visuals: bool = True) -> str:
@@ -98,6 +102,30 @@ def _angular_velocity(q0: Sequence[float], q1: Sequence[float], h: float) -> np.
     if n < 1e-15:
         return np.zeros(3)
     return v / n * (2.0 * math.atan2(n, w) / h)
+
+
+def _shape_distance(o: Obstacle, p: np.ndarray) -> np.ndarray:
+    """Distance [m] from points ``p`` (n, 3, in the obstacle's frame) to its nominal
+    shape (0 inside)."""
+    if o.shape == "box":
+        return np.linalg.norm(np.maximum(np.abs(p) - 0.5 * np.asarray(o.size), 0.0), axis=1)
+    if o.shape == "sphere":
+        return np.maximum(np.linalg.norm(p, axis=1) - o.radius, 0.0)
+    if o.shape == "cylinder":
+        radial = np.maximum(np.hypot(p[:, 0], p[:, 1]) - o.radius, 0.0)
+        return np.hypot(radial, np.maximum(np.abs(p[:, 2]) - 0.5 * o.length, 0.0))
+    if o.shape == "capsule":
+        return _capsule_distance(p, 0.0, o.radius, o.length)
+    (hr, hl), (fr, fl) = o.hand, o.forearm  # human_arm: the capsules of SimArm._shape
+    return np.minimum(_capsule_distance(p, 0.0, hr, hl),
+                      _capsule_distance(p, -(hl + fl) / 2.0, fr, fl))
+
+
+def _capsule_distance(p: np.ndarray, z0: float, radius: float, length: float) -> np.ndarray:
+    """Distance from points ``p`` (n, 3) to a capsule along z centred at (0, 0, z0)."""
+    z = np.clip(p[:, 2], z0 - 0.5 * length, z0 + 0.5 * length)
+    d = np.sqrt(p[:, 0] ** 2 + p[:, 1] ** 2 + (p[:, 2] - z) ** 2)
+    return np.maximum(d - radius, 0.0)
 
 
 @dataclass(frozen=True)
@@ -584,14 +612,32 @@ class SimArm:
         pos, rot = self._sensor_frames()
         return pos, np.einsum("sij,sj->si", rot, self._sensor_nrm_local)
 
+    def _boards_in_reach(self, pos: np.ndarray) -> list[int]:
+        """Indices of the boards at ``pos`` (n, 3) that an obstacle may be in range of."""
+        if not self.obstacle_ids:
+            return []
+        c = self.client
+        reach = self.range_m + SENSE_CULL_MARGIN_M
+        near = np.zeros(len(pos), dtype=bool)
+        for body, o in zip(self.obstacle_ids, self.obstacles, strict=True):
+            p_obs, q_obs = pb.getBasePositionAndOrientation(body, physicsClientId=c)
+            rot = np.array(pb.getMatrixFromQuaternion(q_obs)).reshape(3, 3)
+            near |= _shape_distance(o, (pos - np.array(p_obs)) @ rot) <= reach
+        return np.flatnonzero(near).tolist()
+
     def sense(self) -> list[tuple[float | None, str]]:
         """Per board (config order): distance [m] to the nearest obstacle in its field
         within range and its material, or (None, "none")."""
         pos, rot = self._sensor_frames()
-        starts, ends = sensing.ray_segments(pos, rot, self._ray_dirs, self.range_m)
-        ids, fr = sensing.cast(pb, self.client, starts, ends, OBSTACLE_GROUP)
-        hits = sensing.nearest_hits(ids, fr, self.rays_per_sensor, self.range_m,
-                                    self.material_of)
+        hits: list[tuple[float | None, int]] = [(None, -1)] * len(pos)
+        sel = self._boards_in_reach(pos)
+        if sel:
+            starts, ends = sensing.ray_segments(pos[sel], rot[sel], self._ray_dirs[sel],
+                                                self.range_m)
+            near = sensing.cast_nearest(pb, self.client, starts, ends, OBSTACLE_GROUP,
+                                        self.rays_per_sensor, self.range_m, self.material_of)
+            for i, h in zip(sel, near, strict=True):
+                hits[i] = h
         self.sensed_obstacles = [None if b < 0 else self.name_of[b] for _, b in hits]
         return [(d, "none" if b < 0 else self.material_of[b]) for d, b in hits]
 

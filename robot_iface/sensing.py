@@ -115,17 +115,38 @@ def cast(pb: object, client: int, starts: np.ndarray, ends: np.ndarray,
     Only bodies whose collision group shares a bit with ``collision_mask`` are hit, so the
     arm does not see itself.
     """
-    n = len(starts)
-    ids = np.full(n, -1, dtype=int)
-    fr = np.ones(n)
-    for a in range(0, n, MAX_RAYS_PER_CALL):
-        b = min(n, a + MAX_RAYS_PER_CALL)
-        res = pb.rayTestBatch(starts[a:b].tolist(), ends[a:b].tolist(),  # type: ignore[attr-defined]
-                              collisionFilterMask=collision_mask, physicsClientId=client)
-        for i, r in enumerate(res):
-            ids[a + i] = r[0]
-            fr[a + i] = r[2]
-    return ids, fr
+    res = _ray_results(pb, client, starts, ends, collision_mask)
+    return (np.array([r[0] for r in res], dtype=int),
+            np.array([r[2] for r in res], dtype=float))
+
+
+def _ray_results(pb: object, client: int, starts: np.ndarray, ends: np.ndarray,
+                 collision_mask: int) -> list[tuple]:
+    """pybullet's result tuple per ray, in order (batches of ``MAX_RAYS_PER_CALL``)."""
+    s, e = starts.tolist(), ends.tolist()
+    out: list[tuple] = []
+    for a in range(0, len(s), MAX_RAYS_PER_CALL):
+        out += pb.rayTestBatch(s[a:a + MAX_RAYS_PER_CALL], e[a:a + MAX_RAYS_PER_CALL],  # type: ignore[attr-defined]
+                               collisionFilterMask=collision_mask, physicsClientId=client)
+    return out
+
+
+def cast_nearest(pb: object, client: int, starts: np.ndarray, ends: np.ndarray,
+                 collision_mask: int, n_rays: int, range_m: float,
+                 bodies: Mapping[int, object]) -> list[tuple[float | None, int]]:
+    """``nearest_hits`` of ``cast``, straight from pybullet's results (no arrays)."""
+    res = _ray_results(pb, client, starts, ends, collision_mask)
+    out: list[tuple[float | None, int]] = []
+    for a in range(0, len(res), n_rays):
+        best: tuple[float | None, int] = (None, -1)
+        for r in res[a:a + n_rays]:
+            bid = r[0]
+            if bid in bodies:
+                d = r[2] * range_m
+                if best[0] is None or d < best[0]:
+                    best = (d, bid)
+        out.append(best)
+    return out
 
 
 def truth_payload(board_ids: Sequence[int], readings: Sequence[tuple[float | None, str]],
