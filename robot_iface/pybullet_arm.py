@@ -340,7 +340,7 @@ class SimArm:
         self._last_contacts: list[Contact] = []
         self._touching: set[int] = set()
         self._depth_prev: dict[tuple[int, int], float] = {}
-        self._obs_prev: dict[int, tuple[np.ndarray, Any]] = {}
+        self._obs_prev: dict[int, tuple[Any, Any]] = {}
         self.contact_log: list[tuple[float, Contact]] = []
         for body, tr in list(self._tracks.items()):
             self._tracks[body] = ApproachTrack(tr.o)
@@ -457,16 +457,17 @@ class SimArm:
         depth_now: dict[tuple[int, int], float] = {}
         for body in self.obstacle_ids:
             # the obstacle's motion over this step (scripted bodies are moved by pose)
-            p_obs, q_obs = pb.getBasePositionAndOrientation(body, physicsClientId=c)
-            p_obs = np.array(p_obs)
+            p_raw, q_obs = pb.getBasePositionAndOrientation(body, physicsClientId=c)
             prev = self._obs_prev.get(body)
-            self._obs_prev[body] = (p_obs, q_obs)
+            self._obs_prev[body] = (p_raw, q_obs)
             if self._clearance[body][0] >= CONTACT_WATCH_M:
                 continue
+            p_obs = np.array(p_raw)
             if prev is None or prev[0][2] <= PARKED[2] + 1.0:  # just placed or appeared
                 v_obs, w_obs = np.zeros(3), np.zeros(3)
             else:
-                v_obs, w_obs = (p_obs - prev[0]) / h, _angular_velocity(prev[1], q_obs, h)
+                v_obs = (p_obs - np.array(prev[0])) / h
+                w_obs = _angular_velocity(prev[1], q_obs, h)
             deepest: dict[int, tuple[float, Any, Any]] = {}
             for p in pb.getClosestPoints(body, self.robot, distance=0.0, physicsClientId=c):
                 depth = -float(p[8])

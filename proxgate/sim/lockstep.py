@@ -3,10 +3,10 @@ controller -> robot, on one simulated clock, as fast as the machine allows.
 
 Every arrow carries what it carries on the robot: the firmware cores emit CAN frames
 (``can.Message`` with the bytes of protocol/proxgate.dbc), the gateway core decodes them,
-and the JSON payloads it would publish on zenoh are encoded and parsed again before the
-controller core sees them; the controller's commands go through the robot interface's
-command guard. Only the transports (SocketCAN, zenoh) are left out, so the same seed
-gives the same run.
+and the JSON payloads it would publish on zenoh are encoded (``on_message_encoded``, the
+daemon's path) and parsed again before the controller core sees them; the controller's
+commands go through the robot interface's command guard. Only the transports (SocketCAN,
+zenoh) are left out, so the same seed gives the same run.
 
 Timing: physics at ``robot_iface.physics_hz`` (1 kHz) in ``substeps`` per control tick
 (125 Hz); the boards' firmware and the gateway at 1 ms resolution; the world's ground
@@ -119,8 +119,11 @@ class LockstepStack:
             for bid, s in truth["sensors"].items()})
 
     def _deliver(self, outputs: list[tuple[str, dict[str, Any]]], t: float) -> None:
-        for key, payload in outputs:
-            raw = self.gateway.encode(key, payload)
+        encode = self.gateway.encode
+        self._deliver_raw([(key, encode(key, payload)) for key, payload in outputs], t)
+
+    def _deliver_raw(self, outputs: list[tuple[str, bytes]], t: float) -> None:
+        for key, raw in outputs:
             if key.startswith(self._prox_prefix):
                 msg = topics.loads(raw)
                 self.controller.on_proximity(msg, t)
@@ -143,8 +146,10 @@ class LockstepStack:
                 for msg in self.firmware.step(ts):
                     msg.timestamp = ts
                     self.delivered["frames"] += 1
-                    self._deliver(self.gateway.on_message(msg, ts), ts)
-            self._deliver(self.gateway.poll(ts), ts)
+                    self._deliver_raw(self.gateway.on_message_encoded(msg, ts), ts)
+            polled = self.gateway.poll(ts)
+            if polled:
+                self._deliver(polled, ts)
 
     @property
     def scenario_t(self) -> float:
@@ -199,7 +204,7 @@ class LockstepStack:
         self.arm.close()
 
     def send_frame(self, msg: can.Message) -> None:  # pragma: no cover - used by tools
-        self._deliver(self.gateway.on_message(msg, self.t), self.t)
+        self._deliver_raw(self.gateway.on_message_encoded(msg, self.t), self.t)
 
 
 def _min_truth_mm(truth: dict[str, Any] | None) -> float | None:
