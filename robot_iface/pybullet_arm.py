@@ -59,6 +59,7 @@ GAP_SEARCH_MARGIN_M = 0.02
 # The true clearance between the arm and each obstacle is measured once per tick up to
 # this distance (beyond it: inf); the search distance lets the broad phase drop far links.
 CLEARANCE_CUTOFF_M = 0.5
+CLEARANCE_HINT_M = 0.05
 # An obstacle nearer than this at a tick's end gets the contact law at every physics step
 # of the next tick: more than the arm (3.2 rad/s at most on a 1.3 m reach) and a scripted
 # obstacle (1 m/s) can close in one 8 ms tick.
@@ -231,7 +232,9 @@ class SimArm:
         if len(self.joints) != 6:
             raise RuntimeError(f"{urdf}: expected 6 revolute joints, got {len(self.joints)}")
         self.qd_max = np.array(qd_max)
+        self._neg_qd_max = -self.qd_max
         self.effort_max = np.array(effort)
+        self._effort_list = self.effort_max.tolist()
         self.q_lower = np.array(lower)
         self.q_upper = np.array(upper)
         for link in [-1, *range(pb.getNumJoints(self.robot, physicsClientId=c))]:
@@ -362,7 +365,7 @@ class SimArm:
     def _drive(self) -> None:
         pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
                                      targetVelocities=self._qd_cmd.tolist(),
-                                     forces=self.effort_max.tolist(),
+                                     forces=self._effort_list,
                                      physicsClientId=self.client)
 
     def apply_velocity(self, qd: Sequence[float]) -> None:
@@ -373,8 +376,8 @@ class SimArm:
         qd = np.asarray(qd, dtype=float)
         if qd.shape != (6,) or not np.all(np.isfinite(qd)):
             raise ValueError(f"qd: expected 6 finite joint velocities, got {qd!r}")
-        self._qd_cmd = np.clip(qd, -self.qd_max, self.qd_max)
-        if self.task_t0 is None and np.any(self._qd_cmd != 0.0):
+        self._qd_cmd = np.minimum(np.maximum(qd, self._neg_qd_max), self.qd_max)
+        if self.task_t0 is None and self._qd_cmd.any():
             self.task_t0 = self.time
         self._drive()
 
@@ -462,12 +465,6 @@ class SimArm:
             self._obs_prev[body] = (p_raw, q_obs)
             if self._clearance[body][0] >= CONTACT_WATCH_M:
                 continue
-            p_obs = np.array(p_raw)
-            if prev is None or prev[0][2] <= PARKED[2] + 1.0:  # just placed or appeared
-                v_obs, w_obs = np.zeros(3), np.zeros(3)
-            else:
-                v_obs = (p_obs - np.array(prev[0])) / h
-                w_obs = _angular_velocity(prev[1], q_obs, h)
             deepest: dict[int, tuple[float, Any, Any]] = {}
             for p in pb.getClosestPoints(body, self.robot, distance=0.0, physicsClientId=c):
                 depth = -float(p[8])
@@ -475,6 +472,12 @@ class SimArm:
                     deepest[p[4]] = (depth, p[6], p[7])
             if not deepest:
                 continue
+            p_obs = np.array(p_raw)
+            if prev is None or prev[0][2] <= PARKED[2] + 1.0:  # just placed or appeared
+                v_obs, w_obs = np.zeros(3), np.zeros(3)
+            else:
+                v_obs = (p_obs - np.array(prev[0])) / h
+                w_obs = _angular_velocity(prev[1], q_obs, h)
             touching.add(body)
             law = self._laws[body]
             for link, (depth, pos, n_arm) in deepest.items():
@@ -514,11 +517,23 @@ class SimArm:
         return v + np.cross(w, np.asarray(point, float) - np.array(st[0]))
 
     def _update_clearance(self) -> None:
-        """Each obstacle's true clearance to the arm (geometry), up to the cutoff."""
+        """Each obstacle's true clearance to the arm (geometry), up to the cutoff.
+
+        Searched first only ``CLEARANCE_HINT_M`` past the last clearance: every link
+        within the cutoff is a closest point to return and read, at about 3 us each, and
+        the nearest one is within a shorter search whenever that finds any point (a
+        link's distance does not depend on the search distance it is found within)."""
         c = self.client
         for body in self.obstacle_ids:
-            pts = pb.getClosestPoints(body, self.robot, distance=CLEARANCE_CUTOFF_M,
-                                      physicsClientId=c)
+            last = self._clearance.get(body, (math.inf, None))[0]
+            pts = ()
+            if last < CLEARANCE_CUTOFF_M - CLEARANCE_HINT_M:
+                pts = pb.getClosestPoints(body, self.robot,
+                                          distance=max(last, 0.0) + CLEARANCE_HINT_M,
+                                          physicsClientId=c)
+            if not pts:
+                pts = pb.getClosestPoints(body, self.robot, distance=CLEARANCE_CUTOFF_M,
+                                          physicsClientId=c)
             if pts:
                 p = min(pts, key=lambda q: q[8])
                 self._clearance[body] = (float(p[8]), int(p[4]))

@@ -140,14 +140,19 @@ class LockstepStack:
 
     def _firmware_and_gateway(self, t0: float) -> None:
         """Run the boards and the gateway over (t0, t0 + dt] at 1 ms resolution."""
+        firmware, gateway = self.firmware, self.gateway
+        # only the boards' own steps move their wake-up time
+        wake = firmware.next_wake
         for i in range(1, self.fw_steps + 1):
             ts = round(t0 + i * FIRMWARE_DT, 9)
-            if ts >= self.firmware.next_wake:
-                for msg in self.firmware.step(ts):
+            if ts >= wake:
+                frames = firmware.step(ts)
+                wake = firmware.next_wake
+                for msg in frames:
                     msg.timestamp = ts
                     self.delivered["frames"] += 1
-                    self._deliver_raw(self.gateway.on_message_encoded(msg, ts), ts)
-            polled = self.gateway.poll(ts)
+                    self._deliver_raw(gateway.on_message_encoded(msg, ts), ts)
+            polled = gateway.poll(ts)
             if polled:
                 self._deliver(polled, ts)
 
