@@ -25,7 +25,7 @@ import math
 import os
 import re
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -120,6 +120,24 @@ def _shape_distance(o: Obstacle, p: np.ndarray) -> np.ndarray:
     (hr, hl), (fr, fl) = o.hand, o.forearm  # human_arm: the capsules of SimArm._shape
     return np.minimum(_capsule_distance(p, 0.0, hr, hl),
                       _capsule_distance(p, -(hl + fl) / 2.0, fr, fl))
+
+
+def _local_box(o: Obstacle) -> tuple[list[float], list[float]]:
+    """Centre and half extents [m] of a box in the obstacle's frame that holds its
+    nominal shape."""
+    if o.shape == "box":
+        return [0.0, 0.0, 0.0], [0.5 * x for x in o.size]
+    if o.shape == "sphere":
+        return [0.0, 0.0, 0.0], [o.radius] * 3
+    if o.shape in ("cylinder", "capsule"):
+        half_z = 0.5 * o.length + (o.radius if o.shape == "capsule" else 0.0)
+        return [0.0, 0.0, 0.0], [o.radius, o.radius, half_z]
+    (hr, hl), (fr, fl) = o.hand, o.forearm  # human_arm: the capsules of SimArm._shape
+    z_fore = -(hl + fl) / 2.0
+    z_hi = max(0.5 * hl + hr, z_fore + 0.5 * fl + fr)
+    z_lo = min(-(0.5 * hl + hr), z_fore - 0.5 * fl - fr)
+    r = max(hr, fr)
+    return [0.0, 0.0, 0.5 * (z_hi + z_lo)], [r, r, 0.5 * (z_hi - z_lo)]
 
 
 def _capsule_distance(p: np.ndarray, z0: float, radius: float, length: float) -> np.ndarray:
@@ -302,6 +320,7 @@ class SimArm:
         self.name_of: dict[int, str] = {}
         self._tracks: dict[int, ApproachTrack] = {}
         self._laws: dict[int, ContactLaw] = {}
+        boxes: tuple[list[list[float]], list[list[float]]] = ([], [])
         for o in self.obstacles:
             if o.target is not None and o.target.link not in self.link_index:
                 raise ConfigError(scenario.path if scenario else "<scenario>",
@@ -322,8 +341,15 @@ class SimArm:
             self.material_of[body] = o.material
             self.name_of[body] = o.name
             self._laws[body] = contact_law(o.material, o.region)
+            centre, half = _local_box(o)
+            boxes[0].append(centre)
+            boxes[1].append([h + SENSE_CULL_MARGIN_M for h in half])
             if o.motion in ("approach", "touch"):
                 self._tracks[body] = ApproachTrack(o)
+        # per obstacle, in its frame: centre and half extents of a box holding its shape
+        # grown by SENSE_CULL_MARGIN_M (what board_filter and ray_filter are given)
+        self.cull_boxes = (np.array(boxes[0], dtype=float).reshape(-1, 3),
+                           np.array(boxes[1], dtype=float).reshape(-1, 3))
 
     # -- state -------------------------------------------------------------------------
 
@@ -628,30 +654,51 @@ class SimArm:
         pos, rot = self._sensor_frames()
         return pos, np.einsum("sij,sj->si", rot, self._sensor_nrm_local)
 
-    def _boards_in_reach(self, pos: np.ndarray) -> list[int]:
-        """Indices of the boards at ``pos`` (n, 3) that an obstacle may be in range of."""
-        if not self.obstacle_ids:
-            return []
+    def _obstacle_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """World positions (k, 3) and rotations (k, 3, 3) of the obstacles now."""
         c = self.client
+        poses = [pb.getBasePositionAndOrientation(b, physicsClientId=c)
+                 for b in self.obstacle_ids]
+        return (np.array([p for p, _ in poses]),
+                np.array([pb.getMatrixFromQuaternion(q) for _, q in poses]).reshape(-1, 3, 3))
+
+    def _boards_in_reach(self, pos: np.ndarray, p_obs: np.ndarray,
+                         r_obs: np.ndarray) -> list[int]:
+        """Indices of the boards at ``pos`` (n, 3) that an obstacle (at ``p_obs``,
+        ``r_obs``) may be in range of."""
         reach = self.range_m + SENSE_CULL_MARGIN_M
         near = np.zeros(len(pos), dtype=bool)
-        for body, o in zip(self.obstacle_ids, self.obstacles, strict=True):
-            p_obs, q_obs = pb.getBasePositionAndOrientation(body, physicsClientId=c)
-            rot = np.array(pb.getMatrixFromQuaternion(q_obs)).reshape(3, 3)
-            near |= _shape_distance(o, (pos - np.array(p_obs)) @ rot) <= reach
+        for o, p, rot in zip(self.obstacles, p_obs, r_obs, strict=True):
+            near |= _shape_distance(o, (pos - p) @ rot) <= reach
         return np.flatnonzero(near).tolist()
+
+    # Optional compiled stand-ins for the culling (proxgate.sim.cull, which the lock-step
+    # installs): board_filter(pos, p_obs, r_obs, centre, half, range) -> board indices
+    # for _boards_in_reach; ray_filter(starts, ends, p_obs, r_obs, centre, half) -> which
+    # rays to cast (default: every ray of those boards); centre, half: cull_boxes.
+    board_filter: Callable[..., list[int]] | None = None
+    ray_filter: Callable[..., np.ndarray] | None = None
 
     def sense(self) -> list[tuple[float | None, str]]:
         """Per board (config order): distance [m] to the nearest obstacle in its field
         within range and its material, or (None, "none")."""
         pos, rot = self._sensor_frames()
         hits: list[tuple[float | None, int]] = [(None, -1)] * len(pos)
-        sel = self._boards_in_reach(pos)
+        sel: list[int] = []
+        if self.obstacle_ids:
+            p_obs, r_obs = self._obstacle_frames()
+            if self.board_filter is None:
+                sel = self._boards_in_reach(pos, p_obs, r_obs)
+            else:
+                sel = self.board_filter(pos, p_obs, r_obs, *self.cull_boxes, self.range_m)
         if sel:
             starts, ends = sensing.ray_segments(pos[sel], rot[sel], self._ray_dirs[sel],
                                                 self.range_m)
+            keep = None if self.ray_filter is None else \
+                self.ray_filter(starts, ends, p_obs, r_obs, *self.cull_boxes)
             near = sensing.cast_nearest(pb, self.client, starts, ends, OBSTACLE_GROUP,
-                                        self.rays_per_sensor, self.range_m, self.material_of)
+                                        self.rays_per_sensor, self.range_m, self.material_of,
+                                        keep)
             for i, h in zip(sel, near, strict=True):
                 hits[i] = h
         self.sensed_obstacles = [None if b < 0 else self.name_of[b] for _, b in hits]

@@ -133,19 +133,29 @@ def _ray_results(pb: object, client: int, starts: np.ndarray, ends: np.ndarray,
 
 def cast_nearest(pb: object, client: int, starts: np.ndarray, ends: np.ndarray,
                  collision_mask: int, n_rays: int, range_m: float,
-                 bodies: Mapping[int, object]) -> list[tuple[float | None, int]]:
-    """``nearest_hits`` of ``cast``, straight from pybullet's results (no arrays)."""
+                 bodies: Mapping[int, object],
+                 keep: np.ndarray | None = None) -> list[tuple[float | None, int]]:
+    """``nearest_hits`` of ``cast``, straight from pybullet's results (no arrays).
+
+    ``keep`` (per ray): cast only these rays, the others known to hit nothing."""
+    out: list[tuple[float | None, int]] = [(None, -1)] * (len(starts) // n_rays)
+    if keep is None:
+        rays: Sequence[int] = range(len(starts))
+    else:
+        idx = np.flatnonzero(keep)
+        rays = idx.tolist()
+        starts, ends = starts[idx], ends[idx]
+    if not rays:
+        return out
     res = _ray_results(pb, client, starts, ends, collision_mask)
-    out: list[tuple[float | None, int]] = []
-    for a in range(0, len(res), n_rays):
-        best: tuple[float | None, int] = (None, -1)
-        for r in res[a:a + n_rays]:
-            bid = r[0]
-            if bid in bodies:
-                d = r[2] * range_m
-                if best[0] is None or d < best[0]:
-                    best = (d, bid)
-        out.append(best)
+    for k, r in zip(rays, res, strict=True):
+        bid = r[0]
+        if bid in bodies:
+            d = r[2] * range_m
+            s = k // n_rays
+            best = out[s][0]
+            if best is None or d < best:
+                out[s] = (d, bid)
     return out
 
 

@@ -502,3 +502,40 @@ def test_an_obstacles_angular_velocity_from_two_poses():
         _, q1 = pb.multiplyTransforms([0, 0, 0], dq, [0, 0, 0], q0)
         assert np.allclose(_angular_velocity(q0, q1, h), w, rtol=0.0, atol=1e-3)
     assert np.allclose(_angular_velocity(q0, q0, h), 0.0)
+
+
+def test_culled_sensing_reads_what_casting_every_ray_reads():
+    """sense casts only the rays that can hit an obstacle (numpy per board by default,
+    proxgate.sim.cull per board and ray in the lock-step): the readings are those of all
+    11 x 37 rays, for every shape, over random arm poses near the obstacles."""
+    from proxgate.sim import cull
+    from robot_iface import sensing
+    from robot_iface.pybullet_arm import OBSTACLE_GROUP
+
+    sc = scenario(
+        {"name": "box", "material": "metal", "shape": "box", "size": [0.16, 0.15, 0.53],
+         "pos": [0.6, 0.3, 0.3], "rpy": [0.2, 0.1, 0.45]},
+        {"name": "bar", "material": "metal", "shape": "cylinder", "radius": 0.03,
+         "length": 0.3, "pos": [0.3, 0.6, 0.5], "rpy": [1.2, 0.0, 0.3]},
+        {"name": "ball", "material": "plastic", "shape": "sphere", "radius": 0.05,
+         "pos": [-0.4, 0.5, 0.6]},
+        {"name": "pipe", "material": "metal", "shape": "capsule", "radius": 0.04,
+         "length": 0.2, "pos": [0.5, -0.4, 0.7], "rpy": [0.0, 1.3, 0.0]},
+        {"name": "hand", "material": "human", "shape": "human_arm",
+         "pos": [0.1, 0.7, 0.8], "rpy": [0.4, -0.6, 0.0]})
+    rng = np.random.default_rng(3)
+    with SimArm(CFG, sc) as arm:
+        filters = [(None, None), (cull.boards, cull.rays)]
+        seen = 0
+        for _ in range(150):
+            arm.reset(rng.uniform(arm.q_lower, arm.q_upper).clip(-np.pi, np.pi))
+            pos, rot = arm._sensor_frames()
+            starts, ends = sensing.ray_segments(pos, rot, arm._ray_dirs, arm.range_m)
+            ids, fr = sensing.cast(pb, arm.client, starts, ends, OBSTACLE_GROUP)
+            full = sensing.reduce_hits(ids, fr, arm.rays_per_sensor, arm.range_m,
+                                       arm.material_of)
+            seen += sum(d is not None for d, _ in full)
+            for boards, rays in filters:
+                arm.board_filter, arm.ray_filter = boards, rays
+                assert arm.sense() == full
+        assert seen > 20

@@ -36,6 +36,7 @@ from common.config import Config
 from controller.core import ControllerCore
 from firmware_sim.board import Firmware, with_factory_baselines
 from gateway.core import Gateway
+from proxgate.sim import cull
 from proxgate.sim.metrics import TOUCH_FORCE_N, RunLog, RunResult, summarise
 from robot_iface.command_guard import CommandGuard
 from robot_iface.pybullet_arm import SimArm
@@ -84,6 +85,8 @@ class LockstepStack:
         self.algorithm = algorithm or cfg.controller.algorithm
         self.seed = seed
         self.arm = SimArm(cfg, scenario, gui=gui)
+        cull.warm_up()
+        self.arm.board_filter, self.arm.ray_filter = cull.boards, cull.rays
         self.firmware = Firmware(cfg, seed=seed)
         self.gateway = Gateway(cfg)
         self.controller = ControllerCore(cfg, algorithm=self.algorithm)
