@@ -59,6 +59,7 @@ GAP_SEARCH_MARGIN_M = 0.02
 # The true clearance between the arm and each obstacle is measured once per tick up to
 # this distance (beyond it: inf); the search distance lets the broad phase drop far links.
 CLEARANCE_CUTOFF_M = 0.5
+# ... searched first this far past the last tick's clearance (_update_clearance)
 CLEARANCE_HINT_M = 0.05
 # An obstacle nearer than this at a tick's end gets the contact law at every physics step
 # of the next tick: more than the arm (3.2 rad/s at most on a 1.3 m reach) and a scripted
