@@ -497,10 +497,9 @@ def test_the_real_stacks_payloads_match_the_recorded_schemas_and_the_monitor():
     tapped: list[tuple[str, bytes, float]] = []
 
     class Tap(LockstepStack):
-        def _deliver(self, outputs, t):
-            for key, payload in outputs:
-                tapped.append((key, self.gateway.encode(key, payload), t))
-            super()._deliver(outputs, t)
+        def _deliver_raw(self, outputs, t):
+            tapped.extend((key, raw, t) for key, raw in outputs)
+            super()._deliver_raw(outputs, t)
 
     stack = Tap(cfg, scenario)
     try:
