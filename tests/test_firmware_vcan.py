@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 import socket
 import statistics
-import struct
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from pathlib import Path
 import can
 import pytest
 import yaml
+from conftest import DrainObserver
 
 from protocol import codec
 
@@ -141,46 +141,6 @@ def test_firmware_sim_on_vcan0(impl: str):
 
 FULL_RATE_S = 14.0  # the boards' run; measured from 2 s to 13.5 s (11.5 s)
 FULL_RATE_WINDOW = (2.0, 13.5)
-_FRAME = struct.Struct("=IB3x8s")
-
-
-class DrainObserver:
-    """A raw CAN socket opened before the run and read after it: the kernel timestamps
-    each frame on arrival (SO_TIMESTAMPNS) and holds it in a forced 64 MB receive buffer,
-    so the observer takes no CPU from the boards while they run (in the VM the CPU is
-    scarce); SO_RXQ_OVFL reports any frame the kernel dropped for this socket."""
-
-    def __init__(self, channel: str):
-        s = self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-        try:
-            s.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 64 << 20)
-        except PermissionError:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 << 20)
-        s.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
-        s.setsockopt(socket.SOL_SOCKET, 40, 1)  # SO_RXQ_OVFL
-        s.bind((channel,))
-        s.setblocking(False)
-
-    def drain(self) -> tuple[list[can.Message], int]:
-        frames, drops = [], 0
-        while True:
-            try:
-                buf, anc, _, _ = self.sock.recvmsg(16, 256)
-            except BlockingIOError:
-                break
-            can_id, dlc, data = _FRAME.unpack(buf)
-            ts = 0.0
-            for level, typ, cdata in anc:
-                if level == socket.SOL_SOCKET and typ == 35:
-                    sec, nsec = struct.unpack("@qq", cdata[:16])
-                    ts = sec + nsec * 1e-9
-                elif level == socket.SOL_SOCKET and typ == 40:
-                    drops = struct.unpack("=I", cdata[:4])[0]
-            frames.append(can.Message(timestamp=ts, arbitration_id=can_id & 0x7FF,
-                                      is_extended_id=bool(can_id & 0x80000000),
-                                      data=data[:min(dlc, 8)]))
-        self.sock.close()
-        return frames, drops
 
 
 @pytest.mark.vcan

@@ -37,7 +37,15 @@ from typing import Any
 import can
 import pytest
 import yaml
-from conftest import IN_VM, SLOWDOWN, Collector, ProcessManager, Router, proxgate_argv
+from conftest import (
+    IN_VM,
+    SLOWDOWN,
+    Collector,
+    DrainObserver,
+    ProcessManager,
+    Router,
+    proxgate_argv,
+)
 
 from common import config, topics
 from firmware_sim.board import with_factory_baselines
@@ -240,18 +248,13 @@ def vcan0() -> str:
     return "vcan0"
 
 
-@pytest.fixture(scope="module", params=["python", "c"])
-def run(request: pytest.FixtureRequest, vcan0: str, module_procs: ProcessManager,
-        zenoh_router: Router, zenoh_session: Any) -> Run:
-    """One run of the whole timeline per firmware implementation (``--impl``)."""
-    tl = module_procs.log_dir / "timeline.yaml"
-    tl.write_text(yaml.safe_dump(TIMELINE))
+def write_config(cfg_path: Path, sensors: dict[str, Any]) -> Path:
+    """The default config with ``sensors`` updated and the simulated boards' baselines in
+    it, as a calibration writes them: the gateway is given them, it does not read them off
+    the bus."""
     cfg_data = yaml.safe_load(Path(CFG.path).read_text())
-    cfg_data["sensors"].update(SENSORS)
-    cfg_path = module_procs.log_dir / "config.yaml"
+    cfg_data["sensors"].update(sensors)
     cfg_path.write_text(yaml.safe_dump(cfg_data))
-    # the simulated boards' baselines in the config, as a calibration writes them: the
-    # gateway is given them, it does not read them off the bus
     given = with_factory_baselines(config.load(cfg_path), SEED)
     for b in cfg_data["boards"]:
         cal = given.board(b["id"]).calibration
@@ -259,6 +262,16 @@ def run(request: pytest.FixtureRequest, vcan0: str, module_procs: ProcessManager
                                                ind_baseline=cal.ind_baseline)
     cfg_path.write_text(yaml.safe_dump(cfg_data))
     config.load(cfg_path)  # valid
+    return cfg_path
+
+
+@pytest.fixture(scope="module", params=["python", "c"])
+def run(request: pytest.FixtureRequest, vcan0: str, module_procs: ProcessManager,
+        zenoh_router: Router, zenoh_session: Any) -> Run:
+    """One run of the whole timeline per firmware implementation (``--impl``)."""
+    tl = module_procs.log_dir / "timeline.yaml"
+    tl.write_text(yaml.safe_dump(TIMELINE))
+    cfg_path = write_config(module_procs.log_dir / "config.yaml", SENSORS)
     col = Collector(zenoh_session, f"proxgate/{ROBOT}/**")
     ep = zenoh_router.endpoint
     gw = module_procs.start("gateway", proxgate_argv(
@@ -542,3 +555,112 @@ def test_rebaseline_command_round_trip(run: Run) -> None:
     # nothing was near: the board's average is the old baseline within noise and drift
     assert after[0] == pytest.approx(before[-1], abs=1.5)
     assert all(p["distance_mm"] is None for p in run.prox(3) if p["t_rx"] > t_ack)
+
+
+# --- the full rate through the gateway (issue 14) -----------------------------------
+
+FULL_S = 8.0
+FULL_WINDOW = (3.0, 7.0)  # timeline seconds judged: after the boards' first truth
+
+
+def full_rate_truth(board: int) -> tuple[float, str]:
+    """From t = 2 s on: metal close up on the even boards, a hand farther on the odd ones."""
+    return (30.0 + board, M) if board % 2 == 0 else (40.0 + 8.0 * board, H)
+
+
+def test_gateway_publishes_every_frame_of_11_boards_at_100_hz_from_the_c_firmware(
+        vcan0: str, module_procs: ProcessManager, zenoh_router: Router,
+        zenoh_session: Any) -> None:
+    """The C firmware at the boards' nominal 100 Hz on vcan0 and the Python gateway on the
+    same bus, in the default config (no slowed rates): the kernel drops no frame on the
+    gateway's socket, every data frame on the bus comes out as one proximity message at a
+    zenoh subscriber, each with the right distance and material. How fast they come out
+    is printed, not asserted: in the VM the gateway and zenoh fall behind the bus and catch
+    up afterwards (docs/firmware_sim.md, "Full rate on vcan0"); natively they keep up."""
+    tl = module_procs.log_dir / "full_rate.yaml"
+    tl.write_text(yaml.safe_dump({"duration_s": FULL_S, "boards": {
+        b: [{"t": 0.0, "distance_mm": None, "material": "none"},
+            {"t": 2.0, "distance_mm": full_rate_truth(b)[0], "material": full_rate_truth(b)[1]}]
+        for b in CFG.board_ids}}))
+    cfg_path = write_config(module_procs.log_dir / "full_rate_config.yaml", {})
+    col = Collector(zenoh_session, f"proxgate/{ROBOT}/**")
+    gw = module_procs.start("gateway-full-rate", proxgate_argv(
+        "gateway", "--config", str(cfg_path), "--can", f"socketcan:{vcan0}", "--router",
+        zenoh_router.endpoint, "--status-every", "2",
+        "--state-dir", str(module_procs.log_dir / "state-full-rate")))
+    gw.wait_for(r"proxgate gateway: up", timeout=60 * SLOWDOWN)
+    t_start = time.monotonic()
+    obs = DrainObserver(vcan0)  # read after the run: no CPU taken from it in the VM
+    try:
+        fw = module_procs.start("firmware-sim-full-rate", proxgate_argv(
+            "firmware-sim", "--config", str(cfg_path), "--can", f"socketcan:{vcan0}",
+            "--timeline", str(tl), "--seed", str(SEED), "--impl", "c"))
+        assert fw.wait(timeout=(FULL_S + 60) * SLOWDOWN) == 0, fw.log()[-3000:]
+        t_bus_end = time.monotonic()
+        # until the gateway has worked off what queued on its socket: no proximity for
+        # 3 s (health and stats go on)
+        prox = topics.proximity(ROBOT, 1)[:-1]
+        n, t_last, end = -1, time.monotonic(), time.monotonic() + 20 * SLOWDOWN
+        while time.monotonic() < end and time.monotonic() - t_last < 3.0:
+            time.sleep(0.5)
+            m = len(col.items(prox))
+            if m != n:
+                n, t_last = m, time.monotonic()
+        t_drained = t_last
+        assert gw.stop(timeout=30 * SLOWDOWN) == 0, gw.log()[-3000:]
+    finally:
+        frames, obs_drops = obs.drain()
+        col.close()
+    t_stopped = time.monotonic()
+    assert frames and obs_drops == 0, (obs_drops, fw.log()[-3000:])
+    t0 = frames[0].timestamp
+    lo, hi = FULL_WINDOW
+    items = col.items()
+    figures, bad, missing = {}, {}, {}
+    for b in CFG.board_ids:
+        msgs = [p for _, k, p in items if k == topics.proximity(ROBOT, b)
+                and lo <= p["t_rx"] - t0 <= hi]
+        # every data frame on the bus in the window (inside it by a margin: receive
+        # stamps differ by microseconds) as one message: same counter, same receive time
+        pub: dict[int, list[float]] = defaultdict(list)
+        for p in msgs:
+            pub[p["counter"]].append(p["t_rx"])
+        unmatched = []
+        for m in frames:
+            if m.arbitration_id == codec.DATA_BASE + b and \
+                    lo + 0.01 <= m.timestamp - t0 <= hi - 0.01:
+                c = codec.decode_data(m.arbitration_id, m.data)[4]
+                hit = next((x for x in pub.get(c, []) if abs(x - m.timestamp) < 1e-3), None)
+                if hit is None:
+                    unmatched.append((round(m.timestamp - t0, 3), c))
+                else:
+                    pub[c].remove(hit)
+        if unmatched:
+            missing[b] = unmatched[:5]
+        d_exp, m_exp = expected(*full_rate_truth(b))
+        wrong = [(round(p["t_rx"] - t0, 3), p["distance_mm"], p["material"], p["health"])
+                 for p in msgs if p["material"] != m_exp or p["health"] != "ok"
+                 or p["distance_mm"] is None
+                 or abs(p["distance_mm"] - d_exp) > tolerance_mm(d_exp)]
+        on_bus = sum(1 for m in frames if m.arbitration_id == codec.DATA_BASE + b
+                     and lo <= m.timestamp - t0 <= hi)
+        figures[b] = (round(len(msgs) / (hi - lo), 1), round(on_bus / (hi - lo), 1), len(wrong))
+        if wrong:
+            bad[b] = wrong[:5]
+    stats = [p for _, k, p in items if k == topics.gateway_stats(ROBOT)]
+    late = [t_recv - p["t_rx"] for t_recv, k, p in items
+            if k.startswith(topics.proximity(ROBOT, 1)[:-1]) and lo <= p["t_rx"] - t0 <= hi]
+    rt_rate = {b: round(sum(1 for t_recv, k, p in items if k == topics.proximity(ROBOT, b)
+                            and lo <= p["t_rx"] - t0 <= hi and t_recv <= t0 + hi + 0.1)
+                        / (hi - lo), 1) for b in CFG.board_ids}
+    print(f"full rate through the gateway, {hi - lo:.0f} s window: board: (proximity msgs/s, "
+          f"data frames/s on the bus, wrong) {figures}; delivered within the window (msgs/s) "
+          f"{rt_rate}; receipt at the subscriber after the frame: median "
+          f"{sorted(late)[len(late) // 2] if late else None:.3f} s, max "
+          f"{max(late, default=0):.3f} s; the last message {t_drained - t_bus_end:.1f} s after "
+          f"the boards stopped; run {t_stopped - t_start:.0f} s, analysis "
+          f"{time.monotonic() - t_stopped:.0f} s; gateway kernel_drops "
+          f"{stats[-1].get('kernel_drops') if stats else None}")
+    assert stats and stats[-1]["kernel_drops"] == 0, (stats[-1:], gw.log()[-2000:])
+    assert not bad, bad
+    assert not missing, missing
