@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from common import sdnotify
+from common.canhub_path import hub_socket
 from firmware_sim.board import Board, Firmware
 from firmware_sim.faults import Fault
 from protocol import codec
@@ -115,14 +116,13 @@ def start_records(fw: Firmware, faults: Iterable[Fault]) -> list[str]:
 
 def bus_argv(interface: str, channel: str) -> list[str]:
     """proxgate-board's bus options for a config's ``can.interface`` and ``can.channel``:
-    SocketCAN by interface name, a can-hub by its socket's path (canhub.socket_path, so
-    that the C program finds the hub where every python-can client does)."""
+    SocketCAN by interface name, a can-hub by its socket's path (the one rule of
+    common.canhub_path, so that the C program finds the hub where every python-can client
+    does)."""
     if interface == "socketcan":
         return ["--can", channel]
     if interface == "hub":
-        from proxgate import canhub
-
-        return ["--hub", str(canhub.socket_path(channel))]
+        return ["--hub", str(hub_socket(channel))]
     raise ValueError(f"the C firmware runs on socketcan or hub, not {interface}")
 
 

@@ -51,7 +51,6 @@ import fcntl
 import json
 import math
 import os
-import re
 import select
 import selectors
 import socket
@@ -66,15 +65,21 @@ from typing import Any
 import can
 
 from common import sdnotify
+from common.canhub_path import (  # noqa: F401  (re-exported: the hub's API)
+    CHANNEL_RE,
+    ENV_DIR,
+    SOCKET_NAME,
+    base_dir,
+    channel_dir,
+    check_channel,
+    hub_socket,
+)
 
 PROTOCOL_VERSION = 1
-ENV_DIR = "PROXGATE_CANHUB_DIR"
-SOCKET_NAME = "hub.sock"
 LOCK_NAME = "hub.lock"
 DEFAULT_BUFFER_BYTES = 4 * 1024 * 1024
 MIN_BUFFER_BYTES = 4096
 MAX_BUFFER_BYTES = 1 << 30
-CHANNEL_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 # datagram kinds
 K_FRAME = ord("F")
@@ -123,32 +128,9 @@ class HubError(RuntimeError):
 # Paths
 
 
-def base_dir() -> Path:
-    """``$PROXGATE_CANHUB_DIR``, else ``$XDG_RUNTIME_DIR/proxgate-canhub``, else
-    ``/tmp/proxgate-canhub-<uid>``."""
-    env = os.environ.get(ENV_DIR)
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_RUNTIME_DIR")
-    if xdg and os.path.isdir(xdg):
-        return Path(xdg) / "proxgate-canhub"
-    return Path("/tmp") / f"proxgate-canhub-{os.getuid()}"
-
-
-def check_channel(channel: Any) -> str:
-    if not isinstance(channel, str) or not CHANNEL_RE.match(channel):
-        raise ValueError(f"can-hub channel: expected 1-64 characters of A-Z a-z 0-9 _ . -, "
-                         f"got {channel!r}")
-    return channel
-
-
-def channel_dir(channel: str, directory: str | Path | None = None) -> Path:
-    return Path(directory) if directory is not None else base_dir() / check_channel(channel)
-
-
 def socket_path(channel: str, directory: str | Path | None = None) -> Path:
     """Where the hub of ``channel`` listens (``directory``: the channel's own directory)."""
-    p = channel_dir(channel, directory) / SOCKET_NAME
+    p = hub_socket(channel, directory)
     if len(os.fsencode(p)) > 107:
         raise HubError(f"can-hub socket path too long for AF_UNIX (max 107 bytes): {p}")
     return p
