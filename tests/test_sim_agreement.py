@@ -66,13 +66,14 @@ def test_realtime_run_agrees_with_lock_step(name: str, firmware: str) -> None:
     print(where, file=sys.stderr)
     assert all(why for _, why in rt.stop_reasons), where  # every stop says why
     lock = ref
-    if lock.outcome == "clear" and lock.min_clearance_mm is not None \
-            and lock.min_clearance_mm < TOLERANCE_MM:
+    mc = lock.min_clearance  # true geometry, lock-step only (docs/realtime.md)
+    if lock.outcome == "clear" and mc is not None and mc.min_m is not None \
+            and 1000.0 * mc.min_m < TOLERANCE_MM:
         # a near miss in lock-step, closer than the jitter's reach: whether real time
         # passes or grazes is the noise's (two-metals-one-link: 21.6 mm at wrist_2, which
         # no board covers; 2.3 to 21.6 mm over seeds 0-6 in lock-step alone; docs/realtime.md)
-        print(f"{name}: lock-step near miss ({lock.min_clearance_mm} mm true clearance "
-              f"at {lock.min_clearance_link}): real time {rt.outcome}", file=sys.stderr)
+        print(f"{name}: lock-step near miss ({1000.0 * mc.min_m:.1f} mm true clearance "
+              f"at {mc.link}): real time {rt.outcome}", file=sys.stderr)
     else:
         assert rt.outcome == lock.outcome, where
     assert (rt.min_sensor_distance_mm is None) == (lock.min_sensor_distance_mm is None), where
