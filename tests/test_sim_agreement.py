@@ -66,9 +66,12 @@ def test_realtime_run_agrees_with_lock_step(name: str, firmware: str) -> None:
     print(where, file=sys.stderr)
     assert all(why for _, why in rt.stop_reasons), where  # every stop says why
     lock = ref
-    mc = lock.min_clearance  # true geometry, lock-step only (docs/realtime.md)
-    if lock.outcome == "clear" and mc is not None and mc.min_m is not None \
-            and 1000.0 * mc.min_m < TOLERANCE_MM:
+    # true geometry, lock-step only (docs/realtime.md): the scenario's own margin (plain
+    # lock-step) or that of the run with the real-time stops, whichever is smaller
+    known = [c for c in (_LOCK[name].min_clearance, lock.min_clearance)
+             if c is not None and c.min_m is not None]
+    mc = min(known, key=lambda c: c.min_m) if known else None
+    if lock.outcome == "clear" and mc is not None and 1000.0 * mc.min_m < TOLERANCE_MM:
         # a near miss in lock-step, closer than the jitter's reach: whether real time
         # passes or grazes is the noise's (two-metals-one-link: 21.6 mm at wrist_2, which
         # no board covers; 2.3 to 21.6 mm over seeds 0-6 in lock-step alone; docs/realtime.md)
