@@ -201,8 +201,14 @@ def test_injected_error_frames_on_vcan0(stack: Any) -> None:
     inject_error_frame(canerr.CAN_ERR_RESTARTED)
     t2 = time.monotonic()
     rec.wait(lambda: all_ok(rec, t2), 60 * SLOWDOWN, "the boards ok after the restart")
+    # the boards may be ok again (a valid frame ends the bus-off) before the gateway has
+    # read the restart frame itself: wait for its count too
+    end = time.monotonic() + 10 * SLOWDOWN
+    while "restarted" not in gw.stats(time.monotonic())["can"]["errors"] \
+            and time.monotonic() < end:
+        time.sleep(0.05)
     s = gw.stats(time.monotonic())["can"]
     assert s["errors"]["bus_off"] == 1 and s["errors"]["error_passive"] == 1
-    assert s["errors"]["restarted"] == 1 and s["errors"]["controller_problem"] == 1
+    assert s["errors"].get("restarted") == 1 and s["errors"]["controller_problem"] == 1, s
     assert s["link_downs"] == {"bus_off": 1}
     assert th.is_alive() and not errors
