@@ -56,6 +56,19 @@ static uint32_t get_u32(const uint8_t *p)
     return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
 }
 
+/* Until `fd` is readable or the monotonic deadline `end` [ns] passes (-1, ETIMEDOUT). */
+static int wait_readable(int fd, uint64_t end)
+{
+    struct pollfd p = {fd, POLLIN, 0};
+    uint64_t now = mono_ns();
+    if (now >= end) {
+        errno = ETIMEDOUT;
+        return -1;
+    }
+    (void)poll(&p, 1, (int)((end - now) / 1000000ull) + 1);
+    return 0;
+}
+
 /* One registration (HELLO -> WELCOME, connect, FILTERS -> READY) on a new socket; the
  * socket, or -1 with errno set. */
 static int hub_register(int timeout_ms)
@@ -93,13 +106,7 @@ static int hub_register(int timeout_ms)
         goto fail;
     }
     for (;;) { /* the WELCOME comes from the hub's own socket for this client */
-        struct pollfd p = {fd, POLLIN, 0};
-        uint64_t now = mono_ns();
-        if (now >= end) {
-            errno = ETIMEDOUT;
-            goto fail;
-        }
-        (void)poll(&p, 1, (int)((end - now) / 1000000ull) + 1);
+        if (wait_readable(fd, end) < 0) goto fail;
         fromlen = sizeof from;
         n = recvfrom(fd, buf, sizeof buf, 0, (struct sockaddr *)&from, &fromlen);
         if (n < 0) {
@@ -129,13 +136,7 @@ static int hub_register(int timeout_ms)
         goto fail;
     }
     for (;;) { /* from READY on every frame sent on the bus reaches us */
-        struct pollfd p = {fd, POLLIN, 0};
-        uint64_t now = mono_ns();
-        if (now >= end) {
-            errno = ETIMEDOUT;
-            goto fail;
-        }
-        (void)poll(&p, 1, (int)((end - now) / 1000000ull) + 1);
+        if (wait_readable(fd, end) < 0) goto fail;
         n = recv(fd, buf, sizeof buf, 0);
         if (n < 0) {
             if (errno == EAGAIN || errno == EINTR) continue;
