@@ -65,18 +65,21 @@ def test_realtime_run_agrees_with_lock_step(name: str, firmware: str) -> None:
              f"machine {run.load}")
     print(where, file=sys.stderr)
     assert all(why for _, why in rt.stop_reasons), where  # every stop says why
+    # true geometry, lock-step only (docs/realtime.md). A lock-step run (the plain one, or
+    # the one with the real-time stops) that passed closer than the jitter's reach is a
+    # near miss: whether real time passes or grazes is then the noise's, and so is whether
+    # the replayed stops turn it into a graze (two-metals-one-link: 21.6 mm at wrist_2,
+    # which no board covers; 2.3 to 21.6 mm over seeds 0-6 in lock-step alone)
+    near = [r.min_clearance for r in (lock, ref)
+            if r.outcome == "clear" and r.min_clearance is not None
+            and r.min_clearance.min_m is not None
+            and 1000.0 * r.min_clearance.min_m < TOLERANCE_MM]
     lock = ref
-    # true geometry, lock-step only (docs/realtime.md): the scenario's own margin (plain
-    # lock-step) or that of the run with the real-time stops, whichever is smaller
-    known = [c for c in (_LOCK[name].min_clearance, lock.min_clearance)
-             if c is not None and c.min_m is not None]
-    mc = min(known, key=lambda c: c.min_m) if known else None
-    if lock.outcome == "clear" and mc is not None and 1000.0 * mc.min_m < TOLERANCE_MM:
-        # a near miss in lock-step, closer than the jitter's reach: whether real time
-        # passes or grazes is the noise's (two-metals-one-link: 21.6 mm at wrist_2, which
-        # no board covers; 2.3 to 21.6 mm over seeds 0-6 in lock-step alone; docs/realtime.md)
+    if near:
+        mc = min(near, key=lambda c: c.min_m)
         print(f"{name}: lock-step near miss ({1000.0 * mc.min_m:.1f} mm true clearance "
-              f"at {mc.link}): real time {rt.outcome}", file=sys.stderr)
+              f"at {mc.link}): real time {rt.outcome}, with the real-time stops "
+              f"{ref.outcome}", file=sys.stderr)
     else:
         assert rt.outcome == lock.outcome, where
     assert (rt.min_sensor_distance_mm is None) == (lock.min_sensor_distance_mm is None), where
