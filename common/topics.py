@@ -67,6 +67,11 @@ def contacts(robot: str) -> str:
     return key(robot, "world", "contacts")
 
 
+def world_clearance(robot: str) -> str:
+    """True clearance of each obstacle to the arm, every tick (pybullet backend)."""
+    return key(robot, "world", "clearance")
+
+
 def world_obstacles(robot: str) -> str:
     """The simulated world's obstacles (shape, pose), for viewers (pybullet backend)."""
     return key(robot, "world", "obstacles")

@@ -114,6 +114,12 @@ TOPIC_SCHEMAS: dict[str, dict[str, Any]] = {
                 "material": {"enum": ["human", "metal", "plastic", "none"]}}}},
     }, ["sensors"]),
     "world/contacts": _envelope("proxgate simulated contacts"),
+    "world/clearance": _envelope("proxgate simulated true clearance per obstacle", {
+        "t_sim": _NUM,
+        "clearance": {"type": "array", "items": {"type": "object", "properties": {
+            "obstacle": _STR, "clearance_m": _NUM_OR_NULL,
+            "link": {"type": ["string", "null"]}}}},
+    }, ["clearance"]),
 }
 GENERIC_SCHEMA = _envelope("proxgate message (topic without a specific schema)")
 

@@ -4,11 +4,12 @@ pybullet backend: the real-time shell around :class:`robot_iface.pybullet_arm.Si
 Every 1/``controller.rate_hz`` s (absolute deadlines on the monotonic clock) it applies
 the command guard's output, steps the physics one tick, and publishes ``state/joints``;
 ``world/truth`` at ``sensors.rate_hz``, ``world/contacts`` on every tick with a contact,
-``robot/status`` at 10 Hz and at once when the watchdog state changes, ``world/obstacles``
-(for viewers) at 10 Hz.  Commands from
-``cmd/joint_velocity`` are stamped on arrival and go through the
-:class:`~robot_iface.command_guard.CommandGuard` (bad ones counted and dropped; no valid
-command for ``robot_iface.command_timeout_ticks`` ticks: the arm decelerates and stops).
+``world/clearance`` (the true clearance, for evaluation) on every tick of a scene with
+obstacles, ``robot/status`` at 10 Hz and at once when the watchdog state changes,
+``world/obstacles`` (for viewers) at 10 Hz.  Commands from ``cmd/joint_velocity`` are
+stamped on arrival and go through the :class:`~robot_iface.command_guard.CommandGuard`
+(bad ones counted and dropped; no valid command for ``robot_iface.command_timeout_ticks``
+ticks: the arm decelerates and stops).
 
 ur-cb2 backend: :func:`robot_iface.ur_cb2.run_cb2` (the real arm's realtime interface).
 """
@@ -134,6 +135,8 @@ def run_pybullet(cfg: Config, scenario: Any, gui: bool = False,
             pub_truth = session.declare_publisher(topics.world_truth(robot))
             pub_contacts = session.declare_publisher(topics.contacts(robot))
             pub_obstacles = session.declare_publisher(topics.world_obstacles(robot))
+            pub_clearance = (session.declare_publisher(topics.world_clearance(robot))
+                             if arm.obstacles else None)
             pub_status = session.declare_publisher(topics.robot_status(robot))
             sub = session.declare_subscriber(topics.joint_velocity_cmd(robot), on_cmd)
 
@@ -206,6 +209,8 @@ def run_pybullet(cfg: Config, scenario: Any, gui: bool = False,
                 if arm.contacts():
                     contact_ticks += 1
                     pub_contacts.put(topics.dumps(arm.contacts_payload(t_meas)))
+                if pub_clearance is not None:
+                    pub_clearance.put(topics.dumps(arm.clearance_payload(t_meas)))
                 if arm.time + 1e-9 >= next_truth:
                     pub_truth.put(topics.dumps(arm.truth(t_meas)))
                     next_truth += 1.0 / truth_hz

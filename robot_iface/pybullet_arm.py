@@ -721,6 +721,15 @@ class SimArm:
         return {"v": 1, "seq": self._next_seq("contacts"), "t_pub": t, "t_sim": self.time,
                 "contacts": [ct.as_dict() for ct in self._last_contacts]}
 
+    def clearance_payload(self, t: float) -> dict[str, Any]:
+        """``world/clearance`` payload: each obstacle's true clearance to the arm at the end
+        of the last tick (docs/topics.md); null beyond ``CLEARANCE_CUTOFF_M``."""
+        return {"v": 1, "seq": self._next_seq("clearance"), "t_pub": t, "t_sim": self.time,
+                "clearance": [{"obstacle": n,
+                               "clearance_m": round(d, 6) if math.isfinite(d) else None,
+                               "link": link}
+                              for n, (d, link) in self.clearances().items()]}
+
     def obstacles_payload(self, t: float) -> dict[str, Any]:
         """``world/obstacles`` payload: every obstacle's shape and pose now (docs/topics.md);
         one not yet in the scene (before its ``appear_s``) is left out."""

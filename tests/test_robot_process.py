@@ -39,7 +39,8 @@ def robot(module_procs, zenoh_router, zenoh_session, scenario_file):
     cols = {name: Collector(zenoh_session, key) for name, key in (
         ("state", topics.joint_state(ROBOT)), ("truth", topics.world_truth(ROBOT)),
         ("status", topics.robot_status(ROBOT)), ("contacts", topics.contacts(ROBOT)),
-        ("obstacles", topics.world_obstacles(ROBOT)))}
+        ("obstacles", topics.world_obstacles(ROBOT)),
+        ("clearance", topics.world_clearance(ROBOT)))}
     proc = module_procs.start("robot", proxgate_argv(
         "robot", "--backend", "pybullet", "--router", zenoh_router.endpoint,
         "--scenario", str(scenario_file)))
@@ -247,6 +248,21 @@ def test_6_contacts_are_published_with_force(robot):
     assert max(forces) > 1.0
     st = _status_after(robot, time.time())
     assert st["contact_ticks"] > 0
+    # world/clearance: one per tick (the joint state's t_pub), the block's gap to the arm;
+    # the contact's link, at no clearance, on the contact's ticks
+    clear = {p["t_pub"]: p for _, _, p in robot["clearance"].items()}
+    states = [p["t_meas"] for t, _, p in robot["state"].items() if t > t0]
+    assert sum(ts in clear for ts in states) >= 0.9 * len(states)
+    touched = {p["t_pub"]: {ct["link"] for ct in p["contacts"]}
+               for t, _, p in robot["contacts"].items() if t > t0}
+    both = [ts for ts in touched if ts in clear]
+    assert both
+    for ts in both:
+        (c,) = clear[ts]["clearance"]
+        assert c["obstacle"] == "block" and c["link"] in touched[ts]
+        assert c["clearance_m"] <= 1e-3, c
+    first = robot["clearance"].items()[0][2]["clearance"][0]  # at q0, clear of it
+    assert first["clearance_m"] > 0.01, first
 
 
 def test_7_sigterm_exits_cleanly_and_the_token_goes(robot):

@@ -1,7 +1,8 @@
 """Real time agrees with lock-step on every shipped scenario (issue 17), with either
 firmware in the firmware-sim process (issue 14: the C firmware on the can-hub gives the
 same outcome as the Python one): the same outcome class and the same encounter, the
-minimum sensor distance within ``TOLERANCE_MM``.
+minimum sensor distance and the true clearance (geometry: the robot's ``world/clearance``)
+within ``TOLERANCE_MM``.
 
 Lock-step is deterministic; a real-time run differs from it by the wall clock's jitter
 (when each process's tick falls, which noise sample each board draws), so its figures
@@ -59,33 +60,44 @@ def test_realtime_run_agrees_with_lock_step(name: str, firmware: str) -> None:
     else:
         ref = lock
     where = (f"{name} ({firmware} firmware): lock-step {lock.outcome} "
-             f"{lock.min_sensor_distance_mm} mm, with the real-time stops {ref.outcome} "
-             f"{ref.min_sensor_distance_mm} mm; real time {rt.outcome} "
-             f"{rt.min_sensor_distance_mm} mm; real-time controlled stops: {stops}; "
-             f"machine {run.load}")
+             f"{lock.min_sensor_distance_mm} mm, true {_mm(lock)}; with the real-time stops "
+             f"{ref.outcome} {ref.min_sensor_distance_mm} mm, true {_mm(ref)}; real time "
+             f"{rt.outcome} {rt.min_sensor_distance_mm} mm, true {_mm(rt)}; real-time "
+             f"controlled stops: {stops}; machine {run.load}")
     print(where, file=sys.stderr)
     assert all(why for _, why in rt.stop_reasons), where  # every stop says why
-    # true geometry, lock-step only (docs/realtime.md). A lock-step run (the plain one, or
-    # the one with the real-time stops) that passed closer than the jitter's reach is a
-    # near miss: whether real time passes or grazes is then the noise's, and so is whether
-    # the replayed stops turn it into a graze (two-metals-one-link: 21.6 mm at wrist_2,
-    # which no board covers; 2.3 to 21.6 mm over seeds 0-6 in lock-step alone)
-    near = [r.min_clearance for r in (lock, ref)
-            if r.outcome == "clear" and r.min_clearance is not None
-            and r.min_clearance.min_m is not None
-            and 1000.0 * r.min_clearance.min_m < TOLERANCE_MM]
-    lock = ref
+    # A lock-step run (the plain one, or the one with the real-time stops) that passed
+    # closer than the jitter's reach is a near miss: whether real time passes or grazes is
+    # then the noise's, and so is whether the replayed stops turn it into a graze
+    # (two-metals-one-link: 21.6 mm at wrist_2, which no board covers; 2.3 to 21.6 mm over
+    # seeds 0-6 in lock-step alone). The true clearances must agree all the same.
+    near = [r for r in (lock, ref) if r.outcome == "clear"
+            and _gap(r) is not None and 1000.0 * _gap(r) < TOLERANCE_MM]
+    refs = [ref, lock] if near else [ref]
     if near:
-        mc = min(near, key=lambda c: c.min_m)
-        print(f"{name}: lock-step near miss ({1000.0 * mc.min_m:.1f} mm true clearance "
-              f"at {mc.link}): real time {rt.outcome}, with the real-time stops "
-              f"{ref.outcome}", file=sys.stderr)
+        print(f"{name}: lock-step near miss ({_mm(near[0])} true clearance): real time "
+              f"{rt.outcome}, with the real-time stops {ref.outcome}", file=sys.stderr)
     else:
-        assert rt.outcome == lock.outcome, where
-    assert (rt.min_sensor_distance_mm is None) == (lock.min_sensor_distance_mm is None), where
-    if lock.min_sensor_distance_mm is not None:
-        assert abs(rt.min_sensor_distance_mm - lock.min_sensor_distance_mm) <= TOLERANCE_MM, where
+        assert rt.outcome == ref.outcome, where
+    # the encounter: the true clearance (geometry, docs/topics.md world/clearance) and the
+    # boards' closest reading
+    assert _gap(rt) is not None and _gap(ref) is not None, where
+    assert any(abs(_gap(rt) - _gap(r)) * 1000.0 <= TOLERANCE_MM for r in refs), where
+    assert (rt.min_sensor_distance_mm is None) == (ref.min_sensor_distance_mm is None), where
+    if ref.min_sensor_distance_mm is not None:
+        assert abs(rt.min_sensor_distance_mm - ref.min_sensor_distance_mm) <= TOLERANCE_MM, where
 
+
+def _gap(r) -> float | None:
+    """The run's smallest true clearance [m], 0 in contact (a depth is the contact
+    model's, not a clearance); None when no obstacle came within the 0.5 m cutoff."""
+    mc = r.min_clearance
+    return None if mc is None or mc.min_m is None else max(0.0, mc.min_m)
+
+
+def _mm(r) -> str:
+    g = _gap(r)
+    return "none" if g is None else f"{1000.0 * g:.1f} mm at {r.min_clearance.link}"
 
 def test_replayed_stops_stop_the_lock_step_run_there() -> None:
     """``replay_stops``: one controlled stop per replayed instant, at the next tick after

@@ -173,8 +173,16 @@ def test_metrics_are_sane(rt) -> None:
     n = len(log.t)
     for f in ("min_sensor_distance_mm", "target_distance_m", "tcp_speed_m_s", "tcp_xyz",
               "mode",
-              "peak_force_n", "contacts"):
+              "peak_force_n", "contacts", "clearance"):
         assert len(getattr(log, f)) == n, f
+    # the true clearance (world/clearance) on nearly every tick, of the scenario's box:
+    # geometry, so never more than a board's reading of it (a board sits on the arm's
+    # surface); 5 mm: truth comes at 100 Hz, clearance at 125 Hz, the arm moves meanwhile
+    assert sum(1 for row in log.clearance if row) >= 0.9 * n
+    assert out["min_clearance_obstacle"] == "box" and out["min_clearance_link"]
+    assert 0.0 < out["min_clearance_mm"] < 500.0, out
+    if out["min_sensor_distance_mm"] is not None:
+        assert out["min_clearance_mm"] <= out["min_sensor_distance_mm"] + 5.0, out
     # the box is never touched; what the sensors' truth saw is the summary's minimum
     assert out["outcome"] == "clear" and out["peak_contact_force_n"] == 0.0
     seen = [d for d in log.min_sensor_distance_mm if d is not None]

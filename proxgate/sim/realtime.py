@@ -594,7 +594,7 @@ def _wait_port(port: int, end: float, stack: Stack) -> None:
 
 
 _LOGGED = frozenset(("state/joints", "controller/status", "cmd/joint_velocity", "world/truth",
-                     "world/contacts"))
+                     "world/contacts", "world/clearance"))
 
 
 _MODES = ("run", "stopping", "stopped")
@@ -669,6 +669,8 @@ class TickLogger:
                 self._truth(m)
             elif key == "world/contacts":
                 self._contacts(m)
+            elif key == "world/clearance":
+                self._clearance(m)
 
     def _truth(self, m: dict[str, Any]) -> None:
         sensors = m.get("sensors")
@@ -695,6 +697,20 @@ class TickLogger:
             if strongest["normal_force_n"] >= self.log.peak_force_n[i]:
                 self.log.peak_force_n[i] = float(strongest["normal_force_n"])
             self.log.contacts[i] = list(cs)
+
+    def _clearance(self, m: dict[str, Any]) -> None:
+        cs = m.get("clearance")
+        if not isinstance(cs, list) or not all(
+                isinstance(c, dict) and isinstance(c.get("obstacle"), str)
+                and (c.get("clearance_m") is None or _finite(c.get("clearance_m")))
+                and (c.get("link") is None or isinstance(c.get("link"), str)) for c in cs):
+            self._bad("world/clearance")
+            return
+        i = self._row_of.get(m.get("t_pub"))
+        if i is not None:  # the geometry at the end of that very tick
+            self.log.clearance[i] = {
+                c["obstacle"]: (math.inf if c["clearance_m"] is None
+                                else float(c["clearance_m"]), c["link"]) for c in cs}
 
     def _state(self, m: dict[str, Any]) -> None:
         import numpy as np
@@ -729,6 +745,7 @@ class TickLogger:
         log.reason.append(str((self.cmd or {}).get("reason", "")))
         log.peak_force_n.append(0.0)
         log.contacts.append([])
+        log.clearance.append({})
 
 
 @dataclasses.dataclass
@@ -754,6 +771,8 @@ def run_stack(stack: Stack, duration_s: float, touch_force_n: float = TOUCH_FORC
         raise RealtimeError("the controller has not published yet")
     t0 = float(first[0][2].get("t_pub", first[0][0]))
     ticks = TickLogger(stack.cfg, t0)
+    if stack.scenario is not None:
+        ticks.log.obstacles = [o.name for o in stack.scenario.obstacles]
     cpu0 = cpu_times()
     completion: float | None = None
     deadline = t0 + duration_s
