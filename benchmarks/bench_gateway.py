@@ -58,7 +58,7 @@ import cantools  # noqa: E402
 from _machine import cpu_model  # noqa: E402  (benchmarks/ is on sys.path)
 
 from common import config, topics  # noqa: E402
-from gateway.cli import Publishers  # noqa: E402
+from gateway.cli import Publishers, publish_batch  # noqa: E402
 from gateway.core import Gateway  # noqa: E402
 from protocol import codec, units  # noqa: E402
 
@@ -302,15 +302,19 @@ def bench_full(cfg: config.Config, frames: list[can.Message], repeat: int, sessi
         gw = fresh_gateway(cfg, frames)
         pubs = _publishers(session, cfg.robot, cfg.board_ids)
         on = gw.on_message_encoded  # the shell's path (gateway/cli.py)
-        n_pub = 0
+        n = [0]
+
+        def put(k: str, raw: bytes, pubs: dict = pubs, n: list[int] = n) -> None:
+            pub = pubs.get(k)
+            if pub is not None:
+                pub.put(raw)
+                n[0] += 1
+
         c = time.thread_time()
         t = time.perf_counter()
-        for m in frames:
-            for k, raw in on(m):
-                pub = pubs.get(k)
-                if pub is not None:
-                    pub.put(raw)
-                    n_pub += 1
+        # the shell's grouping: the whole list is one backlog, put PUT_GROUP at a time
+        publish_batch(frames, on, put)
+        n_pub = n[0]
         rates.append(rate(len(frames), time.perf_counter() - t))
         cpu_rates.append(rate(len(frames), time.thread_time() - c))
         got = sub.ask("count")["n"]

@@ -13,6 +13,7 @@ import errno
 import queue
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,14 @@ CanIO = SocketCanIO | PythonCanIO
 POLL_PERIOD_S = 0.005
 #: Under a backlog, run the timeouts and periodic publications at least this often.
 BACKLOG_POLL_S = 0.02
+#: Frames of one receive batch are decoded this many at a time and their messages then
+#: put back to back (``publish_batch``): puts in a row cost zenoh far less than puts
+#: between other work (under the VM's emulation 0.39 against 0.82 ms a put, and groups of
+#: 64 let the gateway catch up where 16 did not; docs/firmware_sim.md "Full rate on
+#: vcan0"). A batch holds only what queued while the loop was busy: natively, at the bus's
+#: 1.1 frames/ms, one frame, so nothing waits; behind by a group, the first message of it
+#: waits for the other 63 decodes (about 0.5 ms natively).
+PUT_GROUP = 64
 #: While the CAN link is down the socket is reopened after this long, doubling up to
 #: REOPEN_MAX_S (and back to the start once it is up again).
 REOPEN_MIN_S = 0.1
@@ -166,6 +175,18 @@ def run(args: argparse.Namespace) -> int:
         io.close()
 
 
+def publish_batch(msgs: list[can.Message],
+                  on_message: Callable[[can.Message], list[tuple[str, bytes]]],
+                  put: Callable[[str, bytes], None]) -> None:
+    """Decode ``msgs`` (one receive batch, in order) ``PUT_GROUP`` at a time with
+    ``on_message`` (the core's ``on_message_encoded``, stamped) and ``put`` each group's
+    messages back to back, in order."""
+    for i in range(0, len(msgs), PUT_GROUP):
+        out = [o for m in msgs[i:i + PUT_GROUP] for o in on_message(m)]
+        for key, raw in out:
+            put(key, raw)
+
+
 def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str,
            stored: dict[int, tuple[float, float]] | None = None,
            bfile: Path | None = None) -> int:
@@ -236,6 +257,12 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
     encode = gw.encode
     get_pub = pubs.get
     cache: dict[str, Any] = {}
+
+    def put(key: str, raw: bytes) -> None:
+        pub = cache.get(key)
+        if pub is None:
+            pub = cache[key] = get_pub(key)
+        pub.put(raw)
     # Health timeouts are judged only when the receive queue is drained: a board whose
     # frames wait in the kernel's queue while this loop is busy is late, not stale.  Under
     # a sustained backlog they are judged at the receive time of the newest frame handled.
@@ -279,12 +306,8 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
             t_now = clock()
             off = wall() - t_now
             gw.wall_offset = off
-            for m in msgs:
-                for key, raw in on_message(m, frame_clock(m.timestamp, off, t_now)):
-                    pub = cache.get(key)
-                    if pub is None:
-                        pub = cache[key] = get_pub(key)
-                    pub.put(raw)
+            publish_batch(msgs, lambda m, off=off, t_now=t_now: on_message(
+                m, frame_clock(m.timestamp, off, t_now)), put)
             t_last_rx = frame_clock.last
             drained = False
         else:

@@ -574,9 +574,10 @@ def test_gateway_publishes_every_frame_of_11_boards_at_100_hz_from_the_c_firmwar
     """The C firmware at the boards' nominal 100 Hz on vcan0 and the Python gateway on the
     same bus, in the default config (no slowed rates): the kernel drops no frame on the
     gateway's socket, every data frame on the bus comes out as one proximity message at a
-    zenoh subscriber, each with the right distance and material. How fast they come out
-    is printed, not asserted: in the VM the gateway and zenoh fall behind the bus and catch
-    up afterwards (docs/firmware_sim.md, "Full rate on vcan0"); natively they keep up."""
+    zenoh subscriber, each with the right distance and material. How fast they reach the
+    subscriber is printed, not asserted: in the VM the gateway keeps 88 to 128 messages/s
+    per board, about the bus's rate, from run to run (docs/firmware_sim.md, "Full rate on
+    vcan0"); natively it keeps up."""
     tl = module_procs.log_dir / "full_rate.yaml"
     tl.write_text(yaml.safe_dump({"duration_s": FULL_S, "boards": {
         b: [{"t": 0.0, "distance_mm": None, "material": "none"},
@@ -653,6 +654,21 @@ def test_gateway_publishes_every_frame_of_11_boards_at_100_hz_from_the_c_firmwar
     rt_rate = {b: round(sum(1 for t_recv, k, p in items if k == topics.proximity(ROBOT, b)
                             and lo <= p["t_rx"] - t0 <= hi and t_recv <= t0 + hi + 0.1)
                         / (hi - lo), 1) for b in CFG.board_ids}
+    # the subscriber's receive rate: the window's messages of a board over the time they
+    # took to arrive (a backlog that only delays them does not lower it; falling behind does)
+    rx_rate = {}
+    for b in CFG.board_ids:
+        tr = sorted(t_recv for t_recv, k, p in items if k == topics.proximity(ROBOT, b)
+                    and lo <= p["t_rx"] - t0 <= hi)
+        rx_rate[b] = round((len(tr) - 1) / (tr[-1] - tr[0]), 1) if len(tr) > 1 else 0.0
+    lag_lo = [t_recv - p["t_rx"] for t_recv, k, p in items if k.startswith(
+        topics.proximity(ROBOT, 1)[:-1]) and lo <= p["t_rx"] - t0 <= lo + 0.2]
+    lag_hi = [t_recv - p["t_rx"] for t_recv, k, p in items if k.startswith(
+        topics.proximity(ROBOT, 1)[:-1]) and hi - 0.2 <= p["t_rx"] - t0 <= hi]
+    print(f"full rate through the gateway: received at the subscriber (msgs/s over the "
+          f"time the window's messages took to arrive) {rx_rate}; lateness at the window's "
+          f"start {sorted(lag_lo)[len(lag_lo) // 2] if lag_lo else None} s, at its end "
+          f"{sorted(lag_hi)[len(lag_hi) // 2] if lag_hi else None} s")
     print(f"full rate through the gateway, {hi - lo:.0f} s window: board: (proximity msgs/s, "
           f"data frames/s on the bus, wrong) {figures}; delivered within the window (msgs/s) "
           f"{rt_rate}; receipt at the subscriber after the frame: median "
@@ -664,3 +680,4 @@ def test_gateway_publishes_every_frame_of_11_boards_at_100_hz_from_the_c_firmwar
     assert stats and stats[-1]["kernel_drops"] == 0, (stats[-1:], gw.log()[-2000:])
     assert not bad, bad
     assert not missing, missing
+
