@@ -357,6 +357,40 @@ class Collector:
 _CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame
 
 
+def open_raw_can(channel: str) -> socket.socket:
+    """A raw CAN socket on ``channel`` of its own (not the gateway's code): a forced 64 MB
+    receive buffer, kernel receive timestamps (SO_TIMESTAMPNS) and the kernel's drop count
+    for this socket (SO_RXQ_OVFL)."""
+    s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, 33, 64 << 20)  # SO_RCVBUFFORCE (root)
+    except PermissionError:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 << 20)
+    s.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
+    s.setsockopt(socket.SOL_SOCKET, 40, 1)  # SO_RXQ_OVFL
+    s.bind((channel,))
+    return s
+
+
+def read_raw_can(sock: socket.socket) -> tuple[Any, int | None]:
+    """One frame from an ``open_raw_can`` socket, as a python-can Message stamped with its
+    kernel receive time, and the socket's drop count if the kernel sent one."""
+    import can
+
+    buf, anc, _, _ = sock.recvmsg(16, 256)
+    can_id, dlc, data = _CAN_FRAME.unpack(buf)
+    ts, drops = 0.0, None
+    for level, typ, cdata in anc:
+        if level == socket.SOL_SOCKET and typ == 35:
+            sec, nsec = struct.unpack("@qq", cdata[:16])
+            ts = sec + nsec * 1e-9
+        elif level == socket.SOL_SOCKET and typ == 40:
+            drops = struct.unpack("=I", cdata[:4])[0]
+    return can.Message(timestamp=ts, arbitration_id=can_id & 0x1FFFFFFF,
+                       is_extended_id=bool(can_id & 0x80000000),
+                       data=data[:min(dlc, 8)]), drops
+
+
 class DrainObserver:
     """A raw CAN socket opened before the run and read after it: the kernel timestamps
     each frame on arrival (SO_TIMESTAMPNS) and holds it in a forced 64 MB receive buffer,
@@ -364,37 +398,19 @@ class DrainObserver:
     scarce); SO_RXQ_OVFL reports any frame the kernel dropped for this socket."""
 
     def __init__(self, channel: str):
-        s = self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-        try:
-            s.setsockopt(socket.SOL_SOCKET, 33,  # SO_RCVBUFFORCE (root)
-                         64 << 20)
-        except PermissionError:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 << 20)
-        s.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
-        s.setsockopt(socket.SOL_SOCKET, 40, 1)  # SO_RXQ_OVFL
-        s.bind((channel,))
-        s.setblocking(False)
+        self.sock = open_raw_can(channel)
+        self.sock.setblocking(False)
 
     def drain(self) -> tuple[list[Any], int]:
         """Every frame received (python-can Messages) and the kernel's drop count."""
-        import can
 
         frames, drops = [], 0
         while True:
             try:
-                buf, anc, _, _ = self.sock.recvmsg(16, 256)
+                msg, dropped = read_raw_can(self.sock)
             except BlockingIOError:
                 break
-            can_id, dlc, data = _CAN_FRAME.unpack(buf)
-            ts = 0.0
-            for level, typ, cdata in anc:
-                if level == socket.SOL_SOCKET and typ == 35:
-                    sec, nsec = struct.unpack("@qq", cdata[:16])
-                    ts = sec + nsec * 1e-9
-                elif level == socket.SOL_SOCKET and typ == 40:
-                    drops = struct.unpack("=I", cdata[:4])[0]
-            frames.append(can.Message(timestamp=ts, arbitration_id=can_id & 0x7FF,
-                                      is_extended_id=bool(can_id & 0x80000000),
-                                      data=data[:min(dlc, 8)]))
+            drops = dropped if dropped is not None else drops
+            frames.append(msg)
         self.sock.close()
         return frames, drops

@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import json
 import math
-import socket
-import struct
 import threading
 import time
 from collections import defaultdict
@@ -44,7 +42,9 @@ from conftest import (
     DrainObserver,
     ProcessManager,
     Router,
+    open_raw_can,
     proxgate_argv,
+    read_raw_can,
 )
 
 from common import config, topics
@@ -168,18 +168,9 @@ class BusObserver:
     large forced receive buffer, kernel timestamps, and the kernel's drop count for this
     socket, which must stay 0 for the comparisons to hold."""
 
-    FRAME = struct.Struct("=IB3x8s")
-
     def __init__(self, channel: str):
-        s = self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-        try:
-            s.setsockopt(socket.SOL_SOCKET, 33, 64 << 20)  # SO_RCVBUFFORCE (root)
-        except OSError:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 << 20)
-        s.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
-        s.setsockopt(socket.SOL_SOCKET, 40, 1)  # SO_RXQ_OVFL
-        s.bind((channel,))
-        s.settimeout(0.2)
+        self.sock = open_raw_can(channel)
+        self.sock.settimeout(0.2)
         self.frames: list[can.Message] = []
         self.drops = 0
         self._stop = threading.Event()
@@ -189,22 +180,14 @@ class BusObserver:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                buf, anc, _, _ = self.sock.recvmsg(16, 256)
+                msg, drops = read_raw_can(self.sock)
             except TimeoutError:
                 continue
             except OSError:
                 return
-            can_id, dlc, data = self.FRAME.unpack(buf)
-            ts = 0.0
-            for level, typ, cdata in anc:
-                if level == socket.SOL_SOCKET and typ == 35:
-                    sec, nsec = struct.unpack("@qq", cdata[:16])
-                    ts = sec + nsec * 1e-9
-                elif level == socket.SOL_SOCKET and typ == 40:
-                    self.drops = struct.unpack("=I", cdata[:4])[0]
-            self.frames.append(can.Message(
-                timestamp=ts, arbitration_id=can_id & 0x1FFFFFFF,
-                is_extended_id=bool(can_id & 0x80000000), data=data[:min(dlc, 8)]))
+            if drops is not None:
+                self.drops = drops
+            self.frames.append(msg)
 
     def close(self) -> None:
         self._stop.set()
