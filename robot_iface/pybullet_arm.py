@@ -65,9 +65,9 @@ CLEARANCE_HINT_M = 0.05
 # of the next tick: more than the arm (3.2 rad/s at most on a 1.3 m reach) and a scripted
 # obstacle (1 m/s) can close in one 8 ms tick.
 CONTACT_WATCH_M = 0.05
-# A board farther than its range plus this from an obstacle's nominal shape cannot see
-# it (the margin covers Bullet's collision margins), so its rays are not cast: what they
-# would return (no hit) is known.
+# A board farther than its range from the box holding an obstacle's nominal shape, grown
+# by this on every side, cannot see it (the margin covers Bullet's collision margins), so
+# its rays are not cast: what they would return (no hit) is known.
 SENSE_CULL_MARGIN_M = 0.05
 
 
@@ -106,23 +106,6 @@ def _angular_velocity(q0: Sequence[float], q1: Sequence[float], h: float) -> np.
     return v / n * (2.0 * math.atan2(n, w) / h)
 
 
-def _shape_distance(o: Obstacle, p: np.ndarray) -> np.ndarray:
-    """Distance [m] from points ``p`` (n, 3, in the obstacle's frame) to its nominal
-    shape (0 inside)."""
-    if o.shape == "box":
-        return np.linalg.norm(np.maximum(np.abs(p) - 0.5 * np.asarray(o.size), 0.0), axis=1)
-    if o.shape == "sphere":
-        return np.maximum(np.linalg.norm(p, axis=1) - o.radius, 0.0)
-    if o.shape == "cylinder":
-        radial = np.maximum(np.hypot(p[:, 0], p[:, 1]) - o.radius, 0.0)
-        return np.hypot(radial, np.maximum(np.abs(p[:, 2]) - 0.5 * o.length, 0.0))
-    if o.shape == "capsule":
-        return _capsule_distance(p, 0.0, o.radius, o.length)
-    (hr, hl), (fr, fl) = o.hand, o.forearm  # human_arm: the capsules of SimArm._shape
-    return np.minimum(_capsule_distance(p, 0.0, hr, hl),
-                      _capsule_distance(p, -(hl + fl) / 2.0, fr, fl))
-
-
 def _local_box(o: Obstacle) -> tuple[list[float], list[float]]:
     """Centre and half extents [m] of a box in the obstacle's frame that holds its
     nominal shape."""
@@ -139,13 +122,6 @@ def _local_box(o: Obstacle) -> tuple[list[float], list[float]]:
     z_lo = min(-(0.5 * hl + hr), z_fore - 0.5 * fl - fr)
     r = max(hr, fr)
     return [0.0, 0.0, 0.5 * (z_hi + z_lo)], [r, r, 0.5 * (z_hi - z_lo)]
-
-
-def _capsule_distance(p: np.ndarray, z0: float, radius: float, length: float) -> np.ndarray:
-    """Distance from points ``p`` (n, 3) to a capsule along z centred at (0, 0, z0)."""
-    z = np.clip(p[:, 2], z0 - 0.5 * length, z0 + 0.5 * length)
-    d = np.sqrt(p[:, 0] ** 2 + p[:, 1] ** 2 + (p[:, 2] - z) ** 2)
-    return np.maximum(d - radius, 0.0)
 
 
 @dataclass(frozen=True)
@@ -665,12 +641,14 @@ class SimArm:
 
     def _boards_in_reach(self, pos: np.ndarray, p_obs: np.ndarray,
                          r_obs: np.ndarray) -> list[int]:
-        """Indices of the boards at ``pos`` (n, 3) that an obstacle (at ``p_obs``,
-        ``r_obs``) may be in range of."""
-        reach = self.range_m + SENSE_CULL_MARGIN_M
+        """Indices of the boards at ``pos`` (n, 3) within range of an obstacle's
+        ``cull_boxes`` box (obstacles at ``p_obs``, ``r_obs``): the rule of the compiled
+        ``board_filter``, in numpy."""
         near = np.zeros(len(pos), dtype=bool)
-        for o, p, rot in zip(self.obstacles, p_obs, r_obs, strict=True):
-            near |= _shape_distance(o, (pos - p) @ rot) <= reach
+        r2 = self.range_m * self.range_m
+        for p, rot, centre, half in zip(p_obs, r_obs, *self.cull_boxes, strict=True):
+            e = np.maximum(np.abs((pos - p) @ rot - centre) - half, 0.0)
+            near |= np.einsum("ij,ij->i", e, e) <= r2
         return np.flatnonzero(near).tolist()
 
     # Optional compiled stand-ins for the culling (proxgate.sim.cull, which the lock-step
