@@ -304,11 +304,12 @@ def bench_full(cfg: config.Config, frames: list[can.Message], repeat: int, sessi
         on = gw.on_message_encoded  # the shell's path (gateway/cli.py)
         n = [0]
 
-        def put(k: str, raw: bytes, pubs: dict = pubs, n: list[int] = n) -> None:
-            pub = pubs.get(k)
-            if pub is not None:
-                pub.put(raw)
-                n[0] += 1
+        def put(msgs: list[tuple[str, bytes]], pubs: dict = pubs, n: list[int] = n) -> None:
+            for k, raw in msgs:
+                pub = pubs.get(k)
+                if pub is not None:
+                    pub.put(raw)
+                    n[0] += 1
 
         c = time.thread_time()
         t = time.perf_counter()

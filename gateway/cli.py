@@ -12,6 +12,7 @@ import argparse
 import errno
 import queue
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -43,6 +44,10 @@ BACKLOG_POLL_S = 0.02
 #: 1.1 frames/ms, one frame, so nothing waits; behind by a group, the first message of it
 #: waits for the other 63 decodes (about 0.5 ms natively).
 PUT_GROUP = 64
+#: The put thread's queue holds at most this many groups; a full queue makes the receive
+#: loop wait (frames then queue in the kernel, where an overflow is counted as kernel
+#: drops), so a stalled zenoh never grows the gateway's memory.
+PUT_QUEUE_GROUPS = 256
 #: While the CAN link is down the socket is reopened after this long, doubling up to
 #: REOPEN_MAX_S (and back to the start once it is up again).
 REOPEN_MIN_S = 0.1
@@ -175,16 +180,91 @@ def run(args: argparse.Namespace) -> int:
         io.close()
 
 
+Messages = list[tuple[str, bytes]]
+
+
 def publish_batch(msgs: list[can.Message],
-                  on_message: Callable[[can.Message], list[tuple[str, bytes]]],
-                  put: Callable[[str, bytes], None]) -> None:
+                  on_message: Callable[[can.Message], Messages],
+                  submit: Callable[[Messages], None]) -> None:
     """Decode ``msgs`` (one receive batch, in order) ``PUT_GROUP`` at a time with
-    ``on_message`` (the core's ``on_message_encoded``, stamped) and ``put`` each group's
-    messages back to back, in order."""
+    ``on_message`` (the core's ``on_message_encoded``, stamped) and ``submit`` each
+    group's messages, in order, to be put back to back."""
     for i in range(0, len(msgs), PUT_GROUP):
         out = [o for m in msgs[i:i + PUT_GROUP] for o in on_message(m)]
-        for key, raw in out:
-            put(key, raw)
+        if out:
+            submit(out)
+
+
+def put_now(get_pub: Callable[[str], Any]) -> Callable[[Messages], None]:
+    """A ``submit`` that puts each message in the caller's thread, in order."""
+    cache: dict[str, Any] = {}
+
+    def submit(msgs: Messages) -> None:
+        for key, raw in msgs:
+            pub = cache.get(key)
+            if pub is None:
+                pub = cache[key] = get_pub(key)
+            pub.put(raw)
+    return submit
+
+
+class PutThread:
+    """The daemon's zenoh puts, made by a thread of their own in the order submitted.
+
+    Under the VM's emulation a put costs about 0.8 ms when made between other work and
+    0.4 ms after another put; from their own thread the puts follow each other while the
+    receive loop decodes the next frames, and 1,100 messages/s reach a subscriber where
+    the loop alone delivered 357-439 (docs/firmware_sim.md "Full rate on vcan0").
+    Natively the hand-over costs a thread wake-up (docs/gateway.md).
+
+    A put that raises stops the thread: the next ``submit`` raises it, so the daemon
+    exits (and its subscribers see the boards stale) instead of running on unpublished.
+    """
+
+    def __init__(self, get_pub: Callable[[str], Any], maxsize: int = PUT_QUEUE_GROUPS):
+        self._queue: queue.Queue[Messages | None] = queue.Queue(maxsize)
+        self._put = put_now(get_pub)
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="gateway zenoh put",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            msgs = self._queue.get()
+            if msgs is None:
+                return
+            try:
+                self._put(msgs)
+            except BaseException as e:  # noqa: BLE001 - handed to the receive loop
+                self.error = e
+                return
+
+    def _check(self) -> None:
+        if self.error is not None:
+            raise RuntimeError(f"the zenoh put thread failed: {self.error!r}") from self.error
+
+    def submit(self, msgs: Messages) -> None:
+        """Queue ``msgs`` to be put in order; waits while the queue is full. Raises if
+        the thread has failed."""
+        while True:
+            self._check()
+            try:
+                self._queue.put(msgs, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def close(self, timeout: float = 2.0) -> BaseException | None:
+        """Put what is queued, then stop the thread (waiting at most ``timeout`` s for
+        each); the error a put raised, if one did."""
+        if self._thread.is_alive():
+            try:
+                self._queue.put(None, timeout=timeout)
+            except queue.Full:
+                pass
+            self._thread.join(timeout)
+        return self.error
 
 
 def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str,
@@ -217,11 +297,16 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str,
         sdnotify.ready(f"CAN {io.describe()}, zenoh {cfg.zenoh.router}")
         print(f"proxgate gateway: up, {len(cfg.boards)} boards, publishing "
               f"{topics.proximity(robot)}", file=sys.stderr, flush=True)
+        putter = PutThread(pubs.get)
         try:
             _loop(args, gw, io, pubs, requests, stop, t_start, bfile=bfile,
-                  reopen=getattr(args, "reopen", None))
+                  reopen=getattr(args, "reopen", None), submit=putter.submit)
         finally:
             sdnotify.stopping()
+            err = putter.close()
+            if err is not None:
+                print(f"proxgate gateway: a zenoh put failed: {err!r}", file=sys.stderr,
+                      flush=True)
             sub.undeclare()
             pubs.undeclare()
             token.undeclare()
@@ -232,7 +317,8 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str,
 def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
           requests: queue.SimpleQueue, stop: StopFlag, t_start: float,
           clock: Any = time.monotonic, wall: Any = time.time,
-          bfile: Path | None = None, reopen: Any = None, sleep: Any = time.sleep) -> None:
+          bfile: Path | None = None, reopen: Any = None, sleep: Any = time.sleep,
+          submit: Callable[[Messages], None] | None = None) -> None:
     """The receive loop. Every timeout runs on ``clock`` (monotonic); ``wall`` only gives
     the payloads' epoch times and maps the kernel's (wall-clock) receive stamps onto
     ``clock`` (``FrameClock``), so a step of the wall clock hides nothing.
@@ -241,7 +327,10 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
     once and ``reopen()`` is tried with backoff (REOPEN_MIN_S doubling to REOPEN_MAX_S)
     until a socket is open on an interface that is up; the boards return to ok on their
     own fresh frames (``Gateway.on_link_up``). Without ``reopen`` a link error ends the
-    loop (raised)."""
+    loop (raised).
+
+    Every message goes to ``submit`` (a list at a time, in order): the daemon's
+    ``PutThread.submit``; by default ``put_now``, in this thread."""
     cur: CanIO | None = io
     backoff = REOPEN_MIN_S
     next_try = float("inf")
@@ -255,14 +344,12 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
     next_status = now + every if every and every > 0 else float("inf")
     on_message = gw.on_message_encoded
     encode = gw.encode
-    get_pub = pubs.get
-    cache: dict[str, Any] = {}
+    if submit is None:
+        submit = put_now(pubs.get)
 
-    def put(key: str, raw: bytes) -> None:
-        pub = cache.get(key)
-        if pub is None:
-            pub = cache[key] = get_pub(key)
-        pub.put(raw)
+    def publish(out: list[tuple[str, dict]]) -> None:
+        if out:
+            submit([(k, encode(k, p)) for k, p in out])
     # Health timeouts are judged only when the receive queue is drained: a board whose
     # frames wait in the kernel's queue while this loop is busy is late, not stale.  Under
     # a sustained backlog they are judged at the receive time of the newest frame handled.
@@ -279,7 +366,7 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
         if cur is None:
             msgs = []
             if clock() >= next_try:
-                cur, backoff, next_try = _reopen(gw, reopen, pubs, clock, backoff)
+                cur, backoff, next_try = _reopen(gw, reopen, publish, clock, backoff)
             else:
                 sleep(min(wait if wait > 0 else POLL_PERIOD_S, max(0.0, next_try - clock())))
         else:
@@ -291,8 +378,7 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
                 print(f"proxgate gateway: CAN link lost ({e}): every board lost; reopening "
                       f"every {REOPEN_MIN_S:g}..{REOPEN_MAX_S:g} s", file=sys.stderr,
                       flush=True)
-                for k, p in gw.on_link_down(clock(), "link_down"):
-                    pubs.get(k).put(encode(k, p))
+                publish(gw.on_link_down(clock(), "link_down"))
                 drops_base += cur.kernel_drops
                 try:
                     cur.close()
@@ -307,7 +393,7 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
             off = wall() - t_now
             gw.wall_offset = off
             publish_batch(msgs, lambda m, off=off, t_now=t_now: on_message(
-                m, frame_clock(m.timestamp, off, t_now)), put)
+                m, frame_clock(m.timestamp, off, t_now)), submit)
             t_last_rx = frame_clock.last
             drained = False
         else:
@@ -327,16 +413,14 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
                     cur.send(frame)
                 except Exception as e:  # noqa: BLE001 - a failed send is reported, not fatal
                     print(f"proxgate gateway: cannot send {frame}: {e}", file=sys.stderr)
-            for k, p in out:
-                get_pub(k).put(encode(k, p))
+            publish(out)
         if now - last_poll_wall >= (POLL_PERIOD_S if drained else BACKLOG_POLL_S):
             t = now if drained else min(now, t_last_rx)
             if t > t_poll:
                 t_poll = t
             last_poll_wall = now
             gw.set_kernel_drops(drops_base + (cur.kernel_drops if cur is not None else 0))
-            for k, p in gw.poll(t_poll):
-                get_pub(k).put(encode(k, p))
+            publish(gw.poll(t_poll))
         if gw.baseline_updates and bfile is not None:
             line = store_baseline_updates(gw, bfile, gw.robot)
             print(f"proxgate gateway: {line}", file=sys.stderr, flush=True)
@@ -359,7 +443,7 @@ def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,
         cur.close()
 
 
-def _reopen(gw: Gateway, reopen: Any, pubs: Any, clock: Any,
+def _reopen(gw: Gateway, reopen: Any, publish: Any, clock: Any,
             backoff: float) -> tuple[CanIO | None, float, float]:
     """One try at reopening the CAN link: (io or None, next backoff, next try time)."""
     try:
@@ -375,6 +459,5 @@ def _reopen(gw: Gateway, reopen: Any, pubs: Any, clock: Any,
         return None, backoff, clock() + backoff
     print(f"proxgate gateway: CAN link back ({new.describe()}); boards ok again on their "
           f"fresh frames", file=sys.stderr, flush=True)
-    for k, p in gw.on_link_up(clock(), "link_down"):
-        pubs.get(k).put(gw.encode(k, p))
+    publish(gw.on_link_up(clock(), "link_down"))
     return new, REOPEN_MIN_S, float("inf")

@@ -542,8 +542,10 @@ def test_rebaseline_command_round_trip(run: Run) -> None:
 
 # --- the full rate through the gateway (issue 14) -----------------------------------
 
-FULL_S = 8.0
-FULL_WINDOW = (3.0, 7.0)  # timeline seconds judged: after the boards' first truth
+FULL_S = 14.0
+FULL_WINDOW = (3.0, 13.0)  # timeline seconds judged (10 s): after the boards' first truth
+#: the issue's floor: messages per board and second that reach a subscriber within the window
+FULL_DELIVERED_PER_S = 95.0
 
 
 def full_rate_truth(board: int) -> tuple[float, str]:
@@ -557,10 +559,10 @@ def test_gateway_publishes_every_frame_of_11_boards_at_100_hz_from_the_c_firmwar
     """The C firmware at the boards' nominal 100 Hz on vcan0 and the Python gateway on the
     same bus, in the default config (no slowed rates): the kernel drops no frame on the
     gateway's socket, every data frame on the bus comes out as one proximity message at a
-    zenoh subscriber, each with the right distance and material. How fast they reach the
-    subscriber is printed, not asserted: in the VM the gateway keeps 88 to 128 messages/s
-    per board, about the bus's rate, from run to run (docs/firmware_sim.md, "Full rate on
-    vcan0"); natively it keeps up."""
+    zenoh subscriber, each with the right distance and material, and at least 95 of each
+    board's messages a second reach the subscriber within the window (the issue's floor;
+    the gateway's puts run in their own thread, docs/firmware_sim.md "Full rate on
+    vcan0")."""
     tl = module_procs.log_dir / "full_rate.yaml"
     tl.write_text(yaml.safe_dump({"duration_s": FULL_S, "boards": {
         b: [{"t": 0.0, "distance_mm": None, "material": "none"},
@@ -663,4 +665,7 @@ def test_gateway_publishes_every_frame_of_11_boards_at_100_hz_from_the_c_firmwar
     assert stats and stats[-1]["kernel_drops"] == 0, (stats[-1:], gw.log()[-2000:])
     assert not bad, bad
     assert not missing, missing
+    slow = {b: r for b, r in rt_rate.items() if r < FULL_DELIVERED_PER_S}
+    assert not slow, (f"boards delivered to the subscriber at under "
+                      f"{FULL_DELIVERED_PER_S} msgs/s within the window", slow, rx_rate)
 
