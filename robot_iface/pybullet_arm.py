@@ -296,6 +296,7 @@ class SimArm:
         self.material_of: dict[int, str] = {}
         self.name_of: dict[int, str] = {}
         self._tracks: dict[int, ApproachTrack] = {}
+        self._target_offset: dict[int, np.ndarray] = {}
         self._laws: dict[int, ContactLaw] = {}
         boxes: tuple[list[list[float]], list[list[float]]] = ([], [])
         for o in self.obstacles:
@@ -323,6 +324,8 @@ class SimArm:
             boxes[1].append([h + SENSE_CULL_MARGIN_M for h in half])
             if o.motion in ("approach", "touch"):
                 self._tracks[body] = ApproachTrack(o)
+            if o.target is not None:
+                self._target_offset[body] = np.array(o.target.offset)
         # per obstacle, in its frame: centre and half extents of a box holding its shape
         # grown by SENSE_CULL_MARGIN_M (what board_filter and ray_filter are given)
         self.cull_boxes = (np.array(boxes[0], dtype=float).reshape(-1, 3),
@@ -384,22 +387,29 @@ class SimArm:
             self.task_t0 = self.time
         self._drive()
 
-    def _link_frame(self, link: int) -> tuple[np.ndarray, np.ndarray]:
-        """World position and rotation matrix of a link's URDF frame."""
+    def _link_pose(self, link: int) -> tuple[Any, Any]:
+        """World position and quaternion of a link's URDF frame, as pybullet gives them."""
         c = self.client
         if link == -1:
-            pos, orn = pb.getBasePositionAndOrientation(self.robot, physicsClientId=c)
-        else:
-            s = pb.getLinkState(self.robot, link, computeForwardKinematics=True,
-                                physicsClientId=c)
-            pos, orn = s[4], s[5]
+            return pb.getBasePositionAndOrientation(self.robot, physicsClientId=c)
+        s = pb.getLinkState(self.robot, link, computeForwardKinematics=True,
+                            physicsClientId=c)
+        return s[4], s[5]
+
+    def _link_frame(self, link: int) -> tuple[np.ndarray, np.ndarray]:
+        """World position and rotation matrix of a link's URDF frame."""
+        pos, orn = self._link_pose(link)
         rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         return np.array(pos), rot
 
-    def _target_point(self, o: Obstacle) -> np.ndarray:
+    def _target_point(self, body: int, o: Obstacle) -> tuple[float, float, float]:
         assert o.target is not None
-        pos, rot = self._link_frame(self.link_index[o.target.link])
-        return pos + rot @ np.array(o.target.offset)
+        pos, orn = self._link_pose(self.link_index[o.target.link])
+        # numpy's product, not three sums in Python: OpenBLAS adds the terms in an order
+        # of its own, and the point must not move by an ulp
+        r = (np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+             @ self._target_offset[body]).tolist()
+        return (pos[0] + r[0], pos[1] + r[1], pos[2] + r[2])
 
     def _gap(self, body: int, max_distance: float = 10.0) -> float:
         """Distance [m] from an obstacle to the nearest point of the arm (< 0: inside);
@@ -440,14 +450,14 @@ class SimArm:
                 tr = self._tracks[body]
                 active = tr.phase == "approaching" or (tr.phase == "waiting" and t >= o.start_s)
                 if o.aim and tr.direction is None:
-                    tr.start_aim(self._target_point(o))
-                point = self._target_point(o) if active else tr.pos
+                    tr.start_aim(self._target_point(body, o))
+                point = self._target_point(body, o) if active else tr.xyz
                 gap = self._approach_gap(body, o) if active else float("inf")
                 pos = tr.update(t, h, point, gap, body in self._touching)
-                pb.resetBasePositionAndOrientation(body, pos.tolist(), tr.orientation(),
+                pb.resetBasePositionAndOrientation(body, pos, tr.orientation(),
                                                    physicsClientId=c)
                 continue
-            pb.resetBasePositionAndOrientation(body, pos.tolist(), quat_from_rpy(rpy),
+            pb.resetBasePositionAndOrientation(body, pos, quat_from_rpy(rpy),
                                                physicsClientId=c)
 
     def _contact_forces(self, best: dict[tuple[int, int], Contact], h: float) -> None:

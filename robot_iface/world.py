@@ -30,6 +30,7 @@ MOTIONS = ("static", "waypoints", "approach", "touch")
 # Where an obstacle waits before its ``appear_s``: far below the cell, out of every ray's
 # and every link's reach.
 PARKED = (0.0, 0.0, -100.0)
+Vec3 = tuple[float, float, float]
 PLANE_DEFAULTS = {"name": "plane", "material": "plastic", "size": [4.0, 4.0],
                   "center": [0.0, 0.0], "thickness": 0.05}
 # The UR10's base stands on z = 0 within this radius [m]: a plane there must be below it.
@@ -417,14 +418,17 @@ def quat_from_rpy(rpy: Sequence[float]) -> tuple[float, float, float, float]:
 
 def quat_z_along(u: Sequence[float]) -> tuple[float, float, float, float]:
     """A quaternion (x, y, z, w) turning the local +z axis onto the direction ``u``."""
-    u = np.asarray(u, dtype=float)
-    u = u / np.linalg.norm(u)
-    pitch = math.acos(max(-1.0, min(1.0, float(u[2]))))
-    yaw = math.atan2(float(u[1]), float(u[0])) if math.hypot(u[0], u[1]) > 1e-12 else 0.0
+    # plain floats: numpy's per-call overhead is most of the cost on a 3-vector, and
+    # sqrt(x*x + y*y + z*z) is what np.linalg.norm computes, to the bit
+    x, y, z = (float(a) for a in u)
+    n = math.sqrt(x * x + y * y + z * z)
+    x, y, z = x / n, y / n, z / n
+    pitch = math.acos(max(-1.0, min(1.0, z)))
+    yaw = math.atan2(y, x) if math.hypot(x, y) > 1e-12 else 0.0
     return quat_from_rpy((0.0, pitch, yaw))
 
 
-def waypoint_pose(o: Obstacle, t: float) -> tuple[np.ndarray, tuple[float, ...]]:
+def waypoint_pose(o: Obstacle, t: float) -> tuple[Vec3, tuple[float, ...]]:
     """Position and rpy of a ``waypoints`` (or ``static``) obstacle at scenario time ``t``.
 
     Linear between waypoints; before the first and after the last it holds still, or with
@@ -432,20 +436,22 @@ def waypoint_pose(o: Obstacle, t: float) -> tuple[np.ndarray, tuple[float, ...]]
     """
     wps = o.waypoints
     if o.motion != "waypoints" or not wps:
-        return np.array(o.pos), o.rpy
+        return _vec3(o.pos), o.rpy
     t0, t1 = wps[0].t, wps[-1].t
     if o.loop and t > t1:
         t = t0 + (t - t0) % (t1 - t0) if t1 > t0 else t0
     rpys = [w.rpy if w.rpy is not None else o.rpy for w in wps]
     if t <= t0:
-        return np.array(wps[0].pos), rpys[0]
+        return _vec3(wps[0].pos), rpys[0]
     if t >= t1:
-        return np.array(wps[-1].pos), rpys[-1]
+        return _vec3(wps[-1].pos), rpys[-1]
     i = max(k for k in range(len(wps)) if wps[k].t <= t)
     a, b = wps[i], wps[i + 1]
     s = (t - a.t) / (b.t - a.t)
-    pos = (1 - s) * np.array(a.pos) + s * np.array(b.pos)
-    rpy = tuple((1 - s) * x + s * y for x, y in zip(rpys[i], rpys[i + 1], strict=True))
+    r = 1 - s
+    pos = (r * a.pos[0] + s * b.pos[0], r * a.pos[1] + s * b.pos[1],
+           r * a.pos[2] + s * b.pos[2])
+    rpy = tuple(r * x + s * y for x, y in zip(rpys[i], rpys[i + 1], strict=True))
     return pos, rpy
 
 
@@ -463,37 +469,47 @@ class ApproachTrack:
         if o.motion not in ("approach", "touch"):
             raise ValueError(f"{o.name}: motion {o.motion} is not approach or touch")
         self.o = o
-        self.pos = np.array(o.pos, dtype=float)
+        # 3-vectors as float tuples: stepped every physics step, where numpy's per-call
+        # overhead on three numbers costs more than the arithmetic
+        self._home = _vec3(o.pos)
+        self.xyz = self._home  # the position [m], as floats
         self.phase = "waiting"
-        self._aim: np.ndarray | None = None
+        self._aim: Vec3 | None = None
         self._t_reached: float | None = None
-        self.direction: np.ndarray | None = None  # of the last approach step (unit)
+        self.direction: Vec3 | None = None  # of the last approach step (unit)
 
-    def _move_to(self, goal: np.ndarray, dt: float, steer: bool = False) -> bool:
-        d = goal - self.pos
-        n = float(np.linalg.norm(d))
+    @property
+    def pos(self) -> np.ndarray:
+        """The obstacle's position now [m]."""
+        return np.array(self.xyz)
+
+    def _move_to(self, goal: Vec3, dt: float, steer: bool = False) -> bool:
+        px, py, pz = self.xyz
+        dx, dy, dz = goal[0] - px, goal[1] - py, goal[2] - pz
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
         if steer and n > 1e-9:
-            self.direction = d / n
+            self.direction = (dx / n, dy / n, dz / n)
         step = self.o.speed_m_s * dt
         if n <= step:
-            self.pos = goal.copy()
+            self.xyz = goal
             return True
-        self.pos = self.pos + d * (step / n)
+        k = step / n
+        self.xyz = (px + dx * k, py + dy * k, pz + dz * k)
         return False
 
-    def update(self, t: float, dt: float, target_point: np.ndarray, gap: float,
-               touching: bool) -> np.ndarray:
+    def update(self, t: float, dt: float, target_point: Sequence[float], gap: float,
+               touching: bool) -> Vec3:
         """Advance by ``dt`` to time ``t``; ``target_point`` is the world position of the
         target now, ``gap`` the obstacle's distance to the arm [m], ``touching`` whether it
         is in contact with the arm.  Returns the new position."""
         o = self.o
         if self.phase == "waiting" and t >= o.start_s:
             self.phase = "approaching"
-            self._aim = np.asarray(target_point, dtype=float).copy()
+            self._aim = _vec3(target_point)
         if self.phase == "approaching":
             reached = touching or (o.motion == "approach" and gap <= o.stop_distance_m)
             if not reached:
-                aim = np.asarray(target_point, dtype=float) if o.track else self._aim
+                aim = _vec3(target_point) if o.track else self._aim
                 assert aim is not None
                 # the aim point itself is inside the arm: arriving there means reached
                 reached = self._move_to(aim, dt, steer=True)
@@ -504,9 +520,9 @@ class ApproachTrack:
             assert self._t_reached is not None
             if t - self._t_reached >= o.hold_s:
                 self.phase = "retreating"
-        if self.phase == "retreating" and self._move_to(np.array(o.pos, dtype=float), dt):
+        if self.phase == "retreating" and self._move_to(self._home, dt):
             self.phase = "done"
-        return self.pos.copy()
+        return self.xyz
 
     def orientation(self) -> tuple[float, float, float, float]:
         """Quaternion (x, y, z, w): the fixed ``rpy``, or with ``aim`` +z along the
@@ -515,12 +531,19 @@ class ApproachTrack:
             return quat_z_along(self.direction)
         return quat_from_rpy(self.o.rpy)
 
-    def start_aim(self, target_point: np.ndarray) -> None:
+    def start_aim(self, target_point: Sequence[float]) -> None:
         """Point an ``aim`` obstacle at the target before it starts to move."""
         if self.o.aim and self.direction is None:
-            d = np.asarray(target_point, dtype=float) - self.pos
-            if float(np.linalg.norm(d)) > 1e-9:
-                self.direction = d / np.linalg.norm(d)
+            gx, gy, gz = _vec3(target_point)
+            px, py, pz = self.xyz
+            dx, dy, dz = gx - px, gy - py, gz - pz
+            n = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if n > 1e-9:
+                self.direction = (dx / n, dy / n, dz / n)
+
+
+def _vec3(v: Sequence[float]) -> Vec3:
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 # ---------------------------------------------------------------------------
