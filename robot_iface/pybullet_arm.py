@@ -358,6 +358,7 @@ class SimArm:
         # lock-step and in real time alike; "absolute" timing runs it from reset
         absolute = self.scenario is not None and self.scenario.timing == "absolute"
         self.task_t0: float | None = 0.0 if absolute else None
+        self._placed: dict[int, tuple[Any, Any]] = {}
         self._place_obstacles(0.0, 0.0)
         self._clearance: dict[int, tuple[float, int | None]] = {}
         self._update_clearance()
@@ -454,8 +455,13 @@ class SimArm:
                 point = self._target_point(body, o) if active else tr.xyz
                 gap = self._approach_gap(body, o) if active else float("inf")
                 pos = tr.update(t, h, point, gap, body in self._touching)
-                pb.resetBasePositionAndOrientation(body, pos, tr.orientation(),
-                                                   physicsClientId=c)
+                q = tr.orientation()
+                # the track hands back the same pose objects while it holds still (waiting,
+                # holding, done): placed already, as a static obstacle is
+                last = self._placed.get(body)
+                if h == 0.0 or last is None or last[0] is not pos or last[1] is not q:
+                    pb.resetBasePositionAndOrientation(body, pos, q, physicsClientId=c)
+                    self._placed[body] = (pos, q)
                 continue
             pb.resetBasePositionAndOrientation(body, pos, quat_from_rpy(rpy),
                                                physicsClientId=c)

@@ -477,6 +477,9 @@ class ApproachTrack:
         self._aim: Vec3 | None = None
         self._t_reached: float | None = None
         self.direction: Vec3 | None = None  # of the last approach step (unit)
+        # orientation() of the direction it was last asked for (the same tuple: it holds
+        # still while waiting, holding and retreating)
+        self._q_of: tuple[Vec3 | None, tuple[float, float, float, float]] | None = None
 
     @property
     def pos(self) -> np.ndarray:
@@ -527,9 +530,10 @@ class ApproachTrack:
     def orientation(self) -> tuple[float, float, float, float]:
         """Quaternion (x, y, z, w): the fixed ``rpy``, or with ``aim`` +z along the
         approach (towards the target point from the start before the first step)."""
-        if self.o.aim and self.direction is not None:
-            return quat_z_along(self.direction)
-        return quat_from_rpy(self.o.rpy)
+        d = self.direction if self.o.aim else None
+        if self._q_of is None or self._q_of[0] is not d:
+            self._q_of = (d, quat_from_rpy(self.o.rpy) if d is None else quat_z_along(d))
+        return self._q_of[1]
 
     def start_aim(self, target_point: Sequence[float]) -> None:
         """Point an ``aim`` obstacle at the target before it starts to move."""
