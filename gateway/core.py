@@ -234,6 +234,7 @@ def _closed_forms() -> tuple[float, float, bool]:
 _CAP_K, _CAP_T, _CLOSED_FORMS_OK = _closed_forms()
 _CAP_CACHE: dict[int, float] = {}
 _CAP_CACHE_MAX = 1 << 16
+_QUIET_MARGIN_S = 1e-6
 _NO_FLAGS: list[str] = []
 _CAP_ERR = codec.CAP_ERROR_FLAGS
 _IND_ERR = codec.IND_ERROR_FLAGS
@@ -303,6 +304,11 @@ class Gateway:
         self._next_stats = None if t0 is None else t0 + p.stats_period_s
         self._t_stats: float | None = t0
         self._t_last = 0.0 if t0 is None else t0
+        # poll has nothing to do from _quiet_from until before _quiet_until: set by a poll
+        # that did the work, undone by anything that may change what the next poll finds
+        # (see _on_data)
+        self._quiet_from = math.inf
+        self._quiet_until = -math.inf
         self._render = False
         #: wall clock minus the core's clock, for the payloads' ``t_pub`` and ``since``
         #: (the shell sets it; 0 in lock-step simulations, where both are one clock)
@@ -383,6 +389,7 @@ class Gateway:
         if t is None:
             t = t_rx
         self._t_last = t
+        quiet, self._quiet_until = self._quiet_until, -math.inf
         if self._t0 is None:
             self._start(t)
         aid = msg.arbitration_id
@@ -404,7 +411,7 @@ class Gateway:
             # does not accept goes through codec.decode for the verdict
             f = _decode_data(aid, msg.data)
             if f is not None:
-                return self._on_data(bd, f[1], f[2], f[3], f[4], t_rx, t)
+                return self._on_data(bd, f[1], f[2], f[3], f[4], t_rx, t, quiet)
         if msg.is_error_frame:
             return self._on_error_frame(aid, msg.data, t)
         try:
@@ -445,7 +452,7 @@ class Gateway:
         return self._on_ack(bd, fr, t_rx, t)
 
     def _on_data(self, bd: _Board, cap_raw: int, ind_raw: int, flags: int, cnt: int,
-                 t_rx: float, t: float) -> Output:
+                 t_rx: float, t: float, quiet: float = -math.inf) -> Output:
         # E2E check first: a repeated frame (frozen counter, a babbling transmit loop
         # re-sending its last frame) is dropped without using the board's rate budget
         chk = bd.e2e_data
@@ -473,6 +480,10 @@ class Gateway:
         bd.frames += 1
         if flags or not cap_raw or not ind_raw or bd.learning:
             return self._on_data_checked(bd, cap_raw, ind_raw, flags, cnt, t_rx, t)
+        if bd.health.state == "ok":
+            # _measure's common case: the board's last data time moves on, nothing else of
+            # its health, so no state can change sooner than the last poll found
+            self._quiet_until = quiet
         # the common case: both words valid, baselines known
         if _CLOSED_FORMS_OK:
             x = cap_raw + 0.5
@@ -683,6 +694,7 @@ class Gateway:
         """The CAN link is gone (``link_down``: the interface went down, ENETDOWN;
         ``bus_off``: the controller left the bus): every board is lost at once, its checks
         and tracks restart; published now."""
+        self._quiet_until = -math.inf
         if reason == "bus_off":
             self._bus_off = True
         else:
@@ -704,6 +716,7 @@ class Gateway:
         """The link (or, ``bus_off``, the controller) is back. The boards stay not ok until
         fresh frames of their own arrive: a heartbeat within the heartbeat timeout from
         now, and data."""
+        self._quiet_until = -math.inf
         if reason == "bus_off":
             if not self._bus_off:
                 return []
@@ -735,9 +748,11 @@ class Gateway:
 
     def poll(self, t: float) -> Output:
         """Timeouts and periodic publications at time ``t``; call at least every few ms."""
+        self._t_last = t
+        if self._quiet_from <= t < self._quiet_until:
+            return []
         if self._t0 is None:
             self._start(t)
-        self._t_last = t
         out: Output = []
         periodic = self._next_health is not None and t >= self._next_health
         for bd in self._boards.values():
@@ -759,6 +774,10 @@ class Gateway:
             out.append((self.k_stats, self.stats(t)))
             self._next_stats = max(self._next_stats + self.params.stats_period_s,
                                    t + 0.5 * self.params.stats_period_s)
+        # every state now is what its facts say at t; none changes before its deadline (the
+        # margin: the deadline adds times where the state's own tests subtract them)
+        self._quiet_from = t
+        self._quiet_until = self.next_deadline() - _QUIET_MARGIN_S
         return out
 
     def next_deadline(self) -> float:
@@ -782,6 +801,7 @@ class Gateway:
         """
         if t is None:
             t = self._t_last
+        self._quiet_until = -math.inf
         if board not in self._boards:
             raise ValueError(f"board {board!r} is not in the config (boards "
                              f"{sorted(self._boards)})")

@@ -432,6 +432,89 @@ def test_stats_frames_per_second() -> None:
     assert s["frames_per_s"]["4"] == 0.0
 
 
+def _scripted_bus(seed: int, boards: tuple[int, ...], seconds: float):
+    """A random 1 ms grid of bus events for ``boards``: data at 100 Hz (nothing near for
+    the first 0.3 s, the baseline check), now and then sensor error flags, corrupt
+    frames, counter jumps and silences; heartbeats every 0.5 s (now and then a boot, a
+    fault, a rate change); link losses and commands: (t, kind, board, frame)."""
+    import random
+
+    rng = random.Random(seed)
+    sims = {b: Board(b) for b in boards}
+    silent_until = dict.fromkeys(boards, 0.0)
+    phase = {b: rng.randrange(10) for b in boards}
+    link_up_at = None
+    events = []
+    for k in range(int(seconds * 1000)):
+        t = round(T0 + 0.001 * k, 9)
+        for b in boards:
+            s = sims[b]
+            if t < silent_until[b]:
+                continue
+            if rng.random() < 0.0003:
+                silent_until[b] = t + rng.choice((0.02, 0.05, 0.3, 1.2))
+                continue
+            if (k + phase[b]) % 10 == 0:
+                r = rng.random()
+                if r < 0.005:
+                    m = s.data(t, flags=1)
+                elif r < 0.01:
+                    m = s.data(t)
+                    m.data = bytearray(m.data)
+                    m.data[-1] ^= 0xFF
+                elif r < 0.015:
+                    s.counter = (s.counter + 5) % 15
+                    m = s.data(t)
+                else:
+                    near = k > 300 and rng.random() < 0.3
+                    m = s.data(t, d=rng.choice((30.0, 80.0)) if near else None)
+                events.append((t, "frame", b, m))
+            if (k + phase[b]) % 500 == 0:
+                state = rng.choices(("operational", "boot", "fault"), (30, 1, 1))[0]
+                rate = rng.choices((100, 50), (30, 1))[0]
+                events.append((t, "frame", b, s.status(t, state, rate_hz=rate)))
+        r = rng.random()
+        if link_up_at is None and r < 0.0003:
+            events.append((t, "link_down", None, None))
+            link_up_at = t + rng.choice((0.01, 0.1, 0.6))
+        elif link_up_at is not None and t >= link_up_at:
+            events.append((t, "link_up", None, None))
+            link_up_at = None
+        elif r > 0.999:
+            events.append((t, "command", rng.choice(boards), None))
+        events.append((t, "poll", None, None))
+    return events
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_poll_skipping_a_quiet_time_publishes_what_polling_every_time_publishes(seed) -> None:
+    boards = (3, 4, 5)
+    # a command times out sooner than a board's data goes stale: only the command can end
+    # a quiet time then
+    params = GatewayParams(command_timeout_s=0.003)
+    fast, full = (Gateway(CFG, params, baselines={b: (BASE_C, BASE_L) for b in boards})
+                  for _ in range(2))
+    for t, kind, board, frame in _scripted_bus(seed, boards, 4.0):
+        outs = []
+        for gw in (fast, full):
+            if kind == "frame":
+                outs.append(gw.on_message(frame))
+            elif kind == "link_down":
+                outs.append(gw.on_link_down(t))
+            elif kind == "link_up":
+                outs.append(gw.on_link_up(t))
+            elif kind == "command":
+                outs.append([gw.command(board, "set_rate", 100, t).data])
+            else:
+                if gw is full:
+                    gw._quiet_until = -math.inf  # the work of every poll, done
+                outs.append(gw.poll(t))
+        assert outs[0] == outs[1], (t, kind, board)
+    assert fast.counts() == full.counts()
+    assert fast.stats(T0 + 5.0) == full.stats(T0 + 5.0)
+
+
 # --------------------------------------------------------------------------- commands
 
 
