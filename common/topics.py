@@ -12,6 +12,7 @@ import math
 from typing import Any
 
 SCHEMA_VERSION = 1
+_DECODER = json.JSONDecoder()
 PREFIX = "proxgate"
 
 
@@ -113,11 +114,22 @@ def dumps(msg: dict[str, Any]) -> bytes:
     return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
 
 
+def _parse(raw: bytes | bytearray | memoryview | str) -> Any:
+    if type(raw) is bytes and raw[:1] == b"{" and raw[-1:] == b"}" and raw[1:2] != b"\0":
+        # what json.loads does with such bytes (its encoding guess is utf-8 for them),
+        # without the guess and the whitespace scans around an object that has none
+        text = raw.decode("utf-8", "surrogatepass")
+        obj, end = _DECODER.raw_decode(text)
+        if end == len(text):
+            return obj
+    return json.loads(bytes(raw) if not isinstance(raw, str) else raw)
+
+
 def loads(raw: bytes | bytearray | memoryview | str, version: int = SCHEMA_VERSION,
           required: tuple[str, ...] = ()) -> dict[str, Any]:
     """Parse and check a payload; raise ``PayloadError`` with the reason if malformed."""
     try:
-        msg = json.loads(bytes(raw) if not isinstance(raw, str) else raw)
+        msg = _parse(raw)
     except (ValueError, UnicodeDecodeError) as e:
         raise PayloadError(f"not JSON: {e}") from None
     if not isinstance(msg, dict):
