@@ -466,24 +466,31 @@ class SimArm:
             pb.resetBasePositionAndOrientation(body, pos, quat_from_rpy(rpy),
                                                physicsClientId=c)
 
-    def _contact_forces(self, best: dict[tuple[int, int], Contact], h: float) -> None:
+    def _contact_forces(self, best: dict[tuple[int, int], Contact], h: float,
+                        last: bool = True) -> None:
         """The contact law on every obstacle near the arm, before one physics step.
 
         The obstacles make no rigid contact with the arm: for each (link, obstacle) the
         deepest penetration from ``getClosestPoints`` and its rate since the last step
         give the law's force (body_model.py), applied to the link at the point on its
         surface, along the normal.  Independent of the physics step (tested at 1, 2 and
-        4 kHz), unlike a rigid contact's impulse divided by the step."""
+        4 kHz), unlike a rigid contact's impulse divided by the step.  ``last``: this is
+        the tick's last step."""
         c = self.client
         touching: set[int] = set()
         depth_now: dict[tuple[int, int], float] = {}
         for body in self.obstacle_ids:
+            if self._clearance[body][0] >= CONTACT_WATCH_M:
+                # not watched this tick (the clearance is the tick's): of its poses only the
+                # last one can be read, as the pose before the next tick's first step
+                if last:
+                    self._obs_prev[body] = pb.getBasePositionAndOrientation(
+                        body, physicsClientId=c)
+                continue
             # the obstacle's motion over this step (scripted bodies are moved by pose)
             p_raw, q_obs = pb.getBasePositionAndOrientation(body, physicsClientId=c)
             prev = self._obs_prev.get(body)
             self._obs_prev[body] = (p_raw, q_obs)
-            if self._clearance[body][0] >= CONTACT_WATCH_M:
-                continue
             deepest: dict[int, tuple[float, Any, Any]] = {}
             for p in pb.getClosestPoints(body, self.robot, distance=0.0, physicsClientId=c):
                 depth = -float(p[8])
@@ -568,7 +575,7 @@ class SimArm:
             if self.task_t0 is not None:  # until the task starts, the scene waits
                 self._place_obstacles(t0 - self.task_t0 + (i + 1) * self.physics_dt,
                                       self.physics_dt)
-            self._contact_forces(best, self.physics_dt)
+            self._contact_forces(best, self.physics_dt, i == self.substeps - 1)
             pb.stepSimulation(physicsClientId=c)
             self.physics_steps += 1
         self.ticks += 1
