@@ -48,6 +48,10 @@ PUT_GROUP = 64
 #: loop wait (frames then queue in the kernel, where an overflow is counted as kernel
 #: drops), so a stalled zenoh never grows the gateway's memory.
 PUT_QUEUE_GROUPS = 256
+#: A put that has not returned after this long counts as failed (the daemon exits and is
+#: restarted): no longer than the unit's WatchdogSec (2 s), which the receive loop keeps
+#: feeding while the put thread is stuck.
+PUT_STALL_S = 1.0
 #: While the CAN link is down the socket is reopened after this long, doubling up to
 #: REOPEN_MAX_S (and back to the start once it is up again).
 REOPEN_MIN_S = 0.1
@@ -208,22 +212,34 @@ def put_now(get_pub: Callable[[str], Any]) -> Callable[[Messages], None]:
     return submit
 
 
+class PutFailed(RuntimeError):
+    """A zenoh put raised or stalled (``PutThread``): the daemon must not run on."""
+
+
 class PutThread:
     """The daemon's zenoh puts, made by a thread of their own in the order submitted.
 
     Under the VM's emulation a put costs about 0.8 ms when made between other work and
     0.4 ms after another put; from their own thread the puts follow each other while the
-    receive loop decodes the next frames, and 1,100 messages/s reach a subscriber where
-    the loop alone delivered 357-439 (docs/firmware_sim.md "Full rate on vcan0").
-    Natively the hand-over costs a thread wake-up (docs/gateway.md).
+    receive loop decodes the next frames, and every board's 100 messages/s reach a
+    subscriber where grouped puts in the loop's thread delivered 88-128
+    (docs/firmware_sim.md "Full rate on vcan0"). Natively the hand-over costs a thread
+    wake-up (docs/gateway.md).
 
-    A put that raises stops the thread: the next ``submit`` raises it, so the daemon
-    exits (and its subscribers see the boards stale) instead of running on unpublished.
+    A put that raises stops the thread, and one that has not returned after
+    ``stall_s`` counts as failed: the next ``submit`` (at least the periodic health,
+    every second) raises either, so the daemon exits non-zero and systemd restarts it,
+    while its subscribers see the boards stale, instead of running on unpublished.
     """
 
-    def __init__(self, get_pub: Callable[[str], Any], maxsize: int = PUT_QUEUE_GROUPS):
+    def __init__(self, get_pub: Callable[[str], Any], maxsize: int = PUT_QUEUE_GROUPS,
+                 stall_s: float = PUT_STALL_S, clock: Callable[[], float] = time.monotonic):
         self._queue: queue.Queue[Messages | None] = queue.Queue(maxsize)
         self._put = put_now(get_pub)
+        self._stall_s = stall_s
+        self._clock = clock
+        #: when the group being put was taken from the queue (None: waiting for one)
+        self._busy_since: float | None = None
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="gateway zenoh put",
                                         daemon=True)
@@ -234,19 +250,25 @@ class PutThread:
             msgs = self._queue.get()
             if msgs is None:
                 return
+            self._busy_since = self._clock()
             try:
                 self._put(msgs)
             except BaseException as e:  # noqa: BLE001 - handed to the receive loop
                 self.error = e
                 return
+            self._busy_since = None
 
     def _check(self) -> None:
         if self.error is not None:
-            raise RuntimeError(f"the zenoh put thread failed: {self.error!r}") from self.error
+            raise PutFailed(f"a zenoh put failed: {self.error!r}") from self.error
+        since = self._busy_since
+        if since is not None and self._clock() - since > self._stall_s:
+            raise PutFailed(f"a zenoh put has not returned for {self._clock() - since:.1f} "
+                               f"s (limit {self._stall_s:g} s)")
 
     def submit(self, msgs: Messages) -> None:
         """Queue ``msgs`` to be put in order; waits while the queue is full. Raises if
-        the thread has failed."""
+        the thread has failed or a put has stalled."""
         while True:
             self._check()
             try:
@@ -255,16 +277,26 @@ class PutThread:
             except queue.Full:
                 continue
 
-    def close(self, timeout: float = 2.0) -> BaseException | None:
+    def close(self, timeout: float = 2.0) -> str | None:
         """Put what is queued, then stop the thread (waiting at most ``timeout`` s for
-        each); the error a put raised, if one did."""
+        each); what went wrong, if anything: a put's error, or a thread that is still
+        putting (then its publishers must not be undeclared under it)."""
         if self._thread.is_alive():
             try:
                 self._queue.put(None, timeout=timeout)
             except queue.Full:
                 pass
             self._thread.join(timeout)
-        return self.error
+        if self.error is not None:
+            return f"a zenoh put failed: {self.error!r}"
+        if self._thread.is_alive():
+            return (f"the zenoh put thread did not finish within {timeout:g} s; "
+                    f"{self._queue.qsize()} groups of messages were not put")
+        return None
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
 
 
 def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str,
@@ -298,20 +330,24 @@ def _serve(args: argparse.Namespace, cfg: Config, io: CanIO, robot: str,
         print(f"proxgate gateway: up, {len(cfg.boards)} boards, publishing "
               f"{topics.proximity(robot)}", file=sys.stderr, flush=True)
         putter = PutThread(pubs.get)
+        problem = None
         try:
             _loop(args, gw, io, pubs, requests, stop, t_start, bfile=bfile,
                   reopen=getattr(args, "reopen", None), submit=putter.submit)
+        except PutFailed as e:
+            problem = f"{e}; stopping (the boards' topics go stale)"
         finally:
             sdnotify.stopping()
-            err = putter.close()
-            if err is not None:
-                print(f"proxgate gateway: a zenoh put failed: {err!r}", file=sys.stderr,
-                      flush=True)
+            closing = putter.close(timeout=2.0 if problem is None else 0.5)
+            problem = problem or closing
+            if problem is not None:
+                print(f"proxgate gateway: {problem}", file=sys.stderr, flush=True)
             sub.undeclare()
-            pubs.undeclare()
+            if not putter.running:  # else the session's close takes them down
+                pubs.undeclare()
             token.undeclare()
     print("proxgate gateway: stopped", file=sys.stderr, flush=True)
-    return 0
+    return 0 if problem is None else 1
 
 
 def _loop(args: argparse.Namespace, gw: Gateway, io: CanIO, pubs: Publishers,

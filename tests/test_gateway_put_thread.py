@@ -9,12 +9,16 @@ is queued first.
 
 from __future__ import annotations
 
+import argparse
+import queue
 import threading
 import time
 
 import pytest
 
-from gateway.cli import PutThread, publish_batch
+from common import config
+from gateway.cli import PutFailed, PutThread, _loop, publish_batch
+from gateway.core import Gateway
 
 
 class Pub:
@@ -32,12 +36,12 @@ class Pub:
 
 def make(log: list, **kw) -> tuple[PutThread, list[str]]:
     declared: list[str] = []
+    opts = {k: kw.pop(k) for k in ("maxsize", "stall_s") if k in kw}
 
     def get(key: str) -> Pub:
         declared.append(key)
         return Pub(key, log, **kw)
-    return PutThread(get, **({"maxsize": kw.pop("maxsize")} if "maxsize" in kw else {})), \
-        declared
+    return PutThread(get, **opts), declared
 
 
 def test_every_message_is_put_once_in_order_off_the_callers_thread() -> None:
@@ -72,9 +76,9 @@ def test_a_failed_put_stops_the_daemon_at_the_next_submit() -> None:
     deadline = time.monotonic() + 5.0
     while pt.error is None and time.monotonic() < deadline:
         time.sleep(0.01)
-    with pytest.raises(RuntimeError, match="zenoh put thread failed"):
+    with pytest.raises(PutFailed, match="a zenoh put failed: OSError"):
         pt.submit([("k", b"5")])
-    assert isinstance(pt.close(), OSError)
+    assert "session closed" in (pt.close() or "")
     assert [r for _, r, _ in log] == [b"1", b"2"]  # nothing after the failure
 
 
@@ -108,3 +112,50 @@ def test_close_puts_what_is_queued_first() -> None:
     threading.Timer(0.2, gate.set).start()
     assert pt.close(timeout=5.0) is None
     assert len(log) == 20
+    assert not pt.running
+
+
+def test_a_put_that_never_returns_stops_the_daemon_within_the_stall_limit() -> None:
+    # a put blocked for good (a BLOCK publisher behind a dead router): the receive loop
+    # would go on feeding the watchdog while nothing is published
+    log: list[tuple[str, bytes, str]] = []
+    gate = threading.Event()
+    pt, _ = make(log, gate=gate, stall_s=0.3)
+    pt.submit([("k", b"1")])
+    t0 = time.monotonic()
+    with pytest.raises(PutFailed, match="has not returned for"):
+        while time.monotonic() - t0 < 5.0:
+            pt.submit([("k", b"more")])
+            time.sleep(0.05)
+    assert 0.3 <= time.monotonic() - t0 < 1.0
+    problem = pt.close(timeout=0.2)
+    assert problem is not None and "did not finish" in problem and pt.running
+    gate.set()
+
+
+def test_the_receive_loop_ends_on_a_failed_submit() -> None:
+    # _loop must let the put thread's failure out (the daemon then exits non-zero), not
+    # swallow it and decode on
+    class IO:
+        kernel_drops = 0
+
+        def recv(self, timeout: float) -> list:
+            time.sleep(min(timeout, 0.001))
+            return []
+
+    class Stop:
+        def is_set(self) -> bool:
+            return False
+
+    calls = []
+
+    def submit(msgs: list) -> None:
+        calls.append(msgs)
+        raise PutFailed("a zenoh put failed: OSError('gone')")
+
+    cfg = config.load()
+    t0 = time.monotonic()
+    with pytest.raises(PutFailed):
+        _loop(argparse.Namespace(duration=5.0, status_every=0), Gateway(cfg, t0=t0),
+              IO(), None, queue.SimpleQueue(), Stop(), t0, submit=submit)  # type: ignore[arg-type]
+    assert calls and time.monotonic() - t0 < 2.0  # at the first publication (health)
