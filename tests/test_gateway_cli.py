@@ -69,11 +69,17 @@ def test_systemd_ready_watchdog_stopping_and_sigterm(procs: ProcessManager,
         got: list[str] = []
         while not any(m.startswith("READY=1") for m in got):
             got.append(ns.recv(4096).decode())
-        # the liveliness token is declared before READY
-        replies = list(zenoh_session.liveliness().get(topics.alive(ROBOT, "gateway"),
-                                                       timeout=10.0))
-        assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == [
-            topics.alive(ROBOT, "gateway")]
+        # the liveliness token is declared before READY; the router may learn of it a
+        # moment after that, so an empty first answer is asked again (about 1 run in 10)
+        keys: list[str] = []
+        end = time.monotonic() + 10.0 * SLOWDOWN
+        while not keys and time.monotonic() < end:
+            replies = zenoh_session.liveliness().get(topics.alive(ROBOT, "gateway"),
+                                                     timeout=2.0)
+            keys = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+            if not keys:
+                time.sleep(0.1)
+        assert keys == [topics.alive(ROBOT, "gateway")]
         # WatchdogSec: pinged from the receive loop, at least every half interval
         t0 = time.monotonic()
         pings = 0
