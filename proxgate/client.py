@@ -27,6 +27,7 @@ from typing import Any
 
 from common import bus, topics
 from common.config import AuthConfig, Config, ZenohConfig
+from controller.tasks import robot_running
 
 TERMINAL = ("succeeded", "aborted", "stuck")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -186,14 +187,19 @@ class Client:
         return self._goal_status("stream")
 
     def wait_ready(self, timeout: float = 30.0) -> dict[str, Any]:
-        """Until the controller runs (``controller/status`` mode ``run``); its status."""
+        """Until the controller runs (``controller/status`` mode ``run``) and the robot
+        reports running (a ``robot/status`` that the controller's task manager accepts:
+        before one arrives it rejects every goal); the controller's status."""
+        def why() -> str:
+            s = self._latest.get("controller/status")
+            if (s or {}).get("mode") != "run":
+                return (f"controller not running (last status: "
+                        f"{None if s is None else (s.get('mode'), s.get('reason'))})")
+            return robot_running(self._latest.get("robot/status"), 0.0, 0.0)
+
         with self._lock:
-            if not self._lock.wait_for(
-                    lambda: (self._latest.get("controller/status") or {}).get("mode") == "run",
-                    timeout):
-                s = self._latest.get("controller/status")
-                raise NoAnswer(f"controller not running within {timeout} s (last status: "
-                               f"{None if s is None else (s.get('mode'), s.get('reason'))})")
+            if not self._lock.wait_for(lambda: not why(), timeout):
+                raise NoAnswer(f"not ready within {timeout} s: {why()}")
             return self._latest["controller/status"]
 
     # -- goals ----------------------------------------------------------------------
