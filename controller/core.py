@@ -71,6 +71,7 @@ REST_SPEED_M_S = 1e-3
 REF_TCP_ACCEL_FRACTION = 0.5
 _VLIM_TCP = [f"vlim_tcp:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
 _VLIM_POINT = [f"vlim_point:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
+_VLIM_LINK = [f"vlim_link:{r}" for r in range(qpmod.CARTESIAN_ROWS)]
 # Status fields of the admittance and the tank before the first running tick.
 _NO_VAC_STATUS: dict[str, Any] = dict.fromkeys((
     "stiffness_desired_n_m", "tank_sigma", "tank_gamma", "tank_limited", "tank_paid_j",
@@ -165,7 +166,7 @@ class ControllerCore:
             self.planner = DetourPlanner(self.kin.model, self.links, self.kin.q_lower,
                                          self.kin.q_upper)
             extra_rows = self.links.max_rows
-        self.qp = (qpmod.SafetyQP(6, max_rows=n + extra_rows + 2 * qpmod.CARTESIAN_ROWS,
+        self.qp = (qpmod.SafetyQP(6, max_rows=n + extra_rows + 3 * qpmod.CARTESIAN_ROWS,
                                   mu=c.mu) if self.use_qp else None)
         self.mu = c.mu
         self.q_lower = np.asarray(self.kin.q_lower, float)
@@ -258,6 +259,7 @@ class ControllerCore:
         self._status_extra: dict[str, Any] = dict(_NO_RUN_STATUS)
         self._t_now = 0.0
         self._n_sensor_rows = 0
+        self._n_vlim_sensor = 0
         self.task_status = "running"     # running | stuck | escaping | holding | done
         self.stuck_events = 0
         self.escapes = 0
@@ -734,6 +736,8 @@ class ControllerCore:
         if i < n_obs and self.links is not None:
             return self.links.row_name(i - self._n_sensor_rows)
         r = i - n_obs
+        if r >= self._n_vlim_sensor:
+            return _VLIM_LINK[r - self._n_vlim_sensor]
         return (_VLIM_TCP if r < qpmod.CARTESIAN_ROWS else _VLIM_POINT)[
             r % qpmod.CARTESIAN_ROWS]
 
@@ -771,6 +775,18 @@ class ControllerCore:
                 m = K.cartesian_rows_into(J_tcp, v, qpmod.FACES, qpmod.FACE_BOUNDS, G, h, m)
                 m = K.cartesian_rows_into(Js[i_min], v, qpmod.FACES, qpmod.FACE_BOUNDS, G, h,
                                           m)
+        self._n_vlim_sensor = m - n_obs
+        links = self.links
+        if self.use_vlim and links is not None and links.n_rows:
+            # Issue 11: eq. 16-17 on the link point nearest to the memory too, at its
+            # pessimistic gap: the obstacle may be anywhere on that point's side, so the
+            # point is slowed in every direction, not only along the row's u.
+            v = qpmod.cartesian_speed_limit(1000.0 * max(float(links.row_dist[0]), 0.0),
+                                            MATERIAL_NAMES[links.nearest_material()],
+                                            self.limits)
+            if math.isfinite(v):
+                m = K.cartesian_rows_into(links.jx0, v, qpmod.FACES, qpmod.FACE_BOUNDS, G,
+                                          h, m)
         return m, n_obs, v_allowed
 
     # -- payloads ------------------------------------------------------------------

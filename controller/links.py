@@ -62,14 +62,15 @@ def link_rows_into(H: np.ndarray, Jw: np.ndarray, cg: np.ndarray, cl: np.ndarray
                    max_rows: int, G: np.ndarray, h: np.ndarray, m0: int,
                    pd: np.ndarray, px: np.ndarray, pu: np.ndarray, pc: np.ndarray,
                    row_link: np.ndarray, row_entry: np.ndarray, row_dist: np.ndarray,
-                   row_x: np.ndarray) -> tuple:
+                   row_x: np.ndarray, jx0: np.ndarray) -> tuple:
     """Rows m0.. of ``G qd <= h`` (module docstring).  Returns (rows written, the
     smallest gap over all pairs [m], inf without entries).
 
     H (joints, 4, 4): world placements of the capsules' parent joints (``cg`` indexes
     them); Jw (6, nv): pinocchio's world joint Jacobian (data.J); cl the link of each
     capsule (0..n_links-1); cmask (capsules, nv) 1 where a joint moves the capsule.
-    pd/px/pu/pc: per-(link, entry) work arrays.
+    pd/px/pu/pc: per-(link, entry) work arrays.  jx0 (3, nv) gets the point Jacobian
+    of the first row's point (the nearest pair), for its speed limit (eq. 16-17).
     """
     cap = mp.shape[0]
     ncap = ca.shape[0]
@@ -142,6 +143,8 @@ def link_rows_into(H: np.ndarray, Jw: np.ndarray, cg: np.ndarray, cl: np.ndarray
         for j in range(nv):
             if cmask[c, j] == 0.0:
                 G[m, j] = 0.0
+                if nr == 0:
+                    jx0[0, j] = jx0[1, j] = jx0[2, j] = 0.0
                 continue
             wx, wy, wz = Jw[3, j], Jw[4, j], Jw[5, j]
             X0, X1, X2 = px[kmin, 0], px[kmin, 1], px[kmin, 2]
@@ -149,6 +152,8 @@ def link_rows_into(H: np.ndarray, Jw: np.ndarray, cg: np.ndarray, cl: np.ndarray
             j1 = Jw[1, j] + wz * X0 - wx * X2
             j2 = Jw[2, j] + wx * X1 - wy * X0
             G[m, j] = pu[kmin, 0] * j0 + pu[kmin, 1] * j1 + pu[kmin, 2] * j2
+            if nr == 0:
+                jx0[0, j], jx0[1, j], jx0[2, j] = j0, j1, j2
             vx[0] += j0 * qd_now[j]
             vx[1] += j1 * qd_now[j]
             vx[2] += j2 * qd_now[j]
@@ -219,6 +224,7 @@ class LinkConstraints:
         self.row_entry = np.zeros(max_rows, dtype=np.int64)
         self.row_dist = np.zeros(max_rows)
         self.row_x = np.zeros((max_rows, 3))
+        self.jx0 = np.zeros((3, model.nv))
         self.n_rows = 0
         self.min_gap = math.inf
 
@@ -251,10 +257,15 @@ class LinkConstraints:
             v_max, v_ret, infl_mm / 1000.0, hs_mm / 1000.0, ms_mm / 1000.0, thr, a_max,
             ssd.LATENCY_S, ssd.STOP_DECEL_M_S2, self.max_rows, G, h, m0, self._pd,
             self._px, self._pu, self._pc, self.row_link, self.row_entry, self.row_dist,
-            self.row_x)
+            self.row_x, self.jx0)
         self.n_rows = k
         self.min_gap = best
         return k
+
+    def nearest_material(self) -> int:
+        """The material code of the first row's entry (the nearest pair); NONE without
+        rows."""
+        return int(self.memory.material[int(self.row_entry[0])]) if self.n_rows else 0
 
     def row_name(self, r: int) -> str:
         return f"link:{self.link_names[int(self.row_link[r])]}:{int(self.row_entry[r])}"
@@ -274,4 +285,4 @@ def warm_up() -> None:
         ssd.LATENCY_S, ssd.STOP_DECEL_M_S2, 2, np.zeros((4, 6)), np.zeros(4), 0,
         np.zeros(nl * cap), np.zeros((nl * cap, 3)), np.zeros((nl * cap, 3)),
         np.zeros(nl * cap, dtype=np.int64), np.zeros(2, dtype=np.int64),
-        np.zeros(2, dtype=np.int64), np.zeros(2), np.zeros((2, 3)))
+        np.zeros(2, dtype=np.int64), np.zeros(2), np.zeros((2, 3)), np.zeros((3, 6)))

@@ -596,3 +596,41 @@ def test_limits_and_tank_bounds_hold_for_any_inputs(algorithm: str, dq: list[flo
         prev = qd
         q = q + qd * dt
 
+
+
+@pytest.mark.parametrize("board, material", [(9, "human"), (9, "metal"), (3, "metal")])
+def test_the_link_point_nearest_to_the_memory_keeps_eq17s_speed(cfg: config.Config,
+                                                                board: int,
+                                                                material: str) -> None:
+    """Issue 11: with a remembered obstacle, the link point nearest to it moves no faster,
+    in any direction, than eq. 17 allows at its (pessimistic) gap: 1.0 /s x gap, at least
+    0.05 m/s, for a person, 3.0 /s x gap, at least 0.1 m/s, for metal (docs/controller.md,
+    "Speed of the nearest link point").  The point's speed is taken from finite
+    differences of pinocchio's placements under the QP's solution, not from the core's
+    Jacobian.  (A row alone bounds only the speed toward the cap: 0.4-0.8 m/s here.)"""
+    import pinocchio as pin
+
+    lp = Loop(cfg, MEMORY_METHOD)
+    lp.put_obstacle(board, 0.15, material)
+    model = lp.core.kin.model
+    data = model.createData()
+    gain, floor = (1.0, 0.05) if material == "human" else (3.0, 0.1)
+    checked = 0
+    for _ in range(int(4.0 / lp.dt)):
+        q = lp.q.copy()
+        cmd, _ = lp.tick()
+        links = lp.core.links
+        if not links.n_rows or cmd["mode"] != "run":
+            continue
+        fid = model.getFrameId(links.link_names[int(links.row_link[0])], pin.FrameType.BODY)
+        pin.framesForwardKinematics(model, data, q)
+        x = links.row_x[0].copy()
+        x_link = data.oMf[fid].actInv(x)
+        # the QP's solution (eq. 18's acceleration limit may follow a bound that has just
+        # tightened over a few ticks: that is the braking, not this bound)
+        pin.framesForwardKinematics(model, data, q + lp.core._qd_new * 1e-6)
+        v = float(np.linalg.norm(data.oMf[fid].act(x_link) - x)) / 1e-6
+        limit = max(gain * max(float(links.row_dist[0]), 0.0), floor)
+        assert v <= limit * (1.0 + 1e-4) + 1e-6, (v, limit)
+        checked += 1
+    assert checked > 50

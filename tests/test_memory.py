@@ -269,6 +269,8 @@ def test_link_rows_use_the_point_jacobian_of_the_closest_point():
         gap = cap_distance(x, mem.p[0], mem.n[0], float(mem.d[0]), COS45, SIN45, uu)
         assert gap - EXTENT_M == pytest.approx(lc.row_dist[r], abs=1e-9)
         np.testing.assert_allclose(G[r], uu @ Jfd, atol=1e-5)
+        if r == 0:  # the nearest pair's point Jacobian, for its eq. 16-17 speed limit
+            np.testing.assert_allclose(lc.jx0, Jfd, atol=1e-5)
         # eq. 19's damper at that gap (metal stop distance 20 mm), below the SSM bound
         v_a = (lc.row_dist[r] - 0.02) / (0.2 - 0.02)
         v_s = ssd.approach_limit(lc.row_dist[r] - 0.02, 0.003, ssd.LATENCY_S,
