@@ -13,17 +13,23 @@ An entry also keeps the material and approach speed of the reading and an uncert
 radius that grows from the last time a board saw it, at a rate that depends on how the
 object may move (static metal slowly, a person fast; ``GROWTH_M_S``).  It goes when
 
-- the arm's motion shows it gone: each of its five sample points (the cap's centre and
-  four rim points) has been inside some board's field with that board reading clear of
-  it by ``CLEAR_MARGIN_M``;
+- the arm's motion shows it gone: each of its 37 cover points (``cover_samples``: the
+  cap's centre and three rings) has been inside some board's field, with the ball of the
+  cover point's share of the cap around it, while that board read clear of that ball by
+  ``CLEAR_MARGIN_M``: the whole cap has then been seen empty, wherever on it the object
+  was;
 - the board that saw it, still within ``SAME_ENTRY_MOVE_M`` and ``SAME_ENTRY_COS`` of the
-  pose it saw it from and with every sample point of the cap still inside its field
+  pose it saw it from (moved back along its normal, sideways less than ``STILL_MOVE_M``)
+  and with every frame point of the cap (centre, four rim points) still inside its field
   (within ``EDGE_TOL_RAD`` of the edge) and range, reads clear of the whole cap (nothing,
-  or something beyond each point's distance plus the uncertainty and ``CLEAR_MARGIN_M``):
-  the same field that held the object holds none now.  A board whose own motion carried
-  the cap out of its field clears nothing this way.  (The rim points lie on that field's
-  boundary, so without this rule an obstacle taken away in front of a board that stays
-  put would be kept to its timeout, and the arm off its path meanwhile.)
+  or something beyond each point's distance plus the uncertainty and ``CLEAR_MARGIN_M``)
+  for ``CLEAR_HOLD_S``: the same field that held the object holds none now.  A board
+  whose own motion carried the cap out of its field clears nothing this way, and one
+  moving past the object leaves the pose tolerance within the hold.  (The rim points lie
+  on that field's boundary, so without this rule an obstacle taken away in front of a
+  board that stays put would be kept to its timeout, and the arm off its path meanwhile.
+  What it gives up: a board creeping past an object at its rim, slower than 17 mm/s,
+  forgets it; docs/controller.md, "Obstacle memory".)
 - it times out (``TIMEOUT_S``), or its uncertainty passes ``MAX_UNCERTAINTY_M`` (the
   memory no longer bounds where a person may be: only the boards can say again).
 
@@ -54,17 +60,40 @@ CLEAR_MARGIN_M = 0.02
 # which lies on that field's edge, as inside it within this much; any motion of the board
 # that carries a rim point farther out keeps the entry.
 EDGE_TOL_RAD = math.radians(1.0)
+# ... and only once that has held for this long, the board within STILL_MOVE_M sideways
+# of where it saw it: an object seen at the rim leaves the field with the slightest sideways motion
+# of the board, whose clear reading then says nothing of it.  A board moving past the
+# object faster than 17 mm/s leaves that tolerance within the hold; one that stays put in
+# front of a place that was emptied does not.  Without the hold the arm's own
+# motion past obstacles "cleared" them, and it drove into them (seed 7301, scene 324).
+CLEAR_HOLD_S = 0.3
+STILL_MOVE_M = 0.005
 _COS_EDGE = math.cos(CONE_HALF_ANGLE_RAD + EDGE_TOL_RAD)
 # What a reading shows is one point of an object, on the cap; the object goes on beyond
-# the field, where no board looks.  Every gap is taken this much smaller: the radius of a
-# hand or forearm (robot_iface.world's human_arm: 40 and 45 mm), a pole, a box's edge.
-EXTENT_M = 0.05
+# the field, where no board looks.  Every gap is taken this much smaller.  50 mm (a hand's
+# or forearm's radius) was the first figure; the contacts of the dev campaign (seed 4100)
+# were then on the same object 60-180 mm from its remembered cap (the documented scenes
+# hold boxes of up to 30 cm, cylinders up to 60 cm long, a hand and forearm 50 cm long).
+# 150 mm cut those contacts by a third (docs/controller.md, "Obstacle memory").
+EXTENT_M = 0.15
 # A board's new reading overwrites its own latest entry while the board has moved less
 # than this since it (else it starts a new one: a trail of caps along what it swept past).
 SAME_ENTRY_MOVE_M = 0.02
 SAME_ENTRY_COS = math.cos(math.radians(10.0))
 SAME_ENTRY_DIST_M = 0.02
-N_SAMPLES = 5
+# The cap's frame (centre and four rim points): what the clearing by the board that saw
+# it checks is still in that board's field.
+N_FRAME = 5
+# The points whose clearing shows a cap gone (``cover_samples``): the centre and 3 rings,
+# 37 points; every point of the cap is within COVER_RADIUS_PER_D d of one of them (0.176
+# d, measured on 200,000 uniform cap points), so a board that reads clear of the ball of
+# that radius around each of them has seen the whole cap empty.  Five points (the frame)
+# were the first rule: the object, which touches the cap at one unknown point, was then
+# "shown gone" while it stood between them, and the arm drove into it (campaign scenes
+# of seed 7301 and 4100; docs/controller.md, "Obstacle memory").
+COVER_RINGS = 3
+COVER_RADIUS_PER_D = 0.18
+N_SAMPLES = 1 + 3 * COVER_RINGS * (COVER_RINGS + 1)
 ALL_CLEARED = (1 << N_SAMPLES) - 1
 DEFAULT_CAPACITY = 48
 
@@ -109,21 +138,52 @@ def cap_distance(x: np.ndarray, p: np.ndarray, n: np.ndarray, d: float, cos_h: f
 @njit
 def _sample_point(p: np.ndarray, n: np.ndarray, d: float, k: int, cos_h: float,
                   sin_h: float, out: np.ndarray) -> None:
-    """Sample ``k`` of a cap: 0 the centre, 1-4 rim points 90 degrees apart."""
+    """Point ``k`` of a cap's frame: 0 the centre, 1-4 rim points 90 degrees apart."""
     if k == 0:
         for c in range(3):
             out[c] = p[c] + d * n[c]
         return
+    _cap_point(p, n, d, cos_h, sin_h, 0.5 * math.pi * (k - 1), out)
+
+
+@njit
+def _cap_basis(n: np.ndarray, out: np.ndarray) -> None:
+    """Two unit vectors (rows of ``out``) normal to ``n`` and to each other: the cap's
+    azimuth 0 and 90 degrees."""
     a0, a1, a2 = (1.0, 0.0, 0.0) if abs(n[0]) < 0.9 else (0.0, 1.0, 0.0)
     b0, b1, b2 = a1 * n[2] - a2 * n[1], a2 * n[0] - a0 * n[2], a0 * n[1] - a1 * n[0]
     bl = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
     b0, b1, b2 = b0 / bl, b1 / bl, b2 / bl
-    c0, c1, c2 = n[1] * b2 - n[2] * b1, n[2] * b0 - n[0] * b2, n[0] * b1 - n[1] * b0
-    ang = 0.5 * math.pi * (k - 1)
-    ca, sa = math.cos(ang), math.sin(ang)
-    e = (ca * b0 + sa * c0, ca * b1 + sa * c1, ca * b2 + sa * c2)
+    out[0, 0], out[0, 1], out[0, 2] = b0, b1, b2
+    out[1, 0] = n[1] * b2 - n[2] * b1
+    out[1, 1] = n[2] * b0 - n[0] * b2
+    out[1, 2] = n[0] * b1 - n[1] * b0
+
+
+@njit
+def _cap_point(p: np.ndarray, n: np.ndarray, d: float, cos_a: float, sin_a: float,
+               azimuth: float, out: np.ndarray) -> None:
+    """The point ``p + d u`` of the unit ``u`` at polar angle (cos_a, sin_a) from ``n`` and
+    at ``azimuth`` about it (from ``_cap_basis``'s first vector)."""
+    bas = np.empty((2, 3))
+    _cap_basis(n, bas)
+    ca, sa = math.cos(azimuth), math.sin(azimuth)
     for c in range(3):
-        out[c] = p[c] + d * (cos_h * n[c] + sin_h * e[c])
+        out[c] = p[c] + d * (cos_a * n[c] + sin_a * (ca * bas[0, c] + sa * bas[1, c]))
+
+
+def cover_samples(rings: int, half_angle: float) -> np.ndarray:
+    """(polar angle, azimuth) of the points that cover a cap: its centre, then ``rings``
+    rings at evenly spaced polar angles up to the half-angle, 6 r points on ring r (the
+    boards' own ray pattern, robot_iface/sensing.py), each ring turned by half a step
+    against the one before.  Every cap point is within ``COVER_RADIUS_PER_D`` d of one of
+    them (tests/test_memory.py checks it by sampling)."""
+    out = [(0.0, 0.0)]
+    for r in range(1, rings + 1):
+        k = 6 * r
+        out += [(half_angle * r / rings, 2.0 * math.pi * (j + 0.5 * (r % 2)) / k)
+                for j in range(k)]
+    return np.array(out)
 
 
 @njit
@@ -131,10 +191,12 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                   mat: np.ndarray, app: np.ndarray, d_lim: float, range_m: float,
                   cos_h: float, sin_h: float, growth: np.ndarray, timeout: np.ndarray,
                   max_unc: float, clear_margin: float, same_move: float, same_cos: float,
-                  same_dist: float,
+                  same_dist: float, cover_cos: np.ndarray, cover_sin: np.ndarray,
+                  cover_cz: np.ndarray, cover_sz: np.ndarray, cover_per_d: float,
                   mp: np.ndarray, mn: np.ndarray, md: np.ndarray, mt: np.ndarray,
                   mmat: np.ndarray, mapp: np.ndarray, mboard: np.ndarray,
                   mactive: np.ndarray, mclear: np.ndarray, munc: np.ndarray,
+                  mheld: np.ndarray, hold_s: float,
                   last: np.ndarray, stats: np.ndarray) -> int:
     """One tick of the memory: store the boards' readings, clear what the boards show
     gone, age and time out the rest.  Returns the number of active entries.
@@ -144,6 +206,8 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
     cap = mp.shape[0]
     nb = P.shape[0]
     s = np.empty(3)
+    near = np.empty(nb, dtype=np.int64)
+    bas = np.empty((2, 3))
     # 1. store
     for i in range(nb):
         if not dist[i] < d_lim:
@@ -181,6 +245,7 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
         mboard[e] = i
         mactive[e] = True
         mclear[e] = 0
+        mheld[e] = np.nan
         munc[e] = 0.0
         last[i] = e
     # 2. age, time out, clear
@@ -206,12 +271,18 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                 # board whose own motion carried the cap out of its field clears nothing
                 dx = 0.0
                 dn = 0.0
+                back = 0.0
                 for c in range(3):
                     dx += (P[j, c] - mp[e, c]) ** 2
                     dn += N[j, c] * mn[e, c]
-                inside = math.sqrt(dx) < same_move and dn > same_cos
+                    back += (mp[e, c] - P[j, c]) * mn[e, c]
+                # moved back along its normal (which keeps the cap inside its field) as
+                # far as SAME_ENTRY_MOVE_M, sideways at most STILL_MOVE_M
+                side = math.sqrt(max(dx - back * back, 0.0))
+                inside = (math.sqrt(dx) < same_move and dn > same_cos
+                          and back > -STILL_MOVE_M and side < STILL_MOVE_M)
                 k = 0
-                while inside and k < N_SAMPLES:
+                while inside and k < N_FRAME:
                     _sample_point(mp[e], mn[e], md[e], k, cos_h, sin_h, s)
                     w0, w1, w2 = s[0] - P[j, 0], s[1] - P[j, 1], s[2] - P[j, 2]
                     rho = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
@@ -221,26 +292,59 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                               >= _COS_EDGE * rho)
                     k += 1
                 if inside:
-                    mclear[e] = ALL_CLEARED
-            for k in range(N_SAMPLES):
+                    # for hold_s on end: a board passing the object leaves the pose
+                    # tolerance within that time, one that stays put does not
+                    if not mheld[e] <= t:
+                        mheld[e] = t
+                    if t - mheld[e] >= hold_s - 1e-9:
+                        mclear[e] = ALL_CLEARED
+                else:
+                    mheld[e] = np.nan
+            else:
+                mheld[e] = np.nan
+            # the ball each sample point must be seen clear of: its share of the cap
+            # (COVER_RADIUS_PER_D d), the uncertainty, and the margin
+            ball = unc + max(clear_margin, cover_per_d * md[e])
+            # the boards near enough to see any of the cap (its points lie within the
+            # chord 2 d sin(half / 2) of its centre)
+            n_near = 0
+            chord = 2.0 * md[e] * math.sin(0.5 * math.asin(sin_h))
+            for j in range(nb):
+                r2 = 0.0
+                for c in range(3):
+                    r2 += (mp[e, c] + md[e] * mn[e, c] - P[j, c]) ** 2
+                if math.sqrt(r2) - chord + ball < range_m:
+                    near[n_near] = j
+                    n_near += 1
+            if n_near > 0:
+                _cap_basis(mn[e], bas)
+            for k in range(cover_cos.shape[0]):
+                if n_near == 0:
+                    break
                 if mclear[e] & (1 << k):
                     continue
-                _sample_point(mp[e], mn[e], md[e], k, cos_h, sin_h, s)
-                for j in range(nb):
+                # the cover point p + d (cos a n + sin a (cos z b + sin z c))
+                ca, sa = cover_cos[k], cover_sin[k]
+                cz, sz = cover_cz[k], cover_sz[k]
+                for c in range(3):
+                    s[c] = mp[e, c] + md[e] * (ca * mn[e, c] + sa * (
+                        cz * bas[0, c] + sz * bas[1, c]))
+                for jj in range(n_near):
+                    j = near[jj]
                     w0, w1, w2 = s[0] - P[j, 0], s[1] - P[j, 1], s[2] - P[j, 2]
-                    rho = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-                    reach = rho + unc + clear_margin
-                    if rho < 0.03 or reach >= range_m:
+                    wn = w0 * N[j, 0] + w1 * N[j, 1] + w2 * N[j, 2]
+                    if wn <= 0.0:  # behind the board
                         continue
-                    # in the field with its uncertainty ball: angle + ball's half-angle
-                    # cos(half - ball), ball = asin((unc + margin) / rho)
-                    sb = (unc + clear_margin) / rho
+                    rho = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+                    reach = rho + ball
+                    if rho < 0.03 or reach >= range_m or dist[j] <= reach:
+                        continue
+                    # in the field with its ball: angle + ball's half-angle,
+                    # cos(half - ball), ball = asin(ball / rho)
+                    sb = ball / rho
                     if sb >= 1.0:
                         continue
-                    cos_lim = cos_h * math.sqrt(1.0 - sb * sb) + sin_h * sb
-                    if w0 * N[j, 0] + w1 * N[j, 1] + w2 * N[j, 2] < cos_lim * rho:
-                        continue
-                    if dist[j] > reach:
+                    if wn >= (cos_h * math.sqrt(1.0 - sb * sb) + sin_h * sb) * rho:
                         mclear[e] |= 1 << k
                         break
             if mclear[e] == ALL_CLEARED:
@@ -277,6 +381,10 @@ class ObstacleMemory:
         self.active = np.zeros(capacity, dtype=np.bool_)
         self.cleared = np.zeros(capacity, dtype=np.int64)
         self.uncertainty = np.zeros(capacity)
+        self.held_since = np.full(capacity, np.nan)
+        cover = cover_samples(COVER_RINGS, CONE_HALF_ANGLE_RAD)
+        self._cover = (np.cos(cover[:, 0]), np.sin(cover[:, 0]), np.cos(cover[:, 1]),
+                       np.sin(cover[:, 1]))
         self._last = np.full(n_boards, -1, dtype=np.int64)
         self.stats = np.zeros(4, dtype=np.int64)
         self.n_active = 0
@@ -290,12 +398,14 @@ class ObstacleMemory:
             float(t), P, N, dist_m, material, approach_m_s, self.d_lim, self.range_m,
             self.cos_h, self.sin_h, self.growth, self.timeout, MAX_UNCERTAINTY_M,
             CLEAR_MARGIN_M, SAME_ENTRY_MOVE_M, SAME_ENTRY_COS, SAME_ENTRY_DIST_M,
-            self.p, self.n, self.d, self.t, self.material, self.approach, self.board,
-            self.active, self.cleared, self.uncertainty, self._last, self.stats)
+            *self._cover, COVER_RADIUS_PER_D, self.p, self.n, self.d, self.t,
+            self.material, self.approach, self.board, self.active, self.cleared,
+            self.uncertainty, self.held_since, CLEAR_HOLD_S, self._last, self.stats)
         return self.n_active
 
     def clear(self) -> None:
         self.active[:] = False
+        self.held_since[:] = np.nan
         self._last[:] = -1
         self.n_active = 0
 

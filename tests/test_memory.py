@@ -23,11 +23,16 @@ from controller import ssd
 from controller.kinematics import Kinematics
 from controller.links import CAPSULES, LinkConstraints
 from controller.memory import (
+    CLEAR_HOLD_S,
+    COVER_RADIUS_PER_D,
+    COVER_RINGS,
     EXTENT_M,
     HUMAN,
     METAL,
+    N_SAMPLES,
     ObstacleMemory,
     cap_distance,
+    cover_samples,
 )
 from controller.qp import SafetyLimits
 
@@ -133,11 +138,40 @@ def test_the_board_that_saw_it_clears_it_from_where_it_saw_it(move, reading, cle
         N2[9] = math.cos(a) * N[9] + math.sin(a) * side
     d2 = np.full(11, np.inf)
     d2[9] = reading
-    n_left = mem.update(0.5, P2, N2, d2, mat, np.zeros(11))
+    mem.update(0.5, P2, N2, d2, mat, np.zeros(11))
+    assert mem.status()["memory_cleared"] == 0   # not before it has held CLEAR_HOLD_S
+    n_left = mem.update(0.5 + CLEAR_HOLD_S, P2, N2, d2, mat, np.zeros(11))
     # a reading within the detection limit is stored as an entry of its own: count the
     # old one, cleared or not
     assert (mem.status()["memory_cleared"] >= 1) == cleared, (move, mem.status())
     assert n_left >= (0 if cleared else 1)
+
+
+@pytest.mark.parametrize("speed_m_s", [0.02, 0.1, 0.5])
+def test_a_board_moving_past_an_object_at_its_rim_does_not_clear_it(speed_m_s):
+    """An object seen at the rim of a board's field leaves the field as the board moves
+    on sideways; the board's clear reading (exact field model) then says nothing of it,
+    and the entry stays.  (Clearing at once cleared it, and the arm drove into the
+    object: seed 7301, scene 324.)"""
+    mem = ObstacleMemory(11)
+    P, N = _board(0, np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0]))
+    n = N[9]
+    side = np.cross(n, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    obj = P[9] + 0.1 * (COS45 * n + SIN45 * side) * (1.0 - 1e-9)
+    mat = np.full(11, METAL, dtype=np.int64)
+    dist = _field_reading(P, N, obj)
+    dist[np.arange(11) != 9] = np.inf
+    assert dist[9] == pytest.approx(0.1)
+    mem.update(0.0, P, N, dist, mat, np.zeros(11))
+    for k in range(1, 126):   # 1 s at 125 Hz, moving away from the object's side
+        P2 = P.copy()
+        P2[9] = P[9] - speed_m_s * k * 0.008 * side
+        dist2 = _field_reading(P2, N, obj)
+        dist2[np.arange(11) != 9] = np.inf
+        assert dist2[9] == math.inf
+        mem.update(k * 0.008, P2, N, dist2, mat, np.zeros(11))
+        assert mem.n_active == 1 and mem.status()["memory_cleared"] == 0, k
 
 
 def test_a_board_that_reads_the_obstacle_closer_does_not_clear_it():
@@ -156,6 +190,64 @@ def test_a_board_that_reads_the_obstacle_closer_does_not_clear_it():
     N2[0] = N[9]
     mem.update(0.05, P2, N2, d2, mat, np.zeros(11))
     assert mem.status()["memory_cleared"] == 0
+
+
+def _field_reading(P: np.ndarray, N: np.ndarray, obj: np.ndarray) -> np.ndarray:
+    """What each board reads of one object point: its distance when the point is in the
+    board's 45-degree field and range (the field model of robot_iface/sensing.py, exact,
+    without rays), else nothing."""
+    w = obj - P
+    rho = np.linalg.norm(w, axis=1)
+    inside = (np.einsum("ij,ij->i", w, N) >= COS45 * rho) & (rho < 0.2)
+    return np.where(inside, rho, np.inf)
+
+
+def test_cover_samples_cover_the_cap():
+    """Every point of a cap is within COVER_RADIUS_PER_D d of a cover point (sampled)."""
+    cov = cover_samples(COVER_RINGS, math.pi / 4)
+    assert len(cov) == N_SAMPLES
+    n = np.array([0.0, 0.0, 1.0])
+    S = np.array([[math.sin(a) * math.cos(b), math.sin(a) * math.sin(b), math.cos(a)]
+                  for a, b in cov])
+    pts = _cap_samples(np.zeros(3), n, 1.0, k=60)
+    far = np.min(np.linalg.norm(pts[:, None, :] - S[None], axis=2), axis=1).max()
+    assert far <= COVER_RADIUS_PER_D
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.04, 0.19), st.floats(0.0, 0.998 * math.pi / 4), st.floats(0.0, 2 * math.pi),
+       st.integers(0, 2**31 - 1))
+def test_an_object_still_there_is_never_shown_gone(d, polar, azimuth, seed):
+    """Board 10 sees an object point at distance d; the object stays, at an unknown point
+    of the cap.  Every board then sweeps about it (random poses near the object, each
+    board reading what the exact field model gives of the object): the memory must keep
+    the entry, whatever the boards saw clear around it.  Checked against the field
+    geometry, not the memory's own sampling.  (The five-point rule failed this: the
+    object stood between the points, each seen clear.)"""
+    mem = ObstacleMemory(11)
+    P, N = _board(0, np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0]))
+    n = N[9]
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    u = math.cos(polar) * n + math.sin(polar) * (math.cos(azimuth) * a
+                                                 + math.sin(azimuth) * b)
+    obj = P[9] + d * u
+    mat = np.full(11, METAL, dtype=np.int64)
+    dist = _field_reading(P, N, obj)
+    dist[np.arange(11) != 9] = np.inf
+    assert mem.update(0.0, P, N, dist, mat, np.zeros(11)) == 1
+    # from now on only clearing is under test: what the boards see again is not stored
+    mem.d_lim = 1e-6
+    rng = np.random.default_rng(seed)
+    for k in range(1, 150):
+        # boards scattered within 0.25 m of the object, looking near it
+        P2 = obj + rng.uniform(-0.25, 0.25, (11, 3))
+        look = obj + rng.uniform(-0.15, 0.15, (11, 3)) - P2
+        N2 = look / np.linalg.norm(look, axis=1)[:, None]
+        dist2 = _field_reading(P2, N2, obj)
+        mem.update(0.01 * k, P2, N2, dist2, mat, np.zeros(11))
+        assert mem.n_active == 1, f"shown gone at tick {k}: {mem.status()}"
 
 
 @pytest.mark.parametrize("material", [HUMAN, METAL])
@@ -271,8 +363,9 @@ def test_link_rows_use_the_point_jacobian_of_the_closest_point():
         np.testing.assert_allclose(G[r], uu @ Jfd, atol=1e-5)
         if r == 0:  # the nearest pair's point Jacobian, for its eq. 16-17 speed limit
             np.testing.assert_allclose(lc.jx0, Jfd, atol=1e-5)
-        # eq. 19's damper at that gap (metal stop distance 20 mm), below the SSM bound
-        v_a = (lc.row_dist[r] - 0.02) / (0.2 - 0.02)
+        # eq. 19's damper at that gap (metal stop distance 20 mm; 1 m/s at 200 mm, a
+        # retreat of at most 0.1 m/s demanded), below the SSM bound
+        v_a = max((lc.row_dist[r] - 0.02) / (0.2 - 0.02), -0.1)
         v_s = ssd.approach_limit(lc.row_dist[r] - 0.02, 0.003, ssd.LATENCY_S,
                                  ssd.STOP_DECEL_M_S2)
         assert h[r] == pytest.approx(min(v_a, v_s), abs=1e-9)
