@@ -33,7 +33,7 @@ from controller.memory import cap_distance
 
 STUCK_S = 2.0
 PROGRESS_RAD = 0.02
-CLEARANCE_M = 0.03   # beyond memory.EXTENT_M: 80 mm from the seen point
+CLEARANCE_M = 0.03   # beyond memory.EXTENT_M: 180 mm from the seen point
 FLOOR_Z_M = 0.02
 MAX_CHECKS = 20000
 RETRY_S = 2.0

@@ -15,9 +15,9 @@ object may move (static metal slowly, a person fast; ``GROWTH_M_S``).  It goes w
 
 - the arm's motion shows it gone: each of its 37 cover points (``cover_samples``: the
   cap's centre and three rings) has been inside some board's field, with the ball of the
-  cover point's share of the cap around it, while that board read clear of that ball by
-  ``CLEAR_MARGIN_M``: the whole cap has then been seen empty, wherever on it the object
-  was;
+  cover point's share of the cap and the uncertainty around it all inside that field,
+  while that board read clear of that ball by ``CLEAR_MARGIN_M``: the whole cap has then
+  been seen empty, wherever on it the object was;
 - the board that saw it, still within ``SAME_ENTRY_MOVE_M`` and ``SAME_ENTRY_COS`` of the
   pose it saw it from (moved back along its normal, sideways less than ``STILL_MOVE_M``)
   and with every frame point of the cap (centre, four rim points) still inside its field
@@ -74,7 +74,7 @@ _COS_EDGE = math.cos(CONE_HALF_ANGLE_RAD + EDGE_TOL_RAD)
 # or forearm's radius) was the first figure; the contacts of the dev campaign (seed 4100)
 # were then on the same object 60-180 mm from its remembered cap (the documented scenes
 # hold boxes of up to 30 cm, cylinders up to 60 cm long, a hand and forearm 50 cm long).
-# 150 mm cut those contacts by a third (docs/controller.md, "Obstacle memory").
+# 150 mm took those contacts from 26 to 19 (docs/controller.md, "Obstacle memory").
 EXTENT_M = 0.15
 # A board's new reading overwrites its own latest entry while the board has moved less
 # than this since it (else it starts a new one: a trail of caps along what it swept past).
@@ -94,6 +94,7 @@ N_FRAME = 5
 COVER_RINGS = 3
 COVER_RADIUS_PER_D = 0.18
 N_SAMPLES = 1 + 3 * COVER_RINGS * (COVER_RINGS + 1)
+assert N_SAMPLES <= 63, "the cleared points are bits of an int64"
 ALL_CLEARED = (1 << N_SAMPLES) - 1
 DEFAULT_CAPACITY = 48
 
@@ -302,9 +303,10 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                     mheld[e] = np.nan
             else:
                 mheld[e] = np.nan
-            # the ball each sample point must be seen clear of: its share of the cap
-            # (COVER_RADIUS_PER_D d), the uncertainty, and the margin
-            ball = unc + max(clear_margin, cover_per_d * md[e])
+            # the ball each cover point must be seen clear of: its share of the cap
+            # (COVER_RADIUS_PER_D d) and the uncertainty, all of it inside the field,
+            # the reading beyond it by the margin
+            ball = unc + cover_per_d * md[e]
             # the boards near enough to see any of the cap (its points lie within the
             # chord 2 d sin(half / 2) of its centre)
             n_near = 0
@@ -313,7 +315,7 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                 r2 = 0.0
                 for c in range(3):
                     r2 += (mp[e, c] + md[e] * mn[e, c] - P[j, c]) ** 2
-                if math.sqrt(r2) - chord + ball < range_m:
+                if math.sqrt(r2) - chord + ball + clear_margin < range_m:
                     near[n_near] = j
                     n_near += 1
             if n_near > 0:
@@ -336,13 +338,14 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                     if wn <= 0.0:  # behind the board
                         continue
                     rho = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-                    reach = rho + ball
-                    if rho < 0.03 or reach >= range_m or dist[j] <= reach:
+                    reach = rho + ball + clear_margin
+                    # (not >: a NaN reading says nothing)
+                    if rho < 0.03 or reach >= range_m or not dist[j] > reach:
                         continue
-                    # in the field with its ball: angle + ball's half-angle,
-                    # cos(half - ball), ball = asin(ball / rho)
+                    # in the field with its ball: angle + ball's half-angle within the
+                    # field's, cos(half - ball) with ball = asin(ball / rho) < half
                     sb = ball / rho
-                    if sb >= 1.0:
+                    if sb >= sin_h:
                         continue
                     if wn >= (cos_h * math.sqrt(1.0 - sb * sb) + sin_h * sb) * rho:
                         mclear[e] |= 1 << k

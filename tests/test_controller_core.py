@@ -598,7 +598,7 @@ def test_limits_and_tank_bounds_hold_for_any_inputs(algorithm: str, dq: list[flo
 
 
 
-@pytest.mark.parametrize("board, material", [(9, "human"), (9, "metal"), (3, "metal")])
+@pytest.mark.parametrize("board, material", [(9, "human"), (9, "metal"), (7, "metal")])
 def test_the_link_point_nearest_to_the_memory_keeps_eq17s_speed(cfg: config.Config,
                                                                 board: int,
                                                                 material: str) -> None:
@@ -615,7 +615,7 @@ def test_the_link_point_nearest_to_the_memory_keeps_eq17s_speed(cfg: config.Conf
     model = lp.core.kin.model
     data = model.createData()
     gain, floor = (1.0, 0.05) if material == "human" else (3.0, 0.1)
-    checked = 0
+    checked, binding = 0, False
     for _ in range(int(4.0 / lp.dt)):
         q = lp.q.copy()
         cmd, _ = lp.tick()
@@ -633,4 +633,5 @@ def test_the_link_point_nearest_to_the_memory_keeps_eq17s_speed(cfg: config.Conf
         limit = max(gain * max(float(links.row_dist[0]), 0.0), floor)
         assert v <= limit * (1.0 + 1e-4) + 1e-6, (v, limit)
         checked += 1
-    assert checked > 50
+        binding = binding or v > 0.95 * limit
+    assert checked > 50 and binding   # the limit was reached, not only kept

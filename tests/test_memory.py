@@ -216,8 +216,8 @@ def test_cover_samples_cover_the_cap():
 
 @settings(max_examples=40, deadline=None)
 @given(st.floats(0.04, 0.19), st.floats(0.0, 0.998 * math.pi / 4), st.floats(0.0, 2 * math.pi),
-       st.integers(0, 2**31 - 1))
-def test_an_object_still_there_is_never_shown_gone(d, polar, azimuth, seed):
+       st.integers(0, 2**31 - 1), st.sampled_from([METAL, HUMAN]))
+def test_an_object_still_there_is_never_shown_gone(d, polar, azimuth, seed, material):
     """Board 10 sees an object point at distance d; the object stays, at an unknown point
     of the cap.  Every board then sweeps about it (random poses near the object, each
     board reading what the exact field model gives of the object): the memory must keep
@@ -233,14 +233,17 @@ def test_an_object_still_there_is_never_shown_gone(d, polar, azimuth, seed):
     u = math.cos(polar) * n + math.sin(polar) * (math.cos(azimuth) * a
                                                  + math.sin(azimuth) * b)
     obj = P[9] + d * u
-    mat = np.full(11, METAL, dtype=np.int64)
+    mat = np.full(11, material, dtype=np.int64)
     dist = _field_reading(P, N, obj)
     dist[np.arange(11) != 9] = np.inf
     assert mem.update(0.0, P, N, dist, mat, np.zeros(11)) == 1
     # from now on only clearing is under test: what the boards see again is not stored
     mem.d_lim = 1e-6
     rng = np.random.default_rng(seed)
-    for k in range(1, 150):
+    cleared_some = False
+    # a person's entry is dropped at 0.6 s (its uncertainty bound), metal's kept: the
+    # ticks stay within the person's
+    for k in range(1, 59 if material == HUMAN else 150):
         # boards scattered within 0.25 m of the object, looking near it
         P2 = obj + rng.uniform(-0.25, 0.25, (11, 3))
         look = obj + rng.uniform(-0.15, 0.15, (11, 3)) - P2
@@ -248,6 +251,10 @@ def test_an_object_still_there_is_never_shown_gone(d, polar, azimuth, seed):
         dist2 = _field_reading(P2, N2, obj)
         mem.update(0.01 * k, P2, N2, dist2, mat, np.zeros(11))
         assert mem.n_active == 1, f"shown gone at tick {k}: {mem.status()}"
+        cleared_some = cleared_some or int(mem.cleared[0]) != 0
+    # the boards did clear parts of the cap (the test is not passed by a memory that
+    # never clears anything)
+    assert cleared_some
 
 
 @pytest.mark.parametrize("material", [HUMAN, METAL])
