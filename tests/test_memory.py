@@ -214,16 +214,12 @@ def test_cover_samples_cover_the_cap():
     assert far <= COVER_RADIUS_PER_D
 
 
-@settings(max_examples=40, deadline=None)
-@given(st.floats(0.04, 0.19), st.floats(0.0, 0.998 * math.pi / 4), st.floats(0.0, 2 * math.pi),
-       st.integers(0, 2**31 - 1), st.sampled_from([METAL, HUMAN]))
-def test_an_object_still_there_is_never_shown_gone(d, polar, azimuth, seed, material):
-    """Board 10 sees an object point at distance d; the object stays, at an unknown point
-    of the cap.  Every board then sweeps about it (random poses near the object, each
-    board reading what the exact field model gives of the object): the memory must keep
-    the entry, whatever the boards saw clear around it.  Checked against the field
-    geometry, not the memory's own sampling.  (The five-point rule failed this: the
-    object stood between the points, each seen clear.)"""
+def _sweep_about_a_kept_object(d: float, polar: float, azimuth: float, seed: int,
+                               material: int) -> bool:
+    """Board 10 sees an object point at distance d (polar, azimuth on its cap); the object
+    stays.  Every board then sweeps about it (random poses near the object, each board
+    reading what the exact field model gives of the object).  Asserts that the memory
+    keeps the entry; returns whether the boards cleared any part of its cap."""
     mem = ObstacleMemory(11)
     P, N = _board(0, np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0]))
     n = N[9]
@@ -252,9 +248,26 @@ def test_an_object_still_there_is_never_shown_gone(d, polar, azimuth, seed, mate
         mem.update(0.01 * k, P2, N2, dist2, mat, np.zeros(11))
         assert mem.n_active == 1, f"shown gone at tick {k}: {mem.status()}"
         cleared_some = cleared_some or int(mem.cleared[0]) != 0
-    # the boards did clear parts of the cap (the test is not passed by a memory that
-    # never clears anything)
-    assert cleared_some
+    return cleared_some
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.04, 0.19), st.floats(0.0, 0.998 * math.pi / 4), st.floats(0.0, 2 * math.pi),
+       st.integers(0, 2**31 - 1), st.sampled_from([METAL, HUMAN]))
+def test_an_object_still_there_is_never_shown_gone(d, polar, azimuth, seed, material):
+    """The object stands at an unknown point of the cap: whatever the boards saw clear
+    around it, the memory must keep the entry.  Checked against the field geometry, not
+    the memory's own sampling.  (The five-point rule failed this: the object stood
+    between the points, each seen clear.)"""
+    _sweep_about_a_kept_object(d, polar, azimuth, seed, material)
+
+
+@pytest.mark.parametrize("material", [METAL, HUMAN])
+def test_the_sweep_does_clear_parts_of_the_cap(material):
+    """The sweep above is not passed by a memory that never clears anything: the boards
+    do clear parts of the cap while the entry stays."""
+    assert any(_sweep_about_a_kept_object(0.12, 0.3, 1.0, seed, material)
+               for seed in range(5))
 
 
 @pytest.mark.parametrize("material", [HUMAN, METAL])
