@@ -138,13 +138,15 @@ def cap_distance(x: np.ndarray, p: np.ndarray, n: np.ndarray, d: float, cos_h: f
 
 @njit
 def _sample_point(p: np.ndarray, n: np.ndarray, d: float, k: int, cos_h: float,
-                  sin_h: float, out: np.ndarray) -> None:
-    """Point ``k`` of a cap's frame: 0 the centre, 1-4 rim points 90 degrees apart."""
+                  sin_h: float, bas: np.ndarray, out: np.ndarray) -> None:
+    """Point ``k`` of a cap's frame: 0 the centre, 1-4 rim points 90 degrees apart
+    (``bas``: the cap's ``_cap_basis``)."""
     if k == 0:
         for c in range(3):
             out[c] = p[c] + d * n[c]
         return
-    _cap_point(p, n, d, cos_h, sin_h, 0.5 * math.pi * (k - 1), out)
+    az = 0.5 * math.pi * (k - 1)
+    _cap_point(p, n, d, cos_h, sin_h, math.cos(az), math.sin(az), bas, out)
 
 
 @njit
@@ -163,22 +165,20 @@ def _cap_basis(n: np.ndarray, out: np.ndarray) -> None:
 
 @njit
 def _cap_point(p: np.ndarray, n: np.ndarray, d: float, cos_a: float, sin_a: float,
-               azimuth: float, out: np.ndarray) -> None:
+               cos_z: float, sin_z: float, bas: np.ndarray, out: np.ndarray) -> None:
     """The point ``p + d u`` of the unit ``u`` at polar angle (cos_a, sin_a) from ``n`` and
-    at ``azimuth`` about it (from ``_cap_basis``'s first vector)."""
-    bas = np.empty((2, 3))
-    _cap_basis(n, bas)
-    ca, sa = math.cos(azimuth), math.sin(azimuth)
+    at azimuth (cos_z, sin_z) about it, from the first row of ``bas`` (``_cap_basis``)."""
     for c in range(3):
-        out[c] = p[c] + d * (cos_a * n[c] + sin_a * (ca * bas[0, c] + sa * bas[1, c]))
+        out[c] = p[c] + d * (cos_a * n[c] + sin_a * (cos_z * bas[0, c] + sin_z * bas[1, c]))
 
 
 def cover_samples(rings: int, half_angle: float) -> np.ndarray:
     """(polar angle, azimuth) of the points that cover a cap: its centre, then ``rings``
     rings at evenly spaced polar angles up to the half-angle, 6 r points on ring r (the
-    boards' own ray pattern, robot_iface/sensing.py), each ring turned by half a step
-    against the one before.  Every cap point is within ``COVER_RADIUS_PER_D`` d of one of
-    them (tests/test_memory.py checks it by sampling)."""
+    ring sizes of the boards' simulated rays, robot_iface/sensing.py, whose stagger
+    differs), each ring turned by half a step against the one before.  Every cap point
+    is within ``COVER_RADIUS_PER_D`` d of one of them (tests/test_memory.py checks it by
+    sampling)."""
     out = [(0.0, 0.0)]
     for r in range(1, rings + 1):
         k = 6 * r
@@ -209,6 +209,7 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
     s = np.empty(3)
     near = np.empty(nb, dtype=np.int64)
     bas = np.empty((2, 3))
+    chord_per_d = math.sin(0.5 * math.asin(sin_h))
     # 1. store
     for i in range(nb):
         if not dist[i] < d_lim:
@@ -282,9 +283,11 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                 side = math.sqrt(max(dx - back * back, 0.0))
                 inside = (math.sqrt(dx) < same_move and dn > same_cos
                           and back > -STILL_MOVE_M and side < STILL_MOVE_M)
+                if inside:
+                    _cap_basis(mn[e], bas)
                 k = 0
                 while inside and k < N_FRAME:
-                    _sample_point(mp[e], mn[e], md[e], k, cos_h, sin_h, s)
+                    _sample_point(mp[e], mn[e], md[e], k, cos_h, sin_h, bas, s)
                     w0, w1, w2 = s[0] - P[j, 0], s[1] - P[j, 1], s[2] - P[j, 2]
                     rho = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
                     reach = rho + unc + clear_margin
@@ -307,15 +310,17 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
             # (COVER_RADIUS_PER_D d) and the uncertainty, all of it inside the field,
             # the reading beyond it by the margin
             ball = unc + cover_per_d * md[e]
-            # the boards near enough to see any of the cap (its points lie within the
-            # chord 2 d sin(half / 2) of its centre)
+            # the boards near enough to see any of the cap, reading beyond the nearest
+            # (its points lie within the chord 2 d sin(half / 2) of its centre, so a
+            # point is at least r - chord from a board r from the centre)
             n_near = 0
-            chord = 2.0 * md[e] * math.sin(0.5 * math.asin(sin_h))
+            chord = 2.0 * md[e] * chord_per_d
             for j in range(nb):
                 r2 = 0.0
                 for c in range(3):
                     r2 += (mp[e, c] + md[e] * mn[e, c] - P[j, c]) ** 2
-                if math.sqrt(r2) - chord + ball + clear_margin < range_m:
+                reach_min = math.sqrt(r2) - chord + ball + clear_margin
+                if reach_min < range_m and dist[j] > reach_min - 1e-9:
                     near[n_near] = j
                     n_near += 1
             if n_near > 0:
@@ -325,12 +330,8 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                     break
                 if mclear[e] & (1 << k):
                     continue
-                # the cover point p + d (cos a n + sin a (cos z b + sin z c))
-                ca, sa = cover_cos[k], cover_sin[k]
-                cz, sz = cover_cz[k], cover_sz[k]
-                for c in range(3):
-                    s[c] = mp[e, c] + md[e] * (ca * mn[e, c] + sa * (
-                        cz * bas[0, c] + sz * bas[1, c]))
+                _cap_point(mp[e], mn[e], md[e], cover_cos[k], cover_sin[k], cover_cz[k],
+                           cover_sz[k], bas, s)
                 for jj in range(n_near):
                     j = near[jj]
                     w0, w1, w2 = s[0] - P[j, 0], s[1] - P[j, 1], s[2] - P[j, 2]
