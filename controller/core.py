@@ -647,7 +647,7 @@ class ControllerCore:
                 relaxed = True
             info = {"qp_status": res.status, "qp_ok": res.ok, "qp_relaxed": relaxed,
                     "qp_iterations": res.iterations,
-                    "qp_active": [self._row_name(i, n_obs) for i in res.active]
+                    "qp_active": self._row_names(res.active, n_obs)
                     + [f"joint:{j}" for j in res.active_bounds]}
             if not res.ok:
                 self._undo(snap)
@@ -729,17 +729,24 @@ class ControllerCore:
         self._plan(q, via[:-1])
         return True
 
-    def _row_name(self, i: int, n_obs: int) -> str:
-        """The name of G row ``i`` of the last ``_constraints``."""
-        if i < self._n_sensor_rows:
-            return self._obs_names[int(self._obs_idx[i])]
-        if i < n_obs and self.links is not None:
-            return self.links.row_name(i - self._n_sensor_rows)
-        r = i - n_obs
-        if r >= self._n_vlim_sensor:
-            return _VLIM_LINK[r - self._n_vlim_sensor]
-        return (_VLIM_TCP if r < qpmod.CARTESIAN_ROWS else _VLIM_POINT)[
-            r % qpmod.CARTESIAN_ROWS]
+    def _row_names(self, rows: list[int], n_obs: int) -> list[str]:
+        """The names of G rows ``rows`` of the last ``_constraints``."""
+        ns, nv = self._n_sensor_rows, self._n_vlim_sensor
+        cr = qpmod.CARTESIAN_ROWS
+        obs_idx = self._obs_idx[:ns].tolist() if ns else []
+        link_names = self.links.row_names() if self.links is not None and n_obs > ns else []
+        out = []
+        for i in rows:
+            if i < ns:
+                out.append(self._obs_names[obs_idx[i]])
+            elif i < n_obs:
+                out.append(link_names[i - ns])
+            elif i - n_obs >= nv:
+                out.append(_VLIM_LINK[i - n_obs - nv])
+            else:
+                r = i - n_obs
+                out.append((_VLIM_TCP if r < cr else _VLIM_POINT)[r % cr])
+        return out
 
     def _constraints(self, Js: np.ndarray, J_tcp: np.ndarray, i_min: int, d_min: float,
                      dt: float) -> tuple[int, int, float | None]:

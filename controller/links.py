@@ -83,6 +83,11 @@ def link_rows_into(H: np.ndarray, Jw: np.ndarray, cg: np.ndarray, cl: np.ndarray
     b = np.empty(3)
     o = np.empty(3)
     best = np.inf
+    # Every point of a cap lies within its chord 2 d sin(half / 2) of its centre o, so
+    # cap_distance(x) >= |x - o| - chord: a point that cannot come under both eq. 19's
+    # influence distance and the best gap so far changes no row and not the minimum, and
+    # is not evaluated (nor the capsule's ends, once its point nearest to o is out).
+    chord_per_d = 2.0 * math.sqrt(max(0.5 * (1.0 - cos_h), 0.0))
     for c in range(ncap):
         g = cg[c]
         for r in range(3):
@@ -104,12 +109,19 @@ def link_rows_into(H: np.ndarray, Jw: np.ndarray, cg: np.ndarray, cl: np.ndarray
                     tproj += (o[r] - a[r]) * (b[r] - a[r])
                 tproj = min(max(tproj / ab2, 0.0), 1.0)
             k = cl[c] * cap + e
+            slack = md[e] * chord_per_d + cr[c] + munc[e] + extent + 1e-9
             for s in range(3):
                 tt = tproj if s == 0 else (0.0 if s == 1 else 1.0)
                 if s > 0 and ab2 <= 1e-12:
                     break
+                r2 = 0.0
                 for r in range(3):
                     x[r] = a[r] + tt * (b[r] - a[r])
+                    r2 += (x[r] - o[r]) ** 2
+                if math.sqrt(r2) - slack >= max(best, influence_m):
+                    if s == 0:
+                        break  # the ends are farther from o
+                    continue
                 dd = cap_distance(x, mp[e], mn[e], md[e], cos_h, sin_h, u) - cr[c] \
                     - munc[e] - extent
                 if dd < pd[k]:
@@ -227,6 +239,7 @@ class LinkConstraints:
         self.jx0 = np.zeros((3, model.nv))
         self.n_rows = 0
         self.min_gap = math.inf
+        self._names = tuple(tuple(f"link:{name}:{e}" for e in range(cap)) for name in links)
 
     def capsules_world(self, data: pin.Data) -> list[tuple[str, np.ndarray, np.ndarray,
                                                           float]]:
@@ -267,8 +280,13 @@ class LinkConstraints:
         rows."""
         return int(self.memory.material[int(self.row_entry[0])]) if self.n_rows else 0
 
-    def row_name(self, r: int) -> str:
-        return f"link:{self.link_names[int(self.row_link[r])]}:{int(self.row_entry[r])}"
+    def row_names(self) -> list[str]:
+        """The ``qp_active`` names of the rows of the last ``rows_into``, in row order:
+        ``link:<link>:<memory entry>``."""
+        n = self.n_rows
+        names = self._names
+        return [names[lk][e] for lk, e in zip(self.row_link[:n].tolist(),
+                                               self.row_entry[:n].tolist(), strict=True)]
 
 
 def warm_up() -> None:
