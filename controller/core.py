@@ -260,6 +260,7 @@ class ControllerCore:
         self._t_now = 0.0
         self._n_sensor_rows = 0
         self._n_vlim_sensor = 0
+        self._infeasible = False  # this tick's rows known infeasible (_constraints)
         self.task_status = "running"     # running | stuck | escaping | holding | done
         self.stuck_events = 0
         self.escapes = 0
@@ -635,16 +636,21 @@ class ControllerCore:
             np.minimum(np.maximum(qd, lb, out=qd), ub, out=qd)   # eq. 15 per joint
         else:
             m, n_obs, v_allowed = self._constraints(Js, J_tcp, i_min, d_min, dt)
-            res = self.qp.solve_rows(Jst, x, w, lb, ub, m)
-            relaxed = False
-            if not res.ok and res.status == "primal_infeasible" and n_obs:
-                # Eq. 19 below the stop distance demands a retreat that the speed limits
-                # (eqs. 15-17) may not allow.  Relaxed to "no approach" (h >= 0), qd = 0
-                # is feasible, and the admittance still pushes the point away.
+            # Eq. 19 below the stop distance demands a retreat that the speed limits
+            # (eqs. 15-17) may not allow.  Relaxed to "no approach" (h >= 0), qd = 0 is
+            # feasible, and the admittance still pushes the point away.  Known infeasible
+            # (a retreat faster than eq. 17 lets that same point move: _constraints), the
+            # relaxed problem is solved at once; else when the solver finds it so.
+            relaxed = n_obs > 0 and self._infeasible
+            if relaxed:
+                self.qp.count_infeasible()
+            else:
+                res = self.qp.solve_rows(Jst, x, w, lb, ub, m)
+                relaxed = not res.ok and res.status == "primal_infeasible" and n_obs > 0
+            if relaxed:
                 h = self.qp.rows[1]
                 np.maximum(h[:n_obs], 0.0, out=h[:n_obs])
                 res = self.qp.solve_rows(Jst, x, w, lb, ub, m)
-                relaxed = True
             info = {"qp_status": res.status, "qp_ok": res.ok, "qp_relaxed": relaxed,
                     "qp_iterations": res.iterations,
                     "qp_active": self._row_names(res.active, n_obs)
@@ -757,6 +763,7 @@ class ControllerCore:
         """
         assert self.qp is not None
         G, h = self.qp.rows
+        self._infeasible = False
         m = n_obs = self._n_sensor_rows = K.obstacle_rows_into(
             self._N, Js, self._dist_mm, self._metal, self._seen, self.qd_cmd, dt,
             *self._lim_args, G, h, self._obs_idx)
@@ -782,6 +789,10 @@ class ControllerCore:
                 m = K.cartesian_rows_into(J_tcp, v, qpmod.FACES, qpmod.FACE_BOUNDS, G, h, m)
                 m = K.cartesian_rows_into(Js[i_min], v, qpmod.FACES, qpmod.FACE_BOUNDS, G, h,
                                           m)
+                if K.sensor_row_below_polytope(h, self._obs_idx, self._n_sensor_rows, i_min,
+                                               self._N[i_min], v, qpmod.POLYTOPE_VERTICES,
+                                               qpmod.FEAS_TOL):
+                    self._infeasible = True
         self._n_vlim_sensor = m - n_obs
         links = self.links
         if self.use_vlim and links is not None and links.n_rows:
@@ -794,6 +805,9 @@ class ControllerCore:
             if math.isfinite(v):
                 m = K.cartesian_rows_into(links.jx0, v, qpmod.FACES, qpmod.FACE_BOUNDS, G,
                                           h, m)
+                if K.row_below_polytope(h[self._n_sensor_rows], links.nearest_direction(), v,
+                                        qpmod.POLYTOPE_VERTICES, qpmod.FEAS_TOL):
+                    self._infeasible = True
         return m, n_obs, v_allowed
 
     # -- payloads ------------------------------------------------------------------

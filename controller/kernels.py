@@ -191,6 +191,34 @@ def obstacle_rows_into(N: np.ndarray, Js: np.ndarray, d_mm: np.ndarray, metal: n
     return m
 
 
+@njit
+def row_below_polytope(h_row: float, u: np.ndarray, v: float, vertices: np.ndarray,
+                       tol: float) -> bool:
+    """``h_row < min over the polytope v * vertices of u . w - tol`` (finite h_row and v
+    only): the row ``u . w <= h_row`` holds nowhere in eq. 16's polytope.  Readable form:
+    ``controller.qp.beyond_polytope``."""
+    if not (math.isfinite(h_row) and math.isfinite(v)):
+        return False
+    support = -np.inf
+    for k in range(vertices.shape[0]):
+        s = -(u[0] * vertices[k, 0] + u[1] * vertices[k, 1] + u[2] * vertices[k, 2])
+        if s > support:
+            support = s
+    return h_row < -v * support - tol
+
+
+@njit
+def sensor_row_below_polytope(h: np.ndarray, idx: np.ndarray, m: int, i: int,
+                              u: np.ndarray, v: float, vertices: np.ndarray,
+                              tol: float) -> bool:
+    """``row_below_polytope`` for the eq. 19 row of sensor ``i`` (rows 0..m-1, the sensor
+    of each in ``idx``); False when sensor ``i`` has no row."""
+    for r in range(m):
+        if idx[r] == i:
+            return row_below_polytope(h[r], u, v, vertices, tol)
+    return False
+
+
 # --------------------------------------------------------------------------- eq. 14
 
 
@@ -600,6 +628,9 @@ def warm_up() -> None:
                          np.asfortranarray(np.zeros((6, 6))),  # pinocchio's data.J
                          np.zeros((n + 1, 6)), np.zeros((n + 1, 3)),
                          np.zeros((n + 1, 3, 3)), np.zeros((n + 1, 3, 6)))
+    sensor_row_below_polytope(hh, np.zeros(n, dtype=np.int64), 0, 0, f3, 1.0,
+                              np.zeros((24, 3)), 1e-6)
+    row_below_polytope(0.0, f3, 1.0, np.zeros((24, 3)), 1e-6)
     t = np.zeros((3, 4))
     i3 = np.zeros(3, dtype=np.int64)
     act = np.zeros(9)

@@ -280,6 +280,12 @@ class LinkConstraints:
         rows."""
         return int(self.memory.material[int(self.row_entry[0])]) if self.n_rows else 0
 
+    def nearest_direction(self) -> np.ndarray:
+        """The unit direction u of the first row (the nearest pair), from its link point
+        toward the cap: the row is ``u . (jx0 qd) <= h``.  Valid while ``n_rows``."""
+        cap = self.memory.capacity
+        return self._pu[int(self.row_link[0]) * cap + int(self.row_entry[0])]
+
     def row_names(self) -> list[str]:
         """The ``qp_active`` names of the rows of the last ``rows_into``, in row order:
         ``link:<link>:<memory entry>``."""

@@ -114,6 +114,12 @@ class SafetyQP:
         self._hu[:m] = h
         return self.solve_rows(J, xdot, w, lb, ub, m)
 
+    def count_infeasible(self) -> None:
+        """Count a problem known infeasible without a solve (``beyond_polytope``) as the
+        solver's own verdict is counted: one solve, one ``primal_infeasible`` failure."""
+        self.solves += 1
+        self._fail("primal_infeasible")
+
     @property
     def rows(self) -> tuple[np.ndarray, np.ndarray]:
         """The row buffers (G (max_rows, n), h (max_rows,)) that ``solve_rows`` reads."""
@@ -231,6 +237,21 @@ FACES = np.array(
 FACE_BOUNDS = np.array([_C] * 6 + [_O] * 8)
 CARTESIAN_ROWS = len(FACES)
 CARTESIAN_INRADIUS = _C
+# Its 24 vertices: (+-c, +-(o - c), 0) and their permutations.
+POLYTOPE_VERTICES = np.array(sorted({
+    tuple(float(x) for x in np.array([sx * _C, sy * (_O - _C), 0.0])[list(perm)])
+    for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+    for sx in (1, -1) for sy in (1, -1)}))
+
+
+def beyond_polytope(h_row: float, u: np.ndarray, v_allowed: float) -> bool:
+    """True when the row ``u . w <= h_row`` (u a unit vector, w the velocity of a point
+    that eq. 16's polytope bounds at ``v_allowed``) holds for no w in that polytope:
+    ``h_row`` is below the polytope's smallest ``u . w``, -v_allowed max_k(-u . vertex_k),
+    by more than FEAS_TOL.  Then no qd meets both, whatever the point's Jacobian: the QP
+    with those rows is infeasible, a certificate that costs no solve."""
+    return bool(K.row_below_polytope(float(h_row), _f64(u), float(v_allowed),
+                                     POLYTOPE_VERTICES, FEAS_TOL))
 
 
 def cartesian_velocity_rows(J_tcp: np.ndarray, v_allowed: float

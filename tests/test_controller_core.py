@@ -635,3 +635,41 @@ def test_the_link_point_nearest_to_the_memory_keeps_eq17s_speed(cfg: config.Conf
         checked += 1
         binding = binding or v > 0.95 * limit
     assert checked > 50 and binding   # the limit was reached, not only kept
+
+
+def test_a_retreat_eq17_cannot_give_is_relaxed_without_the_failing_solve(
+        cfg: config.Config, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A person closing on board 9 at 0.3 m/s: eq. 19 soon asks its point (and the
+    nearest link point) to retreat faster than eq. 17's speed limit lets that point move.
+    The core knows it from the rows (controller.qp.beyond_polytope) and solves the relaxed
+    problem at once.  Its commands and failure counts are those of the solver-found path
+    (the certificate switched off), with one solve fewer in each such tick."""
+    from controller import kernels as K
+    from controller import qp as qpmod
+
+    def run(certificate: bool) -> tuple[list, int, dict[str, int]]:
+        solves = [0]
+        solve_rows = qpmod.SafetyQP.solve_rows
+
+        def counted(self, *a):  # noqa: ANN001, ANN202
+            solves[0] += 1
+            return solve_rows(self, *a)
+        with monkeypatch.context() as mp:
+            mp.setattr(qpmod.SafetyQP, "solve_rows", counted)
+            if not certificate:
+                mp.setattr(K, "row_below_polytope", lambda *a: False)
+                mp.setattr(K, "sensor_row_below_polytope", lambda *a: False)
+            lp = Loop(cfg, MEMORY_METHOD)
+            lp.put_obstacle(9, 0.15, "human", velocity=tuple(-0.3 * lp.board_point(9)[1]))
+            out = []
+            for _ in range(int(2.0 / lp.dt)):
+                cmd, st = lp.tick()
+                out.append((cmd["qd"], cmd["mode"], st["qp_status"], st["qp_relaxed"]))
+            return out, solves[0], dict(lp.core.qp.failures_by_status)
+
+    fast, n_fast, fail_fast = run(True)
+    slow, n_slow, fail_slow = run(False)
+    relaxed = sum(1 for *_, r in slow if r)
+    assert relaxed > 100    # the scene is one of retreats eq. 17 cannot give
+    assert fast == slow and fail_fast == fail_slow
+    assert n_slow - n_fast == relaxed   # every relaxed tick of this scene was known

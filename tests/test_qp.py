@@ -383,3 +383,47 @@ def test_every_returned_solution_satisfies_every_constraint(q, qd_now, d, metal,
     # qd = 0 satisfies every row with h >= 0: then the problem is feasible and must solve
     if np.all(h >= 0.0):
         assert r.ok, r.status
+
+
+def _face_vertices() -> np.ndarray:
+    """The polytope's vertices found from its faces alone: the meeting points of three
+    face planes that satisfy every face."""
+    A, h = qp.FACES, qp.FACE_BOUNDS
+    out = set()
+    for i, j, k in itertools.combinations(range(len(A)), 3):
+        M = A[[i, j, k]]
+        if abs(np.linalg.det(M)) < 1e-9:
+            continue
+        v = np.linalg.solve(M, h[[i, j, k]])
+        if np.all(A @ v <= h + 1e-9):
+            out.add(tuple(np.round(v, 12) + 0.0))
+    return np.array(sorted(out))
+
+
+def test_polytope_vertices_are_where_its_faces_meet() -> None:
+    ours = {tuple(np.round(v, 12) + 0.0) for v in qp.POLYTOPE_VERTICES}
+    assert len(ours) == 24 and ours == {tuple(v) for v in _face_vertices()}
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.floats(0.02, 1.0),
+       st.floats(-1.5, 0.2))
+def test_a_row_beyond_the_polytope_is_one_the_solver_finds_infeasible(
+        u: list[float], v: float, h_over_v: float) -> None:
+    """beyond_polytope against piqp: w in eq. 16's polytope at speed v and u . w <= h,
+    as a QP on w; the certificate must say infeasible exactly when piqp does (outside a
+    band of 1e-4 v around the boundary, the polytope's least u . w from its faces)."""
+    d = np.array(u)
+    assume(np.linalg.norm(d) > 1e-3)
+    d /= np.linalg.norm(d)
+    h_row = h_over_v * v
+    least = v * float(np.min(_face_vertices() @ d))
+    assume(abs(h_row - least) > 1e-4 * v)
+    J = np.hstack([np.eye(3), np.zeros((3, 3))])
+    G, h = qp.cartesian_velocity_rows(J, v)
+    G = np.vstack([G, d @ J])
+    h = np.append(h, h_row)
+    r = qp.SafetyQP(mu=0.01).solve(J, np.zeros(3), np.ones(3), -BIG, BIG, G, h)
+    assert r.status in ("solved", "primal_infeasible")
+    assert qp.beyond_polytope(h_row, d, v) == (r.status == "primal_infeasible")
+    assert qp.beyond_polytope(h_row, d, v) == (h_row < least)
