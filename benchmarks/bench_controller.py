@@ -17,8 +17,9 @@
   ``ControlSystemSimulation`` when scikit-fuzzy's control API can load (it needs
   networkx), else its functional Mamdani API (trapmf / interp_membership / defuzz).
 
-Targets: tick p99 <= 0.5 ms (the full method, memory full), fuzzy >= 200x faster than
-scikit-fuzzy.  The tick is also
+Targets: tick p99 <= 0.5 ms (the full method, memory full: the median p99 of
+``--repeats`` runs, each right after a run of the paper's method), fuzzy >= 200x faster
+than scikit-fuzzy.  The tick is also
 timed in thread CPU time, which leaves out the time the process waited for a core (on a
 shared machine the wall-clock p99 measures the other jobs).  Prints machine info, medians
 and p99, and one JSON object as the last line.
@@ -381,6 +382,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ticks", type=int, default=3000, help="control ticks per algorithm")
     ap.add_argument("--calls", type=int, default=5000, help="calls per micro-benchmark")
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="runs of the full method with the memory full, each after a run of "
+                         "the paper's method (the p99 verdict: their median)")
     args = ap.parse_args()
 
     info = machine_info()
@@ -438,6 +442,24 @@ def main() -> int:
         print(f"{'':>24}inside the step (p50): kinematics {i['kinematics_p50_us']} us, QP "
               f"{i['qp_p50_us']} us, fuzzy {i['fuzzy_p50_us']} us, the rest (laws, "
               f"constraint rows, payloads) {i['rest_p50_us']} us")
+    # The p99 of one run moves with the machine's other load for a second or so (on a
+    # shared 2-CPU machine the paper's method's own p99 varied 250-430 us between runs):
+    # repeated runs, each right after one of the paper's method, and their median.
+    label = f"{FULL_METHOD} +memory full"
+    runs_p99 = [ticks[label]["step"]["p99_us"]]
+    paper_p99 = [ticks[FULL_METHOD]["step"]["p99_us"]]
+    for _ in range(max(args.repeats, 1) - 1):
+        paper_p99.append(bench_tick(cfg, kin, FULL_METHOD, args.ticks,
+                                    memory=False)["step"]["p99_us"])
+        runs_p99.append(bench_tick(cfg, kin, FULL_METHOD, args.ticks, memory=True,
+                                   full_memory=True)["step"]["p99_us"])
+    repeats = {"full_memory_p99_us": runs_p99, "paper_p99_us": paper_p99,
+               "full_memory_p99_median_us": round(float(np.median(runs_p99)), 2),
+               "full_over_paper_p99_median": round(float(np.median(
+                   np.array(runs_p99) / np.array(paper_p99))), 2)}
+    print(f"tick {label}, {len(runs_p99)} runs: p99 {runs_p99} us, median "
+          f"{repeats['full_memory_p99_median_us']} us; the paper's method's run before each:"
+          f" p99 {paper_p99} us; ratio median {repeats['full_over_paper_p99_median']}")
     esc = bench_escape(cfg, kin)
     print(f"escape planning (memory full, OMPL RRT-Connect): p50 {esc['plan']['p50_us']} us, "
           f"max {esc['plan']['max_us']} us, found {esc['found']}, state checks p50 "
@@ -445,8 +467,10 @@ def main() -> int:
     full = ticks[f"{FULL_METHOD} +memory full"]["step"]
     full_cpu = ticks[f"{FULL_METHOD} +memory full"]["step_cpu"]
     paper = ticks[FULL_METHOD]["step"]
-    verdict = {"tick_p99_us": full["p99_us"], "tick_p99_target_us": 500.0,
-               "tick_p99_ok": full["p99_us"] <= 500.0,
+    p99 = repeats["full_memory_p99_median_us"]
+    verdict = {"tick_p99_us": p99, "tick_p99_target_us": 500.0,
+               "tick_p99_ok": p99 <= 500.0,
+               "tick_p99_first_run_us": full["p99_us"],
                "tick_cpu_p99_us": full_cpu["p99_us"],
                "tick_cpu_p99_ok": full_cpu["p99_us"] <= 500.0,
                "fuzzy_speedup": fz_res["speedup_p50"], "fuzzy_target": 200.0,
@@ -456,13 +480,15 @@ def main() -> int:
                    full["p50_us"] / qp_res["piqp_update_solve"]["p50_us"], 2),
                # what issue 11's additions cost, against the paper's method in this run
                "memory_full_over_paper_p50": round(full["p50_us"] / paper["p50_us"], 2)}
-    print(f"targets: tick p99 {full['p99_us']} us <= 500 us: {verdict['tick_p99_ok']} "
-          f"(CPU time p99 {full_cpu['p99_us']} us: {verdict['tick_cpu_p99_ok']}; load average "
+    print(f"targets: tick p99 (median of {len(runs_p99)} runs) {p99} us <= 500 us: "
+          f"{verdict['tick_p99_ok']} (first run: p99 {full['p99_us']} us, CPU time p99 "
+          f"{full_cpu['p99_us']} us: {verdict['tick_cpu_p99_ok']}; load average "
           f"{info['loadavg'][0]:.1f} on {info['cpus']} CPUs); "
           f"fuzzy {fz_res['speedup_p50']}x >= 200x: {verdict['fuzzy_ok']}; tick p50 = "
           f"{verdict['tick_p50_over_piqp_p50']}x piqp's update+solve alone (same run)")
     print(json.dumps({"benchmark": "controller", "machine": info, "kinematics": kin_res,
-                      "qp": qp_res, "fuzzy": fz_res, "tick": ticks, "escape": esc,
+                      "qp": qp_res, "fuzzy": fz_res, "tick": ticks, "repeats": repeats,
+                      "escape": esc,
                       "verdict": verdict}))
     return 0
 
