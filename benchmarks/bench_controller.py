@@ -18,8 +18,9 @@
   networkx), else its functional Mamdani API (trapmf / interp_membership / defuzz).
 
 Targets: tick p99 <= 0.5 ms (the full method, memory full: the median p99 of
-``--repeats`` runs, each right after a run of the paper's method), fuzzy >= 200x faster
-than scikit-fuzzy.  The tick is also
+``--repeats`` more runs after the table's, each right after a run of the paper's method;
+the table's run and its thread-CPU p99 are printed too), fuzzy >= 200x faster than
+scikit-fuzzy.  The tick is also
 timed in thread CPU time, which leaves out the time the process waited for a core (on a
 shared machine the wall-clock p99 measures the other jobs).  Prints machine info, medians
 and p99, and one JSON object as the last line.
@@ -446,9 +447,9 @@ def main() -> int:
     # shared 2-CPU machine the paper's method's own p99 varied 250-430 us between runs):
     # repeated runs, each right after one of the paper's method, and their median.
     label = f"{FULL_METHOD} +memory full"
-    runs_p99 = [ticks[label]["step"]["p99_us"]]
-    paper_p99 = [ticks[FULL_METHOD]["step"]["p99_us"]]
-    for _ in range(max(args.repeats, 1) - 1):
+    runs_p99: list[float] = []
+    paper_p99: list[float] = []
+    for _ in range(max(args.repeats, 1)):
         paper_p99.append(bench_tick(cfg, kin, FULL_METHOD, args.ticks,
                                     memory=False)["step"]["p99_us"])
         runs_p99.append(bench_tick(cfg, kin, FULL_METHOD, args.ticks, memory=True,
@@ -470,7 +471,7 @@ def main() -> int:
     p99 = repeats["full_memory_p99_median_us"]
     verdict = {"tick_p99_us": p99, "tick_p99_target_us": 500.0,
                "tick_p99_ok": p99 <= 500.0,
-               "tick_p99_first_run_us": full["p99_us"],
+               "tick_p99_table_run_us": full["p99_us"],
                "tick_cpu_p99_us": full_cpu["p99_us"],
                "tick_cpu_p99_ok": full_cpu["p99_us"] <= 500.0,
                "fuzzy_speedup": fz_res["speedup_p50"], "fuzzy_target": 200.0,
@@ -481,7 +482,7 @@ def main() -> int:
                # what issue 11's additions cost, against the paper's method in this run
                "memory_full_over_paper_p50": round(full["p50_us"] / paper["p50_us"], 2)}
     print(f"targets: tick p99 (median of {len(runs_p99)} runs) {p99} us <= 500 us: "
-          f"{verdict['tick_p99_ok']} (first run: p99 {full['p99_us']} us, CPU time p99 "
+          f"{verdict['tick_p99_ok']} (the table's run: p99 {full['p99_us']} us, CPU time p99 "
           f"{full_cpu['p99_us']} us: {verdict['tick_cpu_p99_ok']}; load average "
           f"{info['loadavg'][0]:.1f} on {info['cpus']} CPUs); "
           f"fuzzy {fz_res['speedup_p50']}x >= 200x: {verdict['fuzzy_ok']}; tick p50 = "

@@ -204,7 +204,8 @@ def row_below_polytope(h_row: float, u: np.ndarray, v: float, vertices: np.ndarr
         s = -(u[0] * vertices[k, 0] + u[1] * vertices[k, 1] + u[2] * vertices[k, 2])
         if s > support:
             support = s
-    return h_row < -v * support - tol
+    # (a NaN in u leaves support at -inf: no certificate from bad data)
+    return math.isfinite(support) and h_row < -v * support - tol
 
 
 @njit

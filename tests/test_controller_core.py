@@ -637,39 +637,46 @@ def test_the_link_point_nearest_to_the_memory_keeps_eq17s_speed(cfg: config.Conf
     assert checked > 50 and binding   # the limit was reached, not only kept
 
 
+@pytest.mark.parametrize("checks", ["both", "sensor", "link"])
 def test_a_retreat_eq17_cannot_give_is_relaxed_without_the_failing_solve(
-        cfg: config.Config, monkeypatch: pytest.MonkeyPatch) -> None:
+        cfg: config.Config, monkeypatch: pytest.MonkeyPatch, checks: str) -> None:
     """A person closing on board 9 at 0.3 m/s: eq. 19 soon asks its point (and the
     nearest link point) to retreat faster than eq. 17's speed limit lets that point move.
     The core knows it from the rows (controller.qp.beyond_polytope) and solves the relaxed
-    problem at once.  Its commands and failure counts are those of the solver-found path
-    (the certificate switched off), with one solve fewer in each such tick."""
+    problem at once.  With either check alone or both, its commands and counters are those
+    of the solver-found path (the checks switched off), with one piqp solve fewer in each
+    tick a check knew; with both, every relaxed tick of the scene was known."""
     from controller import kernels as K
     from controller import qp as qpmod
 
-    def run(certificate: bool) -> tuple[list, int, dict[str, int]]:
-        solves = [0]
+    def run(sensor: bool, link: bool) -> tuple[list, int, int, dict[str, int], int]:
+        piqp_solves = [0]
         solve_rows = qpmod.SafetyQP.solve_rows
 
         def counted(self, *a):  # noqa: ANN001, ANN202
-            solves[0] += 1
+            piqp_solves[0] += 1
             return solve_rows(self, *a)
         with monkeypatch.context() as mp:
             mp.setattr(qpmod.SafetyQP, "solve_rows", counted)
-            if not certificate:
+            if not link:
                 mp.setattr(K, "row_below_polytope", lambda *a: False)
+            if not sensor:
                 mp.setattr(K, "sensor_row_below_polytope", lambda *a: False)
             lp = Loop(cfg, MEMORY_METHOD)
             lp.put_obstacle(9, 0.15, "human", velocity=tuple(-0.3 * lp.board_point(9)[1]))
-            out = []
+            out, known = [], 0
             for _ in range(int(2.0 / lp.dt)):
                 cmd, st = lp.tick()
                 out.append((cmd["qd"], cmd["mode"], st["qp_status"], st["qp_relaxed"]))
-            return out, solves[0], dict(lp.core.qp.failures_by_status)
+                known += lp.core._infeasible
+            qp = lp.core.qp
+            return out, piqp_solves[0], qp.solves, dict(qp.failures_by_status), known
 
-    fast, n_fast, fail_fast = run(True)
-    slow, n_slow, fail_slow = run(False)
+    slow, piqp_slow, solves_slow, fail_slow, known_slow = run(False, False)
+    fast, piqp_fast, solves_fast, fail_fast, known = run(checks != "link", checks != "sensor")
     relaxed = sum(1 for *_, r in slow if r)
-    assert relaxed > 100    # the scene is one of retreats eq. 17 cannot give
-    assert fast == slow and fail_fast == fail_slow
-    assert n_slow - n_fast == relaxed   # every relaxed tick of this scene was known
+    assert relaxed > 100 and known_slow == 0   # a scene of retreats eq. 17 cannot give
+    assert fast == slow and fail_fast == fail_slow and solves_fast == solves_slow
+    assert known > 0 and piqp_slow - piqp_fast == known
+    if checks == "both":
+        assert known == relaxed

@@ -427,3 +427,11 @@ def test_a_row_beyond_the_polytope_is_one_the_solver_finds_infeasible(
     assert r.status in ("solved", "primal_infeasible")
     assert qp.beyond_polytope(h_row, d, v) == (r.status == "primal_infeasible")
     assert qp.beyond_polytope(h_row, d, v) == (h_row < least)
+
+
+def test_no_certificate_from_non_finite_data() -> None:
+    u = np.array([0.0, 0.0, 1.0])
+    assert qp.beyond_polytope(-1.0, u, 0.05)
+    assert not qp.beyond_polytope(-1.0, np.array([math.nan, 0.0, 1.0]), 0.05)
+    assert not qp.beyond_polytope(math.nan, u, 0.05)
+    assert not qp.beyond_polytope(-1.0, u, math.inf)
