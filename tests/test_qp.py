@@ -180,19 +180,26 @@ def test_eq17_speed_from_distance_and_material() -> None:
         assert qp.cartesian_speed_limit(d, "human") < qp.cartesian_speed_limit(d, "metal")
 
 
-def test_cartesian_polytope_lies_inside_the_ball() -> None:
-    # Every vertex (intersection of 3 face planes that satisfies all faces) has |v| <= 1,
-    # so the polytope (their convex hull) lies in the unit ball; its inradius is 0.807.
-    G, h = qp.cartesian_velocity_rows(np.hstack([np.eye(3), np.zeros((3, 3))]), 1.0)
-    A = G[:, :3]
-    norms = []
+def _face_vertices(A: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """The vertices of {v : A v <= h} found from its faces alone: the meeting points of
+    three face planes that satisfy every face."""
+    out = set()
     for i, j, k in itertools.combinations(range(len(A)), 3):
         M = A[[i, j, k]]
         if abs(np.linalg.det(M)) < 1e-9:
             continue
         v = np.linalg.solve(M, h[[i, j, k]])
         if np.all(A @ v <= h + 1e-9):
-            norms.append(np.linalg.norm(v))
+            out.add(tuple(np.round(v, 12) + 0.0))
+    return np.array(sorted(out))
+
+
+def test_cartesian_polytope_lies_inside_the_ball() -> None:
+    # Every vertex (intersection of 3 face planes that satisfies all faces) has |v| <= 1,
+    # so the polytope (their convex hull) lies in the unit ball; its inradius is 0.807.
+    G, h = qp.cartesian_velocity_rows(np.hstack([np.eye(3), np.zeros((3, 3))]), 1.0)
+    A = G[:, :3]
+    norms = np.linalg.norm(_face_vertices(A, h), axis=1)
     assert len(norms) > 0 and max(norms) <= 1.0 + 1e-9
     assert min(norms) >= 1.0 - 1e-9  # all vertices on the sphere
     inradius = min(h / np.linalg.norm(A, axis=1))
@@ -385,24 +392,9 @@ def test_every_returned_solution_satisfies_every_constraint(q, qd_now, d, metal,
         assert r.ok, r.status
 
 
-def _face_vertices() -> np.ndarray:
-    """The polytope's vertices found from its faces alone: the meeting points of three
-    face planes that satisfy every face."""
-    A, h = qp.FACES, qp.FACE_BOUNDS
-    out = set()
-    for i, j, k in itertools.combinations(range(len(A)), 3):
-        M = A[[i, j, k]]
-        if abs(np.linalg.det(M)) < 1e-9:
-            continue
-        v = np.linalg.solve(M, h[[i, j, k]])
-        if np.all(A @ v <= h + 1e-9):
-            out.add(tuple(np.round(v, 12) + 0.0))
-    return np.array(sorted(out))
-
-
 def test_polytope_vertices_are_where_its_faces_meet() -> None:
     ours = {tuple(np.round(v, 12) + 0.0) for v in qp.POLYTOPE_VERTICES}
-    assert len(ours) == 24 and ours == {tuple(v) for v in _face_vertices()}
+    assert len(ours) == 24 and ours == {tuple(v) for v in _face_vertices(qp.FACES, qp.FACE_BOUNDS)}
 
 
 @settings(max_examples=150, deadline=None)
@@ -417,7 +409,7 @@ def test_a_row_beyond_the_polytope_is_one_the_solver_finds_infeasible(
     assume(np.linalg.norm(d) > 1e-3)
     d /= np.linalg.norm(d)
     h_row = h_over_v * v
-    least = v * float(np.min(_face_vertices() @ d))
+    least = v * float(np.min(_face_vertices(qp.FACES, qp.FACE_BOUNDS) @ d))
     assume(abs(h_row - least) > 1e-4 * v)
     J = np.hstack([np.eye(3), np.zeros((3, 3))])
     G, h = qp.cartesian_velocity_rows(J, v)
