@@ -23,6 +23,7 @@ from controller import ssd
 from controller.kinematics import Kinematics
 from controller.links import CAPSULES, LinkConstraints
 from controller.memory import (
+    ALL_CLEARED,
     CLEAR_HOLD_S,
     COVER_RADIUS_PER_D,
     COVER_RINGS,
@@ -30,6 +31,7 @@ from controller.memory import (
     HUMAN,
     METAL,
     N_SAMPLES,
+    PLASTIC,
     ObstacleMemory,
     cap_distance,
     cover_samples,
@@ -270,6 +272,70 @@ def test_the_sweep_does_clear_parts_of_the_cap(material):
                for seed in range(5))
 
 
+def _cover_bits_by_brute_force(mem: ObstacleMemory, e: int, P: np.ndarray, N: np.ndarray,
+                               dist: np.ndarray, unc: float) -> int:
+    """The cover points of entry ``e`` that some board shows clear this tick, every board
+    tried (no "near" list): the rule of controller/memory.py, each point's ball
+    (uncertainty + COVER_RADIUS_PER_D d) inside the board's field and its reading beyond
+    the ball by CLEAR_MARGIN_M."""
+    p, n, d = mem.p[e], mem.n[e], float(mem.d[e])
+    a0, a1, a2 = (1.0, 0.0, 0.0) if abs(n[0]) < 0.9 else (0.0, 1.0, 0.0)
+    b = np.cross([a0, a1, a2], n)
+    b /= np.linalg.norm(b)
+    c = np.cross(n, b)
+    ball = unc + COVER_RADIUS_PER_D * d
+    bits = 0
+    for k, (pol, az) in enumerate(cover_samples(COVER_RINGS, math.pi / 4)):
+        s = p + d * (math.cos(pol) * n + math.sin(pol) * (math.cos(az) * b + math.sin(az) * c))
+        for j in range(len(P)):
+            w = s - P[j]
+            wn, rho = float(w @ N[j]), float(np.linalg.norm(w))
+            reach = rho + ball + 0.02
+            if wn <= 0.0 or rho < 0.03 or reach >= mem.range_m or not dist[j] > reach:
+                continue
+            sb = ball / rho
+            if sb < SIN45 and wn >= (COS45 * math.sqrt(1.0 - sb * sb) + SIN45 * sb) * rho:
+                bits |= 1 << k
+                break
+    return bits
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_cover_points_cleared_equal_a_search_over_every_board(seed: int) -> None:
+    """The cover loop tries only the boards whose reading can reach the cap (its near
+    list): the points it clears must be those that trying every board clears."""
+    rng = np.random.default_rng(seed)
+    nb = 11
+    n_e = int(rng.integers(1, 9))
+    mem = ObstacleMemory(nb, capacity=n_e + nb)   # the readings stored evict nothing
+    for e in range(n_e):
+        nrm = rng.normal(size=3)
+        mem.p[e] = rng.normal(0.0, 0.1, 3)
+        mem.n[e] = nrm / np.linalg.norm(nrm)
+        mem.d[e] = rng.uniform(0.03, 0.19)
+        mem.t[e] = 0.0
+        mem.material[e] = METAL          # slow growth: no time-out within the tick
+        mem.board[e] = -1                 # no seeing board: the cover rule alone
+        mem.active[e] = True
+    # boards around the caps, facing them roughly, reading clear or something
+    P = rng.normal(0.0, 0.2, (nb, 3))
+    N = np.empty((nb, 3))
+    for j in range(nb):
+        o = mem.p[int(rng.integers(n_e))] + rng.normal(0.0, 0.05, 3)
+        v = o - P[j] + rng.normal(0.0, 0.05, 3)
+        N[j] = v / np.linalg.norm(v)
+    dist = np.where(rng.random(nb) < 0.6, np.inf, rng.uniform(0.0, 0.25, nb))
+    dist[dist >= 0.2] = np.inf            # nothing within the detection limit
+    t = 0.01
+    unc = t * 0.003                       # metal's growth
+    want = [_cover_bits_by_brute_force(mem, e, P, N, dist, unc) for e in range(n_e)]
+    mem.update(t, P, N, dist, np.zeros(nb, dtype=np.int64), np.zeros(nb))
+    for e in range(n_e):
+        got = ALL_CLEARED if not mem.active[e] else int(mem.cleared[e])
+        assert got == (ALL_CLEARED if want[e] == ALL_CLEARED else want[e]), e
+
+
 @pytest.mark.parametrize("material", [HUMAN, METAL])
 def test_uncertainty_grows_by_material_and_times_out(material):
     mem = ObstacleMemory(11)
@@ -389,6 +455,65 @@ def test_link_rows_use_the_point_jacobian_of_the_closest_point():
         v_s = ssd.approach_limit(lc.row_dist[r] - 0.02, 0.003, ssd.LATENCY_S,
                                  ssd.STOP_DECEL_M_S2)
         assert h[r] == pytest.approx(min(v_a, v_s), abs=1e-9)
+
+
+def _link_rows_by_brute_force(lc: LinkConstraints, mem: ObstacleMemory, influence: float
+                              ) -> tuple[list[tuple[int, int, float]], float]:
+    """The rows' (link, entry, gap) and the smallest gap, searched without any pruning:
+    every capsule against every active entry at the three candidate points of the
+    module docstring (the axis point nearest to the cap's centre, both ends)."""
+    u = np.empty(3)
+    pair: dict[tuple[int, int], float] = {}
+    best = math.inf
+    for link, a, b, r in lc.capsules_world(KIN.data):
+        li = lc.link_names.index(link)
+        ab = b - a
+        for e in np.flatnonzero(mem.active).tolist():
+            o = mem.p[e] + mem.d[e] * mem.n[e]
+            ts = [0.0]
+            if float(ab @ ab) > 1e-12:
+                ts = [min(max(float((o - a) @ ab) / float(ab @ ab), 0.0), 1.0), 0.0, 1.0]
+            for t in ts:
+                dd = cap_distance(a + t * ab, mem.p[e], mem.n[e], float(mem.d[e]), mem.cos_h,
+                                  mem.sin_h, u) - r - float(mem.uncertainty[e]) - mem.extent
+                pair[(li, e)] = min(pair.get((li, e), math.inf), dd)
+                best = min(best, dd)
+    rows = sorted(((li, e, dd) for (li, e), dd in pair.items() if dd < influence),
+                  key=lambda x: (x[2], x[0] * mem.capacity + x[1]))
+    return rows[:lc.max_rows], best
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_link_rows_equal_a_search_without_pruning(seed: int) -> None:
+    """The link kernel skips the points that cannot come under both the influence
+    distance and the best gap so far (controller/links.py): its rows and its smallest
+    gap must be those of the plain search, for memories of 1 to 48 entries of every
+    material and uncertainty, near and far from random arm poses."""
+    rng = np.random.default_rng(seed)
+    mem = ObstacleMemory(11)
+    lc = LinkConstraints(KIN.model, mem)
+    KIN.update(rng.uniform(-2.8, 2.8, 6))
+    caps = lc.capsules_world(KIN.data)
+    spread = float(rng.choice([0.1, 0.25, 1.0]))  # 1 m: often nothing within influence
+    for e in range(int(rng.integers(1, mem.capacity + 1))):
+        _, a, b, _ = caps[int(rng.integers(len(caps)))]
+        nrm = rng.normal(size=3)
+        mem.p[e] = a + rng.uniform() * (b - a) + rng.normal(0.0, spread, 3)
+        mem.n[e] = nrm / np.linalg.norm(nrm)
+        mem.d[e] = rng.uniform(0.005, 0.2)
+        mem.uncertainty[e] = rng.uniform(0.0, 0.12)
+        mem.material[e] = int(rng.choice([HUMAN, METAL, PLASTIC]))
+        mem.active[e] = True
+    G, h = np.zeros((lc.max_rows, 6)), np.zeros(lc.max_rows)
+    lim = SafetyLimits()
+    k = lc.rows_into(KIN.data, np.zeros(6), 0.008, lim.kernel_args(), G, h, 0)
+    rows, best = _link_rows_by_brute_force(lc, mem, lim.influence_mm / 1000.0)
+    assert lc.min_gap == pytest.approx(best, abs=1e-9)
+    assert k == len(rows)
+    for r, (li, e, dd) in enumerate(rows):
+        assert (int(lc.row_link[r]), int(lc.row_entry[r])) == (li, e)
+        assert lc.row_dist[r] == pytest.approx(dd, abs=1e-9)
 
 
 def _simulate_stop(d0: float, v: float, v_h: float, t_r: float, a: float) -> float:
