@@ -18,9 +18,9 @@
   networkx), else its functional Mamdani API (trapmf / interp_membership / defuzz).
 
 Targets: tick p99 <= 0.5 ms (the full method, memory full: the median p99 of
-``--repeats`` more runs after the table's, each right after a run of the paper's method;
-the table's run and its thread-CPU p99 are printed too), fuzzy >= 200x faster than
-scikit-fuzzy.  The tick is also
+``--repeats`` more runs after the table's, each right after a run of the paper's method,
+in wall-clock and in thread-CPU time; the table's run is printed too), fuzzy >= 200x
+faster than scikit-fuzzy.  The tick is also
 timed in thread CPU time, which leaves out the time the process waited for a core (on a
 shared machine the wall-clock p99 measures the other jobs).  Prints machine info, medians
 and p99, and one JSON object as the last line.
@@ -448,18 +448,24 @@ def main() -> int:
     # repeated runs, each right after one of the paper's method, and their median.
     label = f"{FULL_METHOD} +memory full"
     runs_p99: list[float] = []
+    runs_cpu_p99: list[float] = []
     paper_p99: list[float] = []
     for _ in range(max(args.repeats, 1)):
         paper_p99.append(bench_tick(cfg, kin, FULL_METHOD, args.ticks,
                                     memory=False)["step"]["p99_us"])
-        runs_p99.append(bench_tick(cfg, kin, FULL_METHOD, args.ticks, memory=True,
-                                   full_memory=True)["step"]["p99_us"])
-    repeats = {"full_memory_p99_us": runs_p99, "paper_p99_us": paper_p99,
+        rr = bench_tick(cfg, kin, FULL_METHOD, args.ticks, memory=True, full_memory=True)
+        runs_p99.append(rr["step"]["p99_us"])
+        runs_cpu_p99.append(rr["step_cpu"]["p99_us"])
+    repeats = {"full_memory_p99_us": runs_p99, "full_memory_cpu_p99_us": runs_cpu_p99,
+               "paper_p99_us": paper_p99,
                "full_memory_p99_median_us": round(float(np.median(runs_p99)), 2),
+               "full_memory_cpu_p99_median_us": round(float(np.median(runs_cpu_p99)), 2),
                "full_over_paper_p99_median": round(float(np.median(
                    np.array(runs_p99) / np.array(paper_p99))), 2)}
     print(f"tick {label}, {len(runs_p99)} runs: p99 {runs_p99} us, median "
-          f"{repeats['full_memory_p99_median_us']} us; the paper's method's run before each:"
+          f"{repeats['full_memory_p99_median_us']} us (CPU time p99 {runs_cpu_p99} us, "
+          f"median {repeats['full_memory_cpu_p99_median_us']} us); the paper's method's run "
+          f"before each:"
           f" p99 {paper_p99} us; ratio median {repeats['full_over_paper_p99_median']}")
     esc = bench_escape(cfg, kin)
     print(f"escape planning (memory full, OMPL RRT-Connect): p50 {esc['plan']['p50_us']} us, "
@@ -472,8 +478,9 @@ def main() -> int:
     verdict = {"tick_p99_us": p99, "tick_p99_target_us": 500.0,
                "tick_p99_ok": p99 <= 500.0,
                "tick_p99_table_run_us": full["p99_us"],
-               "tick_cpu_p99_us": full_cpu["p99_us"],
-               "tick_cpu_p99_ok": full_cpu["p99_us"] <= 500.0,
+               "tick_cpu_p99_us": repeats["full_memory_cpu_p99_median_us"],
+               "tick_cpu_p99_ok": repeats["full_memory_cpu_p99_median_us"] <= 500.0,
+               "tick_cpu_p99_table_run_us": full_cpu["p99_us"],
                "fuzzy_speedup": fz_res["speedup_p50"], "fuzzy_target": 200.0,
                "fuzzy_ok": fz_res["speedup_p50"] >= 200.0,
                # machine-independent: the tick in units of the bare piqp solve it contains
@@ -482,8 +489,9 @@ def main() -> int:
                # what issue 11's additions cost, against the paper's method in this run
                "memory_full_over_paper_p50": round(full["p50_us"] / paper["p50_us"], 2)}
     print(f"targets: tick p99 (median of {len(runs_p99)} runs) {p99} us <= 500 us: "
-          f"{verdict['tick_p99_ok']} (the table's run: p99 {full['p99_us']} us, CPU time p99 "
-          f"{full_cpu['p99_us']} us: {verdict['tick_cpu_p99_ok']}; load average "
+          f"{verdict['tick_p99_ok']} (CPU time, the same median: "
+          f"{verdict['tick_cpu_p99_us']} us: {verdict['tick_cpu_p99_ok']}; the table's run: "
+          f"p99 {full['p99_us']} us, CPU {full_cpu['p99_us']} us; load average "
           f"{info['loadavg'][0]:.1f} on {info['cpus']} CPUs); "
           f"fuzzy {fz_res['speedup_p50']}x >= 200x: {verdict['fuzzy_ok']}; tick p50 = "
           f"{verdict['tick_p50_over_piqp_p50']}x piqp's update+solve alone (same run)")
