@@ -30,7 +30,7 @@ import pinocchio as pin
 
 from controller import ssd
 from controller.kernels import njit
-from controller.memory import HUMAN, METAL, ObstacleMemory, cap_distance
+from controller.memory import HUMAN, METAL, ObstacleMemory, cap_chord_per_d, cap_distance
 
 # (link, segment start, segment end, radius) in the link's URDF frame [m]: the smallest
 # capsules (by volume, axis along a frame axis) around the parts of each collision mesh.
@@ -87,7 +87,7 @@ def link_rows_into(H: np.ndarray, Jw: np.ndarray, cg: np.ndarray, cl: np.ndarray
     # cap_distance(x) >= |x - o| - chord: a point that cannot come under both eq. 19's
     # influence distance and the best gap so far changes no row and not the minimum, and
     # is not evaluated (nor the capsule's ends, once its point nearest to o is out).
-    chord_per_d = 2.0 * math.sqrt(max(0.5 * (1.0 - cos_h), 0.0))
+    chord_per_d = cap_chord_per_d(sin_h)
     for c in range(ncap):
         g = cg[c]
         for r in range(3):

@@ -98,7 +98,7 @@ assert N_SAMPLES <= 63, "the cleared points are bits of an int64"
 ALL_CLEARED = (1 << N_SAMPLES) - 1
 DEFAULT_CAPACITY = 48
 
-__all__ = ["ObstacleMemory", "cap_distance", "HUMAN", "METAL", "NONE", "PLASTIC"]
+__all__ = ["ObstacleMemory", "cap_chord_per_d", "cap_distance", "HUMAN", "METAL", "NONE", "PLASTIC"]
 
 
 @njit
@@ -147,6 +147,13 @@ def _sample_point(p: np.ndarray, n: np.ndarray, d: float, k: int, cos_h: float,
         return
     az = 0.5 * math.pi * (k - 1)
     _cap_point(p, n, d, cos_h, sin_h, math.cos(az), math.sin(az), bas, out)
+
+
+@njit
+def cap_chord_per_d(sin_h: float) -> float:
+    """A cap's chord per unit radius, 2 sin(half / 2) (``sin_h``: sine of the half-angle):
+    every point of the cap lies within this times d of its centre p + d n."""
+    return 2.0 * math.sin(0.5 * math.asin(sin_h))
 
 
 @njit
@@ -209,7 +216,7 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
     s = np.empty(3)
     near = np.empty(nb, dtype=np.int64)
     bas = np.empty((2, 3))
-    chord_per_d = math.sin(0.5 * math.asin(sin_h))
+    chord_per_d = cap_chord_per_d(sin_h)
     # 1. store
     for i in range(nb):
         if not dist[i] < d_lim:
@@ -264,6 +271,7 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
             stats[2] += 1
             continue
         if age > 0.0:  # not refreshed this tick: may the boards show it gone?
+            _cap_basis(mn[e], bas)   # for its frame and cover points
             j = mboard[e]
             if 0 <= j < nb and dist[j] > md[e] + unc + clear_margin:
                 # the board that saw it, still where it saw it from, reads clear of the
@@ -283,8 +291,6 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                 side = math.sqrt(max(dx - back * back, 0.0))
                 inside = (math.sqrt(dx) < same_move and dn > same_cos
                           and back > -STILL_MOVE_M and side < STILL_MOVE_M)
-                if inside:
-                    _cap_basis(mn[e], bas)
                 k = 0
                 while inside and k < N_FRAME:
                     _sample_point(mp[e], mn[e], md[e], k, cos_h, sin_h, bas, s)
@@ -314,7 +320,7 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
             # (its points lie within the chord 2 d sin(half / 2) of its centre, so a
             # point is at least r - chord from a board r from the centre)
             n_near = 0
-            chord = 2.0 * md[e] * chord_per_d
+            chord = md[e] * chord_per_d
             for j in range(nb):
                 r2 = 0.0
                 for c in range(3):
@@ -323,8 +329,6 @@ def memory_update(t: float, P: np.ndarray, N: np.ndarray, dist: np.ndarray,
                 if reach_min < range_m and dist[j] > reach_min - 1e-9:
                     near[n_near] = j
                     n_near += 1
-            if n_near > 0:
-                _cap_basis(mn[e], bas)
             for k in range(cover_cos.shape[0]):
                 if n_near == 0:
                     break
