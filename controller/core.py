@@ -260,7 +260,6 @@ class ControllerCore:
         self._t_now = 0.0
         self._n_sensor_rows = 0
         self._n_vlim_sensor = 0
-        self._infeasible = False  # this tick's rows known infeasible (_constraints)
         self.task_status = "running"     # running | stuck | escaping | holding | done
         self.stuck_events = 0
         self.escapes = 0
@@ -635,13 +634,13 @@ class ControllerCore:
             qd[:] = qpmod.scale_into_bounds(qd, self._neg_qd_max, self.qd_max)
             np.minimum(np.maximum(qd, lb, out=qd), ub, out=qd)   # eq. 15 per joint
         else:
-            m, n_obs, v_allowed = self._constraints(Js, J_tcp, i_min, d_min, dt)
+            m, n_obs, v_allowed, known = self._constraints(Js, J_tcp, i_min, d_min, dt)
             # Eq. 19 below the stop distance demands a retreat that the speed limits
             # (eqs. 15-17) may not allow.  Relaxed to "no approach" (h >= 0), qd = 0 is
             # feasible, and the admittance still pushes the point away.  Known infeasible
             # (a retreat faster than eq. 17 lets that same point move: _constraints), the
             # relaxed problem is solved at once; else when the solver finds it so.
-            relaxed = n_obs > 0 and self._infeasible
+            relaxed = n_obs > 0 and known
             if relaxed:
                 self.qp.count_infeasible()
             else:
@@ -755,15 +754,16 @@ class ControllerCore:
         return out
 
     def _constraints(self, Js: np.ndarray, J_tcp: np.ndarray, i_min: int, d_min: float,
-                     dt: float) -> tuple[int, int, float | None]:
+                     dt: float) -> tuple[int, int, float | None, bool]:
         """G qd <= h into the QP's row buffers: eq. 19 per sensor seeing an obstacle
         (first), eqs. 16-17 with +vlim on the TCP and on the sensor nearest to the obstacle.
 
-        Returns the row count, the eq. 19 row count and the eq. 17 speed in force.
+        Returns the row count, the eq. 19 row count, the eq. 17 speed in force and whether
+        the rows are known infeasible (an eq. 19 row beyond its own point's polytope).
         """
         assert self.qp is not None
         G, h = self.qp.rows
-        self._infeasible = False
+        known = False
         m = n_obs = self._n_sensor_rows = K.obstacle_rows_into(
             self._N, Js, self._dist_mm, self._metal, self._seen, self.qd_cmd, dt,
             *self._lim_args, G, h, self._obs_idx)
@@ -792,7 +792,7 @@ class ControllerCore:
                 if K.sensor_row_below_polytope(h, self._obs_idx, self._n_sensor_rows, i_min,
                                                self._N[i_min], v, qpmod.POLYTOPE_VERTICES,
                                                qpmod.FEAS_TOL):
-                    self._infeasible = True
+                    known = True
         self._n_vlim_sensor = m - n_obs
         links = self.links
         if self.use_vlim and links is not None and links.n_rows:
@@ -807,8 +807,8 @@ class ControllerCore:
                                           h, m)
                 if K.row_below_polytope(h[self._n_sensor_rows], links.nearest_direction(), v,
                                         qpmod.POLYTOPE_VERTICES, qpmod.FEAS_TOL):
-                    self._infeasible = True
-        return m, n_obs, v_allowed
+                    known = True
+        return m, n_obs, v_allowed, known
 
     # -- payloads ------------------------------------------------------------------
 

@@ -14,6 +14,7 @@ Units: joint velocities rad/s, Cartesian velocities m/s, distances mm where name
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -239,9 +240,8 @@ CARTESIAN_ROWS = len(FACES)
 CARTESIAN_INRADIUS = _C
 # Its 24 vertices: (+-c, +-(o - c), 0) and their permutations.
 POLYTOPE_VERTICES = np.array(sorted({
-    tuple(float(x) for x in np.array([sx * _C, sy * (_O - _C), 0.0])[list(perm)])
-    for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
-    for sx in (1, -1) for sy in (1, -1)}))
+    tuple(np.array([sx * _C, sy * (_O - _C), 0.0])[list(perm)].tolist())
+    for perm in itertools.permutations(range(3)) for sx in (1, -1) for sy in (1, -1)}))
 
 
 def beyond_polytope(h_row: float, u: np.ndarray, v_allowed: float) -> bool:

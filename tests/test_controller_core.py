@@ -653,24 +653,31 @@ def test_a_retreat_eq17_cannot_give_is_relaxed_without_the_failing_solve(
         piqp_solves = [0]
         solve_rows = qpmod.SafetyQP.solve_rows
 
+        known = [0]
+        count_infeasible = qpmod.SafetyQP.count_infeasible
+
         def counted(self, *a):  # noqa: ANN001, ANN202
             piqp_solves[0] += 1
             return solve_rows(self, *a)
+
+        def known_infeasible(self) -> None:  # noqa: ANN001
+            known[0] += 1
+            count_infeasible(self)
         with monkeypatch.context() as mp:
             mp.setattr(qpmod.SafetyQP, "solve_rows", counted)
+            mp.setattr(qpmod.SafetyQP, "count_infeasible", known_infeasible)
             if not link:
                 mp.setattr(K, "row_below_polytope", lambda *a: False)
             if not sensor:
                 mp.setattr(K, "sensor_row_below_polytope", lambda *a: False)
             lp = Loop(cfg, MEMORY_METHOD)
             lp.put_obstacle(9, 0.15, "human", velocity=tuple(-0.3 * lp.board_point(9)[1]))
-            out, known = [], 0
+            out = []
             for _ in range(int(2.0 / lp.dt)):
                 cmd, st = lp.tick()
                 out.append((cmd["qd"], cmd["mode"], st["qp_status"], st["qp_relaxed"]))
-                known += lp.core._infeasible
             qp = lp.core.qp
-            return out, piqp_solves[0], qp.solves, dict(qp.failures_by_status), known
+            return out, piqp_solves[0], qp.solves, dict(qp.failures_by_status), known[0]
 
     slow, piqp_slow, solves_slow, fail_slow, known_slow = run(False, False)
     fast, piqp_fast, solves_fast, fail_fast, known = run(checks != "link", checks != "sensor")
